@@ -275,3 +275,48 @@ def fingerprint(model: Model) -> str:
     for o in model.obs:
         h.update(b"none" if o is None else _canon(o))
     return h.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------
+# outcomes grouped by their effect on the belief (two hidden classes)
+
+LLR_DECIMALS = 10
+
+
+@dataclass(frozen=True)
+class OutcomeGroups:
+    """An outcome table grouped by log-likelihood ratio (two hidden classes).
+
+    Outcomes with the same LLR move every belief to the same posterior, so for backups and
+    reachability only their summed likelihoods matter: an HRMS use has 5750 outcomes but about
+    420 distinct shifts. `lik[g] = Σ_{o in g} P(o | y)`; `llr[g]` is +inf for outcomes impossible
+    under class 0 (posterior certainty of class 1) and −inf for the reverse. `members[g]` lists a
+    representative outcome (for traces). Outcomes of probability 0 under both classes are dropped.
+    """
+
+    llr: np.ndarray  # (G,) sorted ascending
+    lik: np.ndarray  # (G, 2)
+    representative: np.ndarray  # (G,) an outcome index of each group
+
+    @property
+    def finite(self) -> np.ndarray:
+        return np.isfinite(self.llr)
+
+
+def group_outcomes(lik: np.ndarray, decimals: int = LLR_DECIMALS) -> OutcomeGroups:
+    """Group outcomes whose LLRs agree to `decimals` places (1e-10 by default).
+
+    Merging outcomes whose shifts differ by < 1e-10 changes a posterior by < 1e-10 relative:
+    far below any solver precision, and lower-bound backups stay valid lower bounds."""
+    lik = np.asarray(lik, dtype=float)
+    if lik.shape[1] != 2:
+        raise ValueError("outcome groups are defined for two hidden classes")
+    keep = np.flatnonzero((lik > 0).any(axis=1))
+    llr = log_likelihood_ratio(lik[keep])
+    key = np.where(np.isfinite(llr), np.round(llr, decimals), llr)
+    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    sums = np.zeros((len(uniq), 2))
+    np.add.at(sums, inv, lik[keep])
+    # the group's own LLR from the summed likelihoods (exact for identical members)
+    g_llr = np.where(np.isfinite(uniq), log_likelihood_ratio(sums), uniq)
+    return OutcomeGroups(llr=g_llr, lik=sums, representative=keep[first])

@@ -1,0 +1,331 @@
+"""Alpha-vector policies: the `policy.npz` file, exact action regions, the onboard executor.
+
+File layout (`FORMAT_VERSION` 1; read with `np.load(..., allow_pickle=False)`):
+
+=================  ==========================  ===============================================
+array              dtype / shape               meaning
+=================  ==========================  ===============================================
+format_version     int64 ()                    1
+alpha              float64 (n, n_hidden)       alpha vectors, hidden classes in mission order
+action             int64 (n,)                  action index of each vector (model convention)
+volume             int64 (n,)                  volume level of each vector, sorted ascending
+action_names       unicode (n_actions,)        names, for readers without the mission
+model_fingerprint  unicode ()                  `lifedet.model.fingerprint` of the solved model
+mission_toml       unicode ()                  the effective mission text (overrides written in)
+solver             unicode ()                  JSON: name, version, lambda, root bounds, ...
+=================  ==========================  ===============================================
+
+Every volume level 0..V has at least one vector. The policy's action at (x, b) is
+`action[argmax over rows r with volume[r] == x of alpha[r] · b]`, ties broken towards the
+lowest row — the rule the onboard executor implements and every other component follows.
+
+For two hidden classes the rule is compiled into exact **regions**: per volume, the sorted
+breakpoints of the upper envelope of the lines b ↦ α0(1−b) + α1·b, each breakpoint itself a
+point region (where the tie rule decides), and the open intervals between them.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import zipfile
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from lifedet.errors import InputError
+from lifedet.fileio import atomic_path
+
+FORMAT_VERSION = 1
+REQUIRED = ("format_version", "alpha", "action", "volume", "action_names", "model_fingerprint",
+            "mission_toml", "solver")
+
+
+# ---------------------------------------------------------------------------------------------
+# the onboard executor: plain Python, no numpy, the code that would fly
+
+
+def execute(alpha: Sequence[Sequence[float]], actions: Sequence[int], belief: Sequence[float]) -> int:
+    """The action of the vectors of one volume level at `belief` (a probability per hidden class).
+
+    Plain floats and a single loop: argmax of α·b, the first (lowest-row) maximum wins. For two
+    classes the value is computed as α0·b0 + α1·b1 with b0 = 1 − b1, the same expression the
+    regions use."""
+    best_row, best_val = 0, -math.inf
+    for r, vec in enumerate(alpha):
+        v = 0.0
+        for a_y, b_y in zip(vec, belief):
+            v += a_y * b_y
+        if v > best_val:
+            best_row, best_val = r, v
+    return int(actions[best_row])
+
+
+# ---------------------------------------------------------------------------------------------
+# regions (two hidden classes)
+
+
+@dataclass(frozen=True)
+class Regions:
+    """Exact action regions of a two-class policy, concatenated over volume levels.
+
+    For volume x, `points[start[x]:start[x+1]]` are the sorted breakpoints in b = P(class 1),
+    always beginning with 0.0 and ending with 1.0. `point_row[k]` is the row that wins exactly
+    at `points[k]`, `open_row[k]` the row that wins on the open interval (points[k], points[k+1])
+    (unused for the last point of a volume).
+    """
+
+    start: np.ndarray  # (X+1,)
+    points: np.ndarray  # (P,)
+    point_row: np.ndarray  # (P,)
+    open_row: np.ndarray  # (P,)
+    action_of_row: np.ndarray = field(repr=False)
+
+    def rows(self, x: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Winning row for each (volume, belief) pair, vectorised, exact tie rule.
+
+        A lexicographic search on (volume, b), done by numpy's ordering of complex numbers
+        (real part first), avoids per-volume loops and keeps b in full precision."""
+        x = np.asarray(x, dtype=np.int64)
+        b = np.asarray(b, dtype=float)
+        keys = self._keys
+        q = x.astype(float) + 1j * b
+        k = np.searchsorted(keys, q, side="left")
+        k = np.minimum(k, len(self.points) - 1)
+        at_point = keys[k] == q
+        return np.where(at_point, self.point_row[k], self.open_row[np.maximum(k - 1, 0)])
+
+    def actions(self, x: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return self.action_of_row[self.rows(x, b)]
+
+    @cached_property
+    def _keys(self) -> np.ndarray:
+        vol = np.repeat(np.arange(len(self.start) - 1), np.diff(self.start))
+        return vol.astype(float) + 1j * self.points
+
+    def volume(self, x: int) -> list[tuple[float, float, int, int]]:
+        """Intervals of volume x as (lo, hi, row on the open interval, row at lo)."""
+        s, e = self.start[x], self.start[x + 1]
+        return [(float(self.points[k]), float(self.points[k + 1]), int(self.open_row[k]),
+                 int(self.point_row[k])) for k in range(s, e - 1)]
+
+
+def envelope(alpha: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Upper envelope on b ∈ [0, 1] of the lines α0·(1−b) + α1·b for the given rows.
+
+    Returns (points, point_row, open_row) as in `Regions`. Tie rule: at a point, the lowest row
+    among the lines tied there; on an open interval, the line that is maximal just right of its
+    left end (the steepest of those tied at the left end, then the lowest row). A sweep from
+    b = 0: the next breakpoint is the nearest crossing with a steeper line.
+    """
+    alpha = np.asarray(alpha, dtype=float)
+    rows = np.arange(len(alpha)) if rows is None else np.asarray(rows)
+    a0, a1 = alpha[rows, 0], alpha[rows, 1]
+    slope = a1 - a0
+
+    def lowest(idx: np.ndarray) -> int:
+        return int(idx[np.argmin(rows[idx])])
+
+    def steepest(idx: np.ndarray) -> int:
+        return lowest(idx[slope[idx] == slope[idx].max()])
+
+    tied0 = np.flatnonzero(a0 == a0.max())
+    points, point_row, open_row = [0.0], [lowest(tied0)], []
+    cur, b = steepest(tied0), 0.0
+    while True:
+        up = np.flatnonzero(slope > slope[cur])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cross = (a0[cur] - a0[up]) / (slope[up] - slope[cur])
+        ok = cross > b
+        nxt = float(cross[ok].min()) if np.any(ok) else 1.0
+        open_row.append(int(rows[cur]))
+        if nxt >= 1.0:
+            v1 = a0 + slope  # value at b = 1
+            tied = np.union1d(np.flatnonzero(v1 == v1.max()), [cur])
+            points.append(1.0)
+            point_row.append(int(rows[lowest(tied)]))
+            break
+        crossing = up[ok][cross[ok] == nxt]
+        points.append(nxt)
+        point_row.append(int(rows[lowest(np.append(crossing, cur))]))
+        cur, b = steepest(crossing), nxt
+    open_row.append(open_row[-1])  # the last point has no interval to its right
+    return (np.array(points), np.array(point_row, dtype=np.int64),
+            np.array(open_row, dtype=np.int64))
+
+
+def compute_regions(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, n_volumes: int) -> Regions:
+    start = np.searchsorted(volume, np.arange(n_volumes + 1), side="left")
+    pts, prow, orow, offs = [], [], [], [0]
+    for x in range(n_volumes):
+        rows = np.arange(start[x], start[x + 1])
+        if len(rows) == 0:
+            raise InputError(f"policy has no alpha vector for volume level {x}")
+        p, pr, orr = envelope(alpha, rows)
+        pts.append(p), prow.append(pr), orow.append(orr)
+        offs.append(offs[-1] + len(p))
+    return Regions(start=np.array(offs), points=np.concatenate(pts),
+                   point_row=np.concatenate(prow), open_row=np.concatenate(orow),
+                   action_of_row=np.asarray(action))
+
+
+# ---------------------------------------------------------------------------------------------
+# the policy
+
+
+@dataclass(frozen=True)
+class AlphaVectorPolicy:
+    alpha: np.ndarray
+    action: np.ndarray
+    volume: np.ndarray
+    action_names: tuple[str, ...]
+    model_fingerprint: str
+    mission_toml: str = field(repr=False)
+    solver: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        _validate_arrays("<policy>", self.alpha, self.action, self.volume, len(self.action_names))
+
+    @property
+    def n_volumes(self) -> int:
+        return int(self.volume[-1]) + 1
+
+    @property
+    def n_hidden(self) -> int:
+        return self.alpha.shape[1]
+
+    @cached_property
+    def start(self) -> np.ndarray:
+        """Row offsets: the vectors of volume x are rows start[x]:start[x+1]."""
+        return np.searchsorted(self.volume, np.arange(self.n_volumes + 1), side="left")
+
+    @cached_property
+    def regions(self) -> Regions:
+        if self.n_hidden != 2:
+            raise InputError("exact regions are implemented for two hidden classes only")
+        return compute_regions(self.alpha, self.action, self.volume, self.n_volumes)
+
+    def values(self, x: int, belief: np.ndarray) -> np.ndarray:
+        """α·b of every vector of volume x for each belief (rows of `belief`)."""
+        s, e = self.start[x], self.start[x + 1]
+        return np.atleast_2d(belief) @ self.alpha[s:e].T
+
+    def value(self, x: int, belief: np.ndarray) -> np.ndarray:
+        return self.values(x, belief).max(axis=1)
+
+    def act(self, x: int, belief: Sequence[float]) -> int:
+        """Reference argmax at one belief (the executor on this volume's vectors)."""
+        s, e = self.start[x], self.start[x + 1]
+        return execute(self.alpha[s:e].tolist(), self.action[s:e].tolist(), list(belief))
+
+    # -- file I/O ------------------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically; np.savez output is byte-identical for identical inputs."""
+        arrays = {
+            "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+            "alpha": np.ascontiguousarray(self.alpha, dtype=np.float64),
+            "action": np.ascontiguousarray(self.action, dtype=np.int64),
+            "volume": np.ascontiguousarray(self.volume, dtype=np.int64),
+            "action_names": np.array(self.action_names, dtype=str),
+            "model_fingerprint": np.array(self.model_fingerprint, dtype=str),
+            "mission_toml": np.array(self.mission_toml, dtype=str),
+            "solver": np.array(json.dumps(self.solver, sort_keys=True, indent=1), dtype=str),
+        }
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> "AlphaVectorPolicy":
+        """Read and validate; every defect is an InputError naming the file and the array."""
+        p = str(path)
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                names = set(z.files)
+                missing = [k for k in REQUIRED if k not in names]
+                if missing:
+                    raise InputError(f"{p}: not a lifedet policy: missing array(s) {', '.join(missing)}")
+                data = {}
+                for k in REQUIRED:
+                    try:
+                        data[k] = z[k]
+                    except ValueError as e:
+                        raise InputError(f"{p}: array '{k}' cannot be read without pickle "
+                                         f"(object arrays are refused): {e}") from None
+        except FileNotFoundError:
+            raise InputError(f"{p}: file not found") from None
+        except (zipfile.BadZipFile, EOFError, OSError) as e:
+            raise InputError(f"{p}: not a readable .npz file (truncated or foreign?): {e}") from None
+        except ValueError as e:
+            raise InputError(f"{p}: not a readable .npz file: {e}") from None
+        fv = data["format_version"]
+        if fv.shape != () or fv.dtype.kind not in "iu" or int(fv) != FORMAT_VERSION:
+            raise InputError(f"{p}: array 'format_version': expected integer {FORMAT_VERSION}, got {fv!r}")
+        for k in ("model_fingerprint", "mission_toml", "solver"):
+            if data[k].shape != () or data[k].dtype.kind != "U":
+                raise InputError(f"{p}: array '{k}': expected a unicode string, got dtype "
+                                 f"{data[k].dtype} shape {data[k].shape}")
+        if data["action_names"].ndim != 1 or data["action_names"].dtype.kind != "U":
+            raise InputError(f"{p}: array 'action_names': expected a 1-d unicode array")
+        try:
+            solver = json.loads(str(data["solver"]))
+        except json.JSONDecodeError as e:
+            raise InputError(f"{p}: array 'solver': expected JSON text ({e})") from None
+        if not isinstance(solver, dict):
+            raise InputError(f"{p}: array 'solver': expected a JSON object")
+        names_t = tuple(str(s) for s in data["action_names"])
+        _validate_arrays(p, data["alpha"], data["action"], data["volume"], len(names_t))
+        return cls(alpha=data["alpha"], action=data["action"], volume=data["volume"],
+                   action_names=names_t, model_fingerprint=str(data["model_fingerprint"]),
+                   mission_toml=str(data["mission_toml"]), solver=solver)
+
+    def check_model(self, model, source: str = "<policy>") -> None:
+        """Refuse a policy whose shape does not fit `model` (volumes, classes, actions)."""
+        if self.n_volumes != model.n_volumes:
+            raise InputError(f"{source}: policy covers volume levels 0..{self.n_volumes - 1}, the "
+                             f"model has 0..{model.n_volumes - 1}")
+        if self.n_hidden != model.n_hidden:
+            raise InputError(f"{source}: alpha has {self.n_hidden} columns, the model has "
+                             f"{model.n_hidden} hidden classes")
+        if len(self.action_names) != model.n_actions:
+            raise InputError(f"{source}: policy has {len(self.action_names)} actions, the model "
+                             f"{model.n_actions}")
+
+
+def _validate_arrays(p: str, alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, n_actions: int) -> None:
+    if alpha.dtype != np.float64 or alpha.ndim != 2 or alpha.shape[0] == 0 or alpha.shape[1] < 2:
+        raise InputError(f"{p}: array 'alpha': expected float64 of shape (n >= 1, n_hidden >= 2), "
+                         f"got {alpha.dtype} {alpha.shape}")
+    if not np.all(np.isfinite(alpha)):
+        raise InputError(f"{p}: array 'alpha': contains NaN or inf (row {int(np.argwhere(~np.isfinite(alpha))[0][0])})")
+    n = alpha.shape[0]
+    for k, arr in (("action", action), ("volume", volume)):
+        if arr.dtype != np.int64 or arr.shape != (n,):
+            raise InputError(f"{p}: array '{k}': expected int64 of shape ({n},), got {arr.dtype} {arr.shape}")
+    if np.any(action < 0) or np.any(action >= n_actions):
+        raise InputError(f"{p}: array 'action': indices must lie in 0..{n_actions - 1}")
+    if np.any(np.diff(volume) < 0):
+        raise InputError(f"{p}: array 'volume': rows must be sorted by volume")
+    if volume[0] != 0 or np.any(np.diff(volume) > 1):
+        missing = sorted(set(range(int(volume[-1]) + 1)) - set(volume.tolist()))
+        first = [0] if volume[0] != 0 else missing
+        raise InputError(f"{p}: array 'volume': every level 0..{int(volume[-1])} needs at least "
+                         f"one vector; missing {first[:5]}")
+
+
+def assemble(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, *, model,
+             mission_toml: str, solver: dict) -> AlphaVectorPolicy:
+    """A policy from arrays, rows put in the canonical order (by volume, stable)."""
+    alpha = np.asarray(alpha, dtype=np.float64)
+    action = np.asarray(action, dtype=np.int64)
+    volume = np.asarray(volume, dtype=np.int64)
+    order = np.argsort(volume, kind="stable")
+    return AlphaVectorPolicy(alpha=alpha[order], action=action[order], volume=volume[order],
+                             action_names=tuple(model.action_names),
+                             model_fingerprint=model.fingerprint, mission_toml=mission_toml,
+                             solver=solver)

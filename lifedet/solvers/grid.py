@@ -1,0 +1,270 @@
+"""Certified dense-grid reference solver for two hidden classes.
+
+At every volume the belief is gridded uniformly in log-odds, l_k = l_prior + (k − k0)·h with
+h a power of two (so the prior is a grid point and offsets are exact), plus the two certainty
+points b = 0 and b = 1. Two bounds are iterated together (Gauss–Seidel over volumes):
+
+* **upper**: values at the grid points, interpolated by chords in b. The optimal value is
+  convex in b, so chords of an upper bound are an upper bound; the Bellman backup of an upper
+  bound is an upper bound. Initialised from the fast informed bound.
+* **lower**: one alpha vector per grid point, backed up from the current vectors (every backup
+  of valid lower-bound vectors is a valid lower-bound vector, whatever vector it picks for each
+  outcome). Initialised from blind policies.
+
+The optimum lies in [lower, upper] at every belief, so the solver's answer is an interval.
+Speed comes from the log-odds grid: a Bayes update is the shift l ↦ l + llr(o), so every
+posterior of grid point j under outcome o falls in segment j + ⌊llr(o)/h⌋ — the same offset
+for every j. Outcomes are summed per offset, and the backup over all grid points becomes one
+correlation per hidden class, done by FFT.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import fft as sfft
+from scipy.special import expit
+
+from lifedet.model import ActionKind, Model, group_outcomes
+from lifedet.policy import envelope
+from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
+
+NAME = "grid"
+VERSION = "1"
+
+
+@dataclass(frozen=True)
+class GridResult:
+    alpha: np.ndarray  # pruned lower-bound vectors (policy rows)
+    action: np.ndarray
+    volume: np.ndarray
+    root_lower: np.ndarray  # (X,) at the prior
+    root_upper: np.ndarray  # (X,)
+    sweeps: int
+    wall_s: float
+    converged: bool
+    grid_points: int
+    spacing: float
+    upper_grid: np.ndarray = field(repr=False)  # (X, G+2) upper values incl. certainty points
+    beliefs: np.ndarray = field(repr=False)  # (G+2,) b at those points
+
+    @property
+    def root_gap(self) -> float:
+        return float(np.max(self.root_upper - self.root_lower))
+
+    def upper_at(self, x: int, b: np.ndarray) -> np.ndarray:
+        """Chord interpolation of the upper bound at beliefs b (an upper bound on V*(x, b))."""
+        return np.interp(b, self.beliefs, self.upper_grid[x])
+
+
+@dataclass
+class _Instrument:
+    """Outcome offsets of one instrument on the grid: dense per-offset likelihood sums."""
+
+    dmin: int
+    S: np.ndarray  # (2, M) summed likelihoods per offset d = dmin..dmin+M-1
+    plus: np.ndarray  # (2,) outcomes impossible under class 0 (posterior b = 1)
+    minus: np.ndarray  # (2,) outcomes impossible under class 1 (posterior b = 0)
+    nfft: int = 0
+    FS: np.ndarray | None = None  # rfft of reversed S, per class
+
+
+def _offsets(model: Model, a: int, h: float, G: int) -> _Instrument:
+    g = group_outcomes(model.obs[a])
+    fin = np.isfinite(g.llr)
+    d = np.floor(g.llr[fin] / h).astype(np.int64)
+    d = np.clip(d, -G - 1, G + 1)  # beyond the grid every offset clips to the same segment
+    dmin = int(d.min()) if len(d) else 0
+    M = int(d.max()) - dmin + 1 if len(d) else 1
+    S = np.zeros((2, M))
+    np.add.at(S.T, d - dmin, g.lik[fin])
+    plus = g.lik[g.llr == np.inf].sum(axis=0) if np.any(g.llr == np.inf) else np.zeros(2)
+    minus = g.lik[g.llr == -np.inf].sum(axis=0) if np.any(g.llr == -np.inf) else np.zeros(2)
+    inst = _Instrument(dmin=dmin, S=S, plus=plus, minus=minus)
+    L = G + M - 1  # padded segment array length
+    inst.nfft = sfft.next_fast_len(L + M - 1, real=True)
+    inst.FS = sfft.rfft(S[:, ::-1], inst.nfft, axis=1)
+    return inst
+
+
+def _correlate(inst: _Instrument, seg: np.ndarray, G: int) -> np.ndarray:
+    """C[..., y, j] = Σ_d S[y, d] · seg[..., y, clip(j + d + 1, 0, G)] for j = 0..G-1.
+
+    `seg` has shape (..., 2, G+1): one row per segment of the padded grid (segment 0 = [b=0,
+    first grid point], segment G = [last grid point, b=1])."""
+    M = inst.S.shape[1]
+    t = np.arange(inst.dmin + 1, inst.dmin + G + M)  # segment index needed for each padded slot
+    pad = seg[..., np.clip(t, 0, G)]
+    F = sfft.rfft(pad, inst.nfft, axis=-1)
+    out = sfft.irfft(F * inst.FS, inst.nfft, axis=-1)
+    return out[..., M - 1: M - 1 + G]
+
+
+def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precision: float = 1e-6,
+          tol: float = 1e-12, max_sweeps: int = 100_000, timeout: float = math.inf,
+          progress=None) -> GridResult:
+    """Iterate both bounds until the root gap is below `precision` and the sweeps stop changing
+    (< `tol`), or `timeout` seconds pass. `progress(sweep, wall, root_lower, root_upper)` is
+    called after each sweep."""
+    if model.n_hidden != 2:
+        raise ValueError("the grid solver handles two hidden classes")
+    if points < 3:
+        raise ValueError("points must be >= 3")
+    if spacing <= 0 or math.frexp(spacing)[0] != 0.5:
+        raise ValueError("spacing must be a power of two (exact grid offsets)")
+    t0 = time.perf_counter()
+    X, A, G, gamma = model.n_volumes, model.n_actions, points, model.discount
+    h = spacing
+    lp = math.log(model.prior[1] / model.prior[0])
+    k0 = int(np.clip(round((G - 1) / 2 - lp / h), 0, G - 1))  # prior's grid index
+    l = lp + (np.arange(G) - k0) * h
+    bel = np.zeros((G + 2, 2))  # padded points: 0 -> b=0, 1..G grid, G+1 -> b=1
+    bel[0] = (1.0, 0.0)
+    bel[G + 1] = (0.0, 1.0)
+    bel[1:G + 1, 0] = expit(-l)
+    bel[1:G + 1, 1] = expit(l)
+    prior_pt = k0 + 1  # padded index of the prior
+    mid = np.zeros((G + 1, 2))  # a belief inside each segment, where lower vectors are chosen
+    mid[0], mid[G] = bel[0], bel[G + 1]
+    lm = l[:-1] + h / 2
+    mid[1:G, 0], mid[1:G, 1] = expit(-lm), expit(lm)
+
+    insts = {int(a): _offsets(model, int(a), h, G) for a in model.instruments}
+
+    # upper: values at padded points; lower: a vector per padded point
+    fib = fast_informed_bound(model)
+    U = np.max(fib @ bel.T, axis=0)  # (X, G+2)
+    blind = blind_lower_bound(model)
+    blind[~model.feasible] = -np.inf  # never start from an infeasible action's vector
+    vals = np.einsum("axy,py->axp", np.where(np.isfinite(blind), blind, 0.0), bel)
+    vals[~np.isfinite(blind[..., 0])] = -np.inf
+    best = np.argmax(vals, axis=0)  # (X, G+2)
+    Lvec = blind[best, np.arange(X)[:, None]]  # (X, G+2, 2)
+    Lact = best.copy()
+    acc = model.accumulate
+
+    sweeps, converged = 0, False
+    while sweeps < max_sweeps:
+        sweeps += 1
+        dmax = 0.0
+        for x in range(X):
+            cand_u = np.full((A, G + 2), -np.inf)
+            cand_v = np.full((A, G + 2, 2), -np.inf)
+            for a in range(A):
+                if not model.feasible[a, x]:
+                    continue
+                R = model.reward[a, x]
+                k = model.kind[a]
+                if k == ActionKind.INSTRUMENT:
+                    xp = model.next_volume[a, x]
+                    if model.informative[a, x]:
+                        inst = insts[a]
+                        segU = _chords(bel, U[xp])  # (G+1, 2)
+                        segL = _best_at(Lvec[xp], mid)  # (G+1, 2)
+                        stack = np.stack([segU.T, segL.T])  # (2 bounds, 2 classes, G+1)
+                        C = _correlate(inst, stack, G)  # (2, 2, G)
+                        C += (inst.plus[:, None] * stack[:, :, G][..., None]
+                              + inst.minus[:, None] * stack[:, :, 0][..., None])
+                        vu = np.empty((G + 2, 2))
+                        vl = np.empty((G + 2, 2))
+                        vu[1:G + 1], vl[1:G + 1] = C[0].T, C[1].T
+                        # certainty points stay certain: the value there is the class's own
+                        vu[0], vu[G + 1] = (U[xp, 0], 0.0), (0.0, U[xp, G + 1])
+                        vl[0] = _best_at(Lvec[xp], bel[[0]])[0]
+                        vl[G + 1] = _best_at(Lvec[xp], bel[[G + 1]])[0]
+                        cand_u[a] = np.einsum("py,py->p", bel, R + gamma * vu)
+                        cand_v[a] = R + gamma * vl
+                    else:  # the single uninformative outcome: the belief stays put
+                        cand_u[a] = bel @ R + gamma * U[xp]
+                        cand_v[a] = R + gamma * Lvec[xp]
+                elif k == ActionKind.ACCUMULATE:
+                    cu = model.acc_kernel[x] @ U[:, prior_pt]
+                    cl = model.acc_kernel[x] @ (Lvec[:, prior_pt] @ model.prior)
+                    cand_u[a] = bel @ R + gamma * cu
+                    cand_v[a] = R + gamma * cl
+                elif model.declaration == "terminal":
+                    cand_u[a] = bel @ R
+                    cand_v[a] = R
+                else:  # reset
+                    cand_u[a] = bel @ R + gamma * U[x, prior_pt]
+                    cand_v[a] = R + gamma * (Lvec[x, prior_pt] @ model.prior)
+            newU = np.minimum(U[x], cand_u.max(axis=0))
+            lv = np.einsum("apy,py->ap", np.where(np.isfinite(cand_v), cand_v, 0.0), bel)
+            lv[~np.isfinite(cand_v[..., 0])] = -np.inf
+            a_best = np.argmax(lv, axis=0)
+            new_val = lv[a_best, np.arange(G + 2)]
+            old_val = np.einsum("py,py->p", Lvec[x], bel)
+            better = new_val > old_val
+            dmax = max(dmax, float(np.max(U[x] - newU)), float(np.max(np.where(better, new_val - old_val, 0.0))))
+            U[x] = newU
+            Lvec[x, better] = cand_v[a_best[better], np.flatnonzero(better)]
+            Lact[x, better] = a_best[better]
+            _spread(Lvec[x], Lact[x], bel)
+        root_lower = Lvec[:, prior_pt] @ model.prior
+        root_upper = U[:, prior_pt]
+        wall = time.perf_counter() - t0
+        if progress is not None:
+            progress(sweeps, wall, root_lower, root_upper)
+        gap = float(np.max(root_upper - root_lower))
+        if gap <= precision and dmax < tol:
+            converged = True
+            break
+        if dmax < tol * 1e-3 or wall > timeout:
+            converged = gap <= precision
+            break
+    alpha, action, volume = _prune(Lvec, Lact)
+    root_lower = np.array([np.max(alpha[volume == x] @ model.prior) for x in range(X)])
+    return GridResult(alpha=alpha, action=action, volume=volume, root_lower=root_lower,
+                      root_upper=U[:, prior_pt].copy(), sweeps=sweeps,
+                      wall_s=time.perf_counter() - t0, converged=converged, grid_points=G,
+                      spacing=h, upper_grid=U.copy(), beliefs=bel[:, 1].copy())
+
+
+def _chords(bel: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Alpha of the chord through consecutive points: α·bel[s] = u[s], α·bel[s+1] = u[s+1]."""
+    p, q = bel[:-1], bel[1:]
+    us, ut = u[:-1], u[1:]
+    det = p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+    a0 = (us * q[:, 1] - ut * p[:, 1]) / det
+    a1 = (p[:, 0] * ut - q[:, 0] * us) / det
+    return np.stack([a0, a1], axis=1)
+
+
+def _best_at(vecs: np.ndarray, beliefs: np.ndarray) -> np.ndarray:
+    """For each belief, the better of the vectors stored at the two nearest padded points
+    (segment s lies between points s and s+1). With one belief per point, the point's own."""
+    if len(beliefs) == 1:
+        v = vecs @ beliefs[0]
+        return vecs[[int(np.argmax(v))]]
+    left, right = vecs[:-1], vecs[1:]
+    vl = np.einsum("sy,sy->s", left, beliefs)
+    vr = np.einsum("sy,sy->s", right, beliefs)
+    return np.where((vr > vl)[:, None], right, left)
+
+
+def _spread(vecs: np.ndarray, acts: np.ndarray, bel: np.ndarray) -> None:
+    """Let each point adopt a neighbour's vector where it is better there (in place)."""
+    for shift in (1, -1):
+        nb = np.roll(vecs, shift, axis=0)
+        nba = np.roll(acts, shift)
+        own = np.einsum("py,py->p", vecs, bel)
+        other = np.einsum("py,py->p", nb, bel)
+        take = other > own
+        take[0 if shift == 1 else -1] = False
+        vecs[take] = nb[take]
+        acts[take] = nba[take]
+
+
+def _prune(Lvec: np.ndarray, Lact: np.ndarray):
+    """Keep, per volume, only the distinct vectors on the upper envelope."""
+    al, ac, vo = [], [], []
+    for x in range(Lvec.shape[0]):
+        key = np.concatenate([Lvec[x], Lact[x][:, None].astype(float)], axis=1)
+        uniq = np.unique(key, axis=0)
+        vecs, acts = uniq[:, :2], uniq[:, 2].astype(np.int64)
+        _, prow, orow = envelope(vecs)
+        keep = np.unique(np.concatenate([prow, orow]))
+        al.append(vecs[keep]), ac.append(acts[keep]), vo.append(np.full(len(keep), x))
+    return np.concatenate(al), np.concatenate(ac), np.concatenate(vo).astype(np.int64)
