@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Callable
 
 from lifedet.errors import InputError
 
@@ -145,6 +144,75 @@ def format_model_summary(s: dict) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
+# solve
+
+
+def load_mission_with_overrides(args: argparse.Namespace):
+    """The effective mission: the file plus --lambda / --accumulation-rate written into it."""
+    from lifedet import mission as M
+
+    mission = M.load(args.mission)
+    lam = getattr(args, "lam", None)
+    rate = getattr(args, "accumulation_rate", None)
+    if lam is not None and not 0.0 <= lam <= 1.0:
+        raise InputError(f"--lambda: expected a number in [0, 1], got {lam}")
+    if rate is not None and not 0.0 < rate <= 1.0:
+        raise InputError(f"--accumulation-rate: expected a fraction of capacity in (0, 1], got {rate}")
+    if lam is not None or rate is not None:
+        mission = mission.with_overrides(lam=lam, accumulation_rate=rate)
+    return mission
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    import time
+
+    from lifedet import solvers
+    from lifedet.model import build_model
+    from lifedet.progress import SolveTable
+
+    if args.precision <= 0:
+        raise InputError(f"--precision: expected a positive number, got {args.precision}")
+    if args.timeout <= 0:
+        raise InputError(f"--timeout: expected a positive number of seconds, got {args.timeout}")
+    if not str(args.output).endswith(".npz"):
+        raise InputError(f"-o {args.output}: policy files must end in .npz")
+    t0 = time.perf_counter()
+    mission = load_mission_with_overrides(args)
+    model = build_model(mission)
+    t_model = time.perf_counter() - t0
+    table = SolveTable(quiet=args.quiet)
+    sol = solvers.run(model, args.solver, precision=args.precision, timeout=args.timeout,
+                      seed=args.seed, progress=table)
+    lam = mission.reward.lam if mission.reward else None
+    policy = sol.to_policy(model, mission.text, lam)
+    policy.save(args.output)
+    summary = {
+        "policy": str(args.output), "solver": sol.solver, "mission": mission.name,
+        "lambda": lam, "model_fingerprint": model.fingerprint, "stop_reason": sol.stop_reason,
+        "root_gap": sol.root_gap, "mean_gap": sol.mean_gap,
+        "start": {"lower": float(sol.root_lower[0]), "upper": float(sol.root_upper[0])},
+        "root_lower": sol.root_lower.tolist(), "root_upper": sol.root_upper.tolist(),
+        "alpha_count": int(len(sol.alpha)), "iterations": sol.iterations,
+        "wall_s": round(sol.wall_s, 4), "model_s": round(t_model, 4),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{sol.solver}: {sol.stop_reason} after {sol.wall_s:.2f} s "
+              f"(model {t_model:.2f} s); root gap {sol.root_gap:.3e} (mean {sol.mean_gap:.3e}); "
+              f"value at the start in [{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; "
+              f"{len(sol.alpha)} alpha vectors -> {args.output}")
+    return EXIT_OK
+
+
+def _add_overrides(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
+                   help="weight of a wrong declaration vs running cost, in [0, 1] (default: mission)")
+    p.add_argument("--accumulation-rate", type=float, default=None, metavar="R",
+                   help="mean accumulation per step as a fraction of capacity (default: mission)")
+
+
+# ---------------------------------------------------------------------------------------------
 # wiring
 
 
@@ -159,12 +227,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-cpds", metavar="FILE", help="draw every CPD to FILE (.svg or .png)")
     p.set_defaults(func=cmd_model)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    p = sub.add_parser("solve", help="compute an offline policy (SARSOP or the grid reference)")
+    _add_mission(p)
+    _add_overrides(p)
+    p.add_argument("--solver", choices=("sarsop", "grid"), default="sarsop")
+    p.add_argument("--precision", type=float, default=1e-6,
+                   help="stop when the root gap (max over volumes at the prior) is below this")
+    p.add_argument("--timeout", type=float, default=200.0, help="wall-clock limit in seconds")
+    p.add_argument("--seed", type=int, default=0, help="seed for the solver's tie-breaking")
+    p.add_argument("-o", "--output", required=True, metavar="POLICY.npz")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
+    p.set_defaults(func=cmd_solve)
+
+    # other sub-commands live beside the code they drive; each module adds its own parsers
+    # (one line per module below)
+    # <simulate-commands>
+    # <verify-commands>
+    # <demo-command>
     return parser
-
-
-_EXTRA_COMMANDS: list[Callable] = []
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -44,7 +44,7 @@ class GridResult:
     root_upper: np.ndarray  # (X,)
     sweeps: int
     wall_s: float
-    converged: bool
+    stop_reason: str
     grid_points: int
     spacing: float
     upper_grid: np.ndarray = field(repr=False)  # (X, G+2) upper values incl. certainty points
@@ -103,11 +103,12 @@ def _correlate(inst: _Instrument, seg: np.ndarray, G: int) -> np.ndarray:
 
 
 def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precision: float = 1e-6,
-          tol: float = 1e-12, max_sweeps: int = 100_000, timeout: float = math.inf,
+          tol: float = 1e-13, max_sweeps: int = 100_000, timeout: float = math.inf,
           progress=None) -> GridResult:
-    """Iterate both bounds until the root gap is below `precision` and the sweeps stop changing
-    (< `tol`), or `timeout` seconds pass. `progress(sweep, wall, root_lower, root_upper)` is
-    called after each sweep."""
+    """Iterate both bounds until the root gap is at most `precision`, a sweep changes nothing
+    by more than `tol`, or `timeout` seconds pass (precision 0 iterates to convergence).
+    `progress(sweep, wall, root_lower, root_upper)` is called after each sweep; Ctrl-C stops
+    after the current volume with valid bounds."""
     if model.n_hidden != 2:
         raise ValueError("the grid solver handles two hidden classes")
     if points < 3:
@@ -137,88 +138,92 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
     fib = fast_informed_bound(model)
     U = np.max(fib @ bel.T, axis=0)  # (X, G+2)
     blind = blind_lower_bound(model)
-    blind[~model.feasible] = -np.inf  # never start from an infeasible action's vector
-    vals = np.einsum("axy,py->axp", np.where(np.isfinite(blind), blind, 0.0), bel)
-    vals[~np.isfinite(blind[..., 0])] = -np.inf
+    vals = np.einsum("axy,py->axp", blind, bel)
+    vals[~model.feasible] = -np.inf  # never start from an infeasible action's vector
     best = np.argmax(vals, axis=0)  # (X, G+2)
     Lvec = blind[best, np.arange(X)[:, None]]  # (X, G+2, 2)
     Lact = best.copy()
-    acc = model.accumulate
 
-    sweeps, converged = 0, False
-    while sweeps < max_sweeps:
-        sweeps += 1
+    def sweep() -> float:
+        """One Gauss–Seidel pass over volumes (ascending: instruments lead to lower volumes,
+        which are then already updated). Returns the largest change of either bound."""
         dmax = 0.0
         for x in range(X):
             cand_u = np.full((A, G + 2), -np.inf)
-            cand_v = np.full((A, G + 2, 2), -np.inf)
+            cand_v = np.zeros((A, G + 2, 2))
             for a in range(A):
                 if not model.feasible[a, x]:
                     continue
-                R = model.reward[a, x]
-                k = model.kind[a]
-                if k == ActionKind.INSTRUMENT:
-                    xp = model.next_volume[a, x]
-                    if model.informative[a, x]:
-                        inst = insts[a]
-                        segU = _chords(bel, U[xp])  # (G+1, 2)
-                        segL = _best_at(Lvec[xp], mid)  # (G+1, 2)
-                        stack = np.stack([segU.T, segL.T])  # (2 bounds, 2 classes, G+1)
-                        C = _correlate(inst, stack, G)  # (2, 2, G)
-                        C += (inst.plus[:, None] * stack[:, :, G][..., None]
-                              + inst.minus[:, None] * stack[:, :, 0][..., None])
-                        vu = np.empty((G + 2, 2))
-                        vl = np.empty((G + 2, 2))
-                        vu[1:G + 1], vl[1:G + 1] = C[0].T, C[1].T
-                        # certainty points stay certain: the value there is the class's own
-                        vu[0], vu[G + 1] = (U[xp, 0], 0.0), (0.0, U[xp, G + 1])
-                        vl[0] = _best_at(Lvec[xp], bel[[0]])[0]
-                        vl[G + 1] = _best_at(Lvec[xp], bel[[G + 1]])[0]
-                        cand_u[a] = np.einsum("py,py->p", bel, R + gamma * vu)
-                        cand_v[a] = R + gamma * vl
-                    else:  # the single uninformative outcome: the belief stays put
-                        cand_u[a] = bel @ R + gamma * U[xp]
-                        cand_v[a] = R + gamma * Lvec[xp]
-                elif k == ActionKind.ACCUMULATE:
-                    cu = model.acc_kernel[x] @ U[:, prior_pt]
-                    cl = model.acc_kernel[x] @ (Lvec[:, prior_pt] @ model.prior)
-                    cand_u[a] = bel @ R + gamma * cu
-                    cand_v[a] = R + gamma * cl
-                elif model.declaration == "terminal":
-                    cand_u[a] = bel @ R
-                    cand_v[a] = R
-                else:  # reset
-                    cand_u[a] = bel @ R + gamma * U[x, prior_pt]
-                    cand_v[a] = R + gamma * (Lvec[x, prior_pt] @ model.prior)
+                cand_u[a], cand_v[a] = backup(a, x)
             newU = np.minimum(U[x], cand_u.max(axis=0))
-            lv = np.einsum("apy,py->ap", np.where(np.isfinite(cand_v), cand_v, 0.0), bel)
-            lv[~np.isfinite(cand_v[..., 0])] = -np.inf
+            lv = np.einsum("apy,py->ap", cand_v, bel)
+            lv[~model.feasible[:, x]] = -np.inf
             a_best = np.argmax(lv, axis=0)
             new_val = lv[a_best, np.arange(G + 2)]
             old_val = np.einsum("py,py->p", Lvec[x], bel)
             better = new_val > old_val
-            dmax = max(dmax, float(np.max(U[x] - newU)), float(np.max(np.where(better, new_val - old_val, 0.0))))
+            dmax = max(dmax, float(np.max(U[x] - newU)),
+                       float(np.max(np.where(better, new_val - old_val, 0.0))))
             U[x] = newU
             Lvec[x, better] = cand_v[a_best[better], np.flatnonzero(better)]
             Lact[x, better] = a_best[better]
             _spread(Lvec[x], Lact[x], bel)
-        root_lower = Lvec[:, prior_pt] @ model.prior
-        root_upper = U[:, prior_pt]
-        wall = time.perf_counter() - t0
-        if progress is not None:
-            progress(sweeps, wall, root_lower, root_upper)
-        gap = float(np.max(root_upper - root_lower))
-        if gap <= precision and dmax < tol:
-            converged = True
-            break
-        if dmax < tol * 1e-3 or wall > timeout:
-            converged = gap <= precision
-            break
+        return dmax
+
+    def backup(a: int, x: int) -> tuple[np.ndarray, np.ndarray]:
+        """(upper value at every padded point, lower-bound vector for every padded point)."""
+        R = model.reward[a, x]
+        k = model.kind[a]
+        if k == ActionKind.INSTRUMENT:
+            xp = model.next_volume[a, x]
+            if not model.informative[a, x]:  # the single uninformative outcome: b stays put
+                return bel @ R + gamma * U[xp], R + gamma * Lvec[xp]
+            inst = insts[a]
+            stack = np.stack([_chords(bel, U[xp]).T, _best_at(Lvec[xp], mid).T])  # (2, 2, G+1)
+            C = _correlate(inst, stack, G)  # (2 bounds, 2 classes, G)
+            C += inst.plus[:, None] * stack[:, :, G][..., None] + inst.minus[:, None] * stack[:, :, 0][..., None]
+            vu, vl = np.empty((G + 2, 2)), np.empty((G + 2, 2))
+            vu[1:G + 1], vl[1:G + 1] = C[0].T, C[1].T
+            # certainty points stay certain: there the class's own value continues
+            vu[0], vu[G + 1] = (U[xp, 0], 0.0), (0.0, U[xp, G + 1])
+            vl[0] = _best_at(Lvec[xp], bel[[0]])[0]
+            vl[G + 1] = _best_at(Lvec[xp], bel[[G + 1]])[0]
+            return np.einsum("py,py->p", bel, R + gamma * vu), R + gamma * vl
+        if k == ActionKind.ACCUMULATE:  # a fresh sample (prior belief) at each new volume
+            cu = model.acc_kernel[x] @ U[:, prior_pt]
+            cl = model.acc_kernel[x] @ (Lvec[:, prior_pt] @ model.prior)
+            return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
+        if model.declaration == "terminal":
+            return bel @ R, np.broadcast_to(R, (G + 2, 2))
+        cu, cl = U[x, prior_pt], Lvec[x, prior_pt] @ model.prior  # reset: prior, same volume
+        return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
+
+    sweeps, reason = 0, "max_iterations"
+    try:
+        while sweeps < max_sweeps:
+            dmax = sweep()
+            sweeps += 1
+            root_lower = Lvec[:, prior_pt] @ model.prior
+            root_upper = U[:, prior_pt]
+            wall = time.perf_counter() - t0
+            if progress is not None:
+                progress(sweeps, wall, root_lower, root_upper)
+            if float(np.max(root_upper - root_lower)) <= precision:
+                reason = "precision"
+                break
+            if dmax < tol:
+                reason = "converged"
+                break
+            if wall > timeout:
+                reason = "timeout"
+                break
+    except KeyboardInterrupt:
+        reason = "interrupted"
     alpha, action, volume = _prune(Lvec, Lact)
     root_lower = np.array([np.max(alpha[volume == x] @ model.prior) for x in range(X)])
     return GridResult(alpha=alpha, action=action, volume=volume, root_lower=root_lower,
                       root_upper=U[:, prior_pt].copy(), sweeps=sweeps,
-                      wall_s=time.perf_counter() - t0, converged=converged, grid_points=G,
+                      wall_s=time.perf_counter() - t0, stop_reason=reason, grid_points=G,
                       spacing=h, upper_grid=U.copy(), beliefs=bel[:, 1].copy())
 
 

@@ -1,0 +1,62 @@
+"""What every solver returns, and how it becomes a `policy.npz`."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lifedet.model import Model
+from lifedet.policy import AlphaVectorPolicy, assemble
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Alpha vectors (lower bound = the policy) and the bounds reached at every root.
+
+    Roots are the prior belief at every volume level: x = 0 is the operational start, the
+    others are where a new sample starts after a declaration. `lower <= optimal <= upper` at
+    every root, whatever stopped the solver."""
+
+    solver: str
+    version: str
+    alpha: np.ndarray
+    action: np.ndarray
+    volume: np.ndarray
+    root_lower: np.ndarray
+    root_upper: np.ndarray
+    iterations: dict[str, int]
+    stop_reason: str  # 'precision' | 'timeout' | 'interrupted' | 'converged' | 'max_iterations'
+    wall_s: float
+    options: dict[str, Any] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def root_gap(self) -> float:
+        return float(np.max(self.root_upper - self.root_lower))
+
+    @property
+    def mean_gap(self) -> float:
+        return float(np.mean(self.root_upper - self.root_lower))
+
+    def metadata(self, model: Model, lam: float | None) -> dict[str, Any]:
+        """JSON-ready solver metadata. Everything except `timing` is a deterministic function of
+        the model and the options, so two identical solves give identical files but for it."""
+        return {
+            "name": self.solver, "version": self.version, "lambda": lam,
+            "options": self.options,
+            "root_lower": [float(v) for v in self.root_lower],
+            "root_upper": [float(v) for v in self.root_upper],
+            "root_gap": self.root_gap, "mean_gap": self.mean_gap,
+            "start_lower": float(self.root_lower[0]), "start_upper": float(self.root_upper[0]),
+            "iterations": self.iterations, "alpha_count": int(len(self.alpha)),
+            "stop_reason": self.stop_reason,
+            "timing": {"wall_s": round(self.wall_s, 6), **self.timing},
+        }
+
+    def to_policy(self, model: Model, mission_toml: str, lam: float | None) -> AlphaVectorPolicy:
+        infeasible = ~model.feasible[self.action, self.volume]
+        if np.any(infeasible):  # a solver bug, never a property of the model
+            raise AssertionError("solver produced a vector for an infeasible action")
+        return assemble(self.alpha, self.action, self.volume, model=model,
+                        mission_toml=mission_toml, solver=self.metadata(model, lam))
