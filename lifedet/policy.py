@@ -329,3 +329,23 @@ def assemble(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, *, model
                              action_names=tuple(model.action_names),
                              model_fingerprint=model.fingerprint, mission_toml=mission_toml,
                              solver=solver)
+
+
+def rebuild_model(policy: AlphaVectorPolicy, source: str = "<policy>", mission_path: str | None = None,
+                  allow_mismatch: bool = False):
+    """(mission, model) the policy was solved for: from its embedded effective mission, or from
+    `mission_path`. A fingerprint mismatch is an InputError unless `allow_mismatch`."""
+    from lifedet import mission as M
+    from lifedet.model import build_model
+
+    if mission_path is None:
+        mission = M.loads(policy.mission_toml, source=f"{source}:mission_toml")
+    else:
+        mission = M.load(mission_path)
+    model = build_model(mission)
+    policy.check_model(model, source)
+    if model.fingerprint != policy.model_fingerprint and not allow_mismatch:
+        raise InputError(f"{source}: model fingerprint mismatch: the policy was solved for "
+                         f"{policy.model_fingerprint[:16]}…, the mission gives "
+                         f"{model.fingerprint[:16]}… (use --allow-mismatch to proceed anyway)")
+    return mission, model
