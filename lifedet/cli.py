@@ -205,6 +205,43 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """Show a policy file: solver metadata and the exact action regions per volume level."""
+    from lifedet.policy import AlphaVectorPolicy
+
+    policy = AlphaVectorPolicy.load(args.policy)
+    if policy.n_hidden != 2:
+        raise InputError(f"{args.policy}: regions are shown for two hidden classes only")
+    vols = range(policy.n_volumes) if args.volume is None else [args.volume]
+    if args.volume is not None and not 0 <= args.volume < policy.n_volumes:
+        raise InputError(f"--volume: expected 0..{policy.n_volumes - 1}, got {args.volume}")
+    names = policy.action_names
+    regions = {x: [{"from": lo, "to": hi, "action": names[policy.action[row]],
+                    "action_at_from": names[policy.action[prow]]}
+                   for lo, hi, row, prow in policy.regions.volume(x)] for x in vols}
+    meta = policy.solver
+    if args.json:
+        print(json.dumps({"policy": str(args.policy), "model_fingerprint": policy.model_fingerprint,
+                          "alpha_count": int(len(policy.alpha)), "solver": meta,
+                          "regions": {str(x): r for x, r in regions.items()}}, indent=1))
+        return EXIT_OK
+    print(f"policy       {args.policy}")
+    print(f"solver       {meta.get('name')} v{meta.get('version')}, lambda {meta.get('lambda')}, "
+          f"stop: {meta.get('stop_reason')}, root gap {meta.get('root_gap', float('nan')):.3e}")
+    print(f"fingerprint  {policy.model_fingerprint}")
+    print(f"vectors      {len(policy.alpha)} over {policy.n_volumes} volume levels")
+    print("regions      volume: b = P(class 1) intervals and their actions (same-action runs merged)")
+    for x, regs in regions.items():
+        merged: list[list] = []
+        for r in regs:
+            if merged and merged[-1][2] == r["action"]:
+                merged[-1][1] = r["to"]
+            else:
+                merged.append([r["from"], r["to"], r["action"]])
+        print(f"  {x:>4}: " + "  ".join(f"[{lo:.4f}, {hi:.4f}] {a}" for lo, hi, a in merged))
+    return EXIT_OK
+
+
 def _add_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
                    help="weight of a wrong declaration vs running cost, in [0, 1] (default: mission)")
@@ -239,6 +276,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("inspect", help="show a policy file's metadata and exact action regions")
+    p.add_argument("policy", metavar="POLICY.npz")
+    p.add_argument("--volume", type=int, default=None, help="only this volume level")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_inspect)
 
     # other sub-commands live beside the code they drive; each module adds its own parsers
     # (one line per module below)

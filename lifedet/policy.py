@@ -133,7 +133,7 @@ def envelope(alpha: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndar
         return lowest(idx[slope[idx] == slope[idx].max()])
 
     tied0 = np.flatnonzero(a0 == a0.max())
-    points, point_row, open_row = [0.0], [lowest(tied0)], []
+    points, point_row, open_row = [0.0], [int(rows[lowest(tied0)])], []
     cur, b = steepest(tied0), 0.0
     while True:
         up = np.flatnonzero(slope > slope[cur])
@@ -245,7 +245,10 @@ class AlphaVectorPolicy:
         """Read and validate; every defect is an InputError naming the file and the array."""
         p = str(path)
         try:
-            with np.load(p, allow_pickle=False) as z:
+            with open(p, "rb") as fh:
+                z = np.load(fh, allow_pickle=False)
+                if not isinstance(z, np.lib.npyio.NpzFile):
+                    raise InputError(f"{p}: not a lifedet policy: a single .npy array, not an .npz archive")
                 names = set(z.files)
                 missing = [k for k in REQUIRED if k not in names]
                 if missing:

@@ -30,6 +30,7 @@ from scipy.special import expit
 from lifedet.model import ActionKind, Model, group_outcomes
 from lifedet.policy import envelope
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
+from lifedet.solvers.interrupt import stop_on_sigint
 
 NAME = "grid"
 VERSION = "1"
@@ -108,7 +109,7 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
     """Iterate both bounds until the root gap is at most `precision`, a sweep changes nothing
     by more than `tol`, or `timeout` seconds pass (precision 0 iterates to convergence).
     `progress(sweep, wall, root_lower, root_upper)` is called after each sweep; Ctrl-C stops
-    after the current volume with valid bounds."""
+    after the current volume update with valid bounds."""
     if model.n_hidden != 2:
         raise ValueError("the grid solver handles two hidden classes")
     if points < 3:
@@ -144,11 +145,13 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
     Lvec = blind[best, np.arange(X)[:, None]]  # (X, G+2, 2)
     Lact = best.copy()
 
-    def sweep() -> float:
+    def sweep(stop) -> float:
         """One Gauss–Seidel pass over volumes (ascending: instruments lead to lower volumes,
         which are then already updated). Returns the largest change of either bound."""
         dmax = 0.0
         for x in range(X):
+            if stop.requested:
+                return math.inf
             cand_u = np.full((A, G + 2), -np.inf)
             cand_v = np.zeros((A, G + 2, 2))
             for a in range(A):
@@ -199,15 +202,18 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
         return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
 
     sweeps, reason = 0, "max_iterations"
-    try:
+    with stop_on_sigint() as stop:
         while sweeps < max_sweeps:
-            dmax = sweep()
+            dmax = sweep(stop)
             sweeps += 1
             root_lower = Lvec[:, prior_pt] @ model.prior
             root_upper = U[:, prior_pt]
             wall = time.perf_counter() - t0
             if progress is not None:
                 progress(sweeps, wall, root_lower, root_upper)
+            if stop.requested:
+                reason = "interrupted"
+                break
             if float(np.max(root_upper - root_lower)) <= precision:
                 reason = "precision"
                 break
@@ -217,8 +223,6 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
             if wall > timeout:
                 reason = "timeout"
                 break
-    except KeyboardInterrupt:
-        reason = "interrupted"
     alpha, action, volume = _prune(Lvec, Lact)
     root_lower = np.array([np.max(alpha[volume == x] @ model.prior) for x in range(X)])
     return GridResult(alpha=alpha, action=action, volume=volume, root_lower=root_lower,

@@ -27,6 +27,7 @@ from scipy.special import expit
 
 from lifedet.model import ActionKind, Model, group_outcomes
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
+from lifedet.solvers.interrupt import stop_on_sigint
 from lifedet.solvers.solution import Solution
 
 NAME = "sarsop"
@@ -313,10 +314,11 @@ class Sarsop:
         return float(np.max(self.cU - self.cL))
 
     def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10**9) -> str:
+        """Trials until the root gap is at most `precision`, `timeout` seconds, or Ctrl-C."""
         t0 = time.perf_counter()
         last_report = -1.0
         reason = "max_iterations"
-        try:
+        with stop_on_sigint() as stop:
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
                     reason = "precision"
@@ -324,13 +326,14 @@ class Sarsop:
                 if time.perf_counter() - t0 > timeout:
                     reason = "timeout"
                     break
+                if stop.requested:
+                    reason = "interrupted"
+                    break
                 self.trial()
                 now = time.perf_counter() - t0
                 if progress is not None and now - last_report >= 0.5:
                     progress(self.report(now))
                     last_report = now
-        except KeyboardInterrupt:
-            reason = "interrupted"
         if progress is not None:
             progress(self.report(time.perf_counter() - t0))
         return reason
