@@ -162,6 +162,7 @@ class Sarsop:
             self.groups[int(a)] = _Groups(g.llr, g.lik[:, 0].copy(), g.lik[:, 1].copy(), g.lik)
         self.backups = 0
         self.trials = 0
+        self.sampled: set[tuple[int, float]] = set()  # distinct beliefs visited (12 decimals)
         self._init_bounds()
 
     # -- initial bounds --------------------------------------------------------------------
@@ -190,27 +191,16 @@ class Sarsop:
 
     # -- backup ----------------------------------------------------------------------------
 
-    def _children(self, a: int, x: int, b: float):
-        """(volume, posterior beliefs, weights P(child | b), group likelihoods) of action a.
-
-        Instruments: one child per outcome group (or the single uninformative outcome).
-        Accumulation: the prior at every reachable new volume. Declarations: none (terminal) or
-        the prior at the same volume (reset)."""
-        m = self.m
-        kind = m.kind[a]
-        if kind == ActionKind.INSTRUMENT:
-            xp = int(m.next_volume[a, x])
-            if m.informative[a, x]:
-                g = self.groups[a]
-                p = (1.0 - b) * g.S0 + b * g.S1
-                with np.errstate(invalid="ignore"):
-                    if 0.0 < b < 1.0:
-                        post = expit(math.log(b / (1.0 - b)) + g.llr)
-                    else:
-                        post = np.full(len(p), b)
-                return xp, post, p, g.S
-            return xp, np.array([b]), np.array([1.0]), None
-        return None
+    def _posteriors(self, a: int, b: float) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior b and probability of every outcome group of instrument a at belief b:
+        in log-odds the update is l + llr(group); certainty groups give exactly 0 or 1."""
+        g = self.groups[a]
+        p = (1.0 - b) * g.S0 + b * g.S1
+        if 0.0 < b < 1.0:
+            post = expit(math.log(b / (1.0 - b)) + g.llr)
+        else:
+            post = np.full(len(p), b)
+        return post, p
 
     def backup(self, x: int, b: float) -> tuple[np.ndarray, int, list]:
         """Point-based backup at (x, b): improves both bounds there. Returns (Q_upper per
@@ -227,16 +217,16 @@ class Sarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             if kind == ActionKind.INSTRUMENT:
-                xp, post, p, S = self._children(a, x, b)
+                xp = int(m.next_volume[a, x])
+                if m.informative[a, x]:
+                    post, p = self._posteriors(a, b)
+                    S = self.groups[a].S
+                else:  # the single uninformative outcome: the belief stays put
+                    post, p, S = np.array([b]), np.array([1.0]), np.ones((1, 2))
                 env, hull = self.low[xp], self.up[xp]
-                k = env.lookup(post)
-                vecs = env.vec[k]
+                vecs = env.vec[env.lookup(post)]
                 uvals = hull.value(post)
-                if S is None:
-                    cont = vecs[0]
-                else:
-                    cont = (S * vecs).sum(axis=0)
-                alpha = R + gamma * cont
+                alpha = R + gamma * (S * vecs).sum(axis=0)
                 qU[a] = R @ bv + gamma * float(p @ uvals)
                 lvals = vecs[:, 0] * (1.0 - post) + vecs[:, 1] * post
                 kids[a] = ("obs", xp, post, p, uvals - lvals)
@@ -268,15 +258,22 @@ class Sarsop:
 
     # -- trials ----------------------------------------------------------------------------
 
+    def _argmax(self, score: np.ndarray) -> int:
+        """Index of the largest score, ties broken by the run's seeded generator."""
+        best = np.flatnonzero(score == score.max())
+        return int(best[0]) if len(best) == 1 else int(self.rng.choice(best))
+
     def trial(self, max_depth: int = 200) -> None:
+        """One SARSOP trial from the root with the largest gap; backups forward and backward."""
         gaps = self.cU - self.cL
-        x0 = int(np.argmax(gaps))
+        x0 = self._argmax(gaps)
         eps = 0.5 * float(gaps[x0])
         path = []
         x, b, t = x0, self.prior_b, 0
         while t < max_depth:
             qU, a, kids = self.backup(x, b)
             path.append((x, b))
+            self.sampled.add((x, round(b, 12)))
             if self.gap(x, b) <= eps * self.gamma ** (-t):
                 break
             nxt = self._pick_child(kids[a], x, eps * self.gamma ** (-(t + 1)))
@@ -294,14 +291,14 @@ class Sarsop:
         if kid[0] == "obs":
             _, xp, post, p, gaps = kid
             score = p * (gaps - thresh)
-            k = int(np.argmax(score))
+            k = self._argmax(score)
             if score[k] <= 0:
                 return None
             return xp, float(post[k])
         if kid[0] == "acc":
             row = kid[1]
             score = row * ((self.cU - self.cL) - thresh)
-            k = int(np.argmax(score))
+            k = self._argmax(score)
             if score[k] <= 0:
                 return None
             return k, self.prior_b
@@ -368,7 +365,8 @@ def solve(model: Model, *, precision: float = 1e-3, timeout: float = 200.0, seed
     alpha, action, volume = s.policy_arrays()
     return Solution(solver=NAME, version=VERSION, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
-                    iterations={"trials": s.trials, "backups": s.backups},
+                    iterations={"trials": s.trials, "backups": s.backups,
+                                "distinct_beliefs": len(s.sampled)},
                     stop_reason=reason, wall_s=time.perf_counter() - t0,
                     options={"precision": precision, "timeout": timeout, "seed": seed},
                     timing={"init_s": round(t_init, 6)})
