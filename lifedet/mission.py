@@ -198,7 +198,8 @@ class _Reader:
             self.fail(path, f"expected a table, got {_tname(table)}")
         for k in required:
             if k not in table:
-                self.fail(tuple(path) + (k,), f"missing required key (expected in [{dotted(path)}])")
+                where = f"in [{dotted(path)}]" if path else "at the top level"
+                self.fail(tuple(path) + (k,), f"missing required key (expected {where})")
         for k in table:
             if k not in required and k not in optional:
                 allowed = ", ".join(sorted(set(required) | set(optional)))

@@ -256,15 +256,18 @@ def _canon(a: np.ndarray) -> bytes:
     a = np.asarray(a)
     head = f"{a.dtype.kind}{a.shape}".encode()
     if a.dtype.kind == "f":
-        flat = (a.ravel() + 0.0).tolist()  # + 0.0 maps -0.0 to 0.0
+        # subnormals (e.g. far Normal tails in the kernel) cannot carry 12 digits and may be
+        # flushed to zero on another machine: count them as 0; + 0.0 maps -0.0 to 0.0
+        flat = (np.where(np.abs(a) < 1e-300, 0.0, a).ravel() + 0.0).tolist()
         return head + ",".join(f"{v:.{FINGERPRINT_DIGITS - 1}e}" for v in flat).encode()
     return head + ",".join(str(int(v)) for v in a.ravel().tolist()).encode()
 
 
 def fingerprint(model: Model) -> str:
     """sha256 over the model's arrays, floats rounded to 12 significant digits, so that a scipy
-    or pgmpy upgrade (last-bit differences) does not change it. Names are not hashed: the
-    fingerprint identifies the decision problem, not its labels."""
+    or pgmpy upgrade (last-bit differences) almost never changes it. (Rounding cannot make that
+    certain: a value sitting on a 12th-digit boundary can still flip.) Names are not hashed:
+    the fingerprint identifies the decision problem, not its labels."""
     h = hashlib.sha256()
     h.update(f"lifedet-model-v1;{model.n_hidden};{model.declaration};".encode())
     h.update(_canon(np.array([model.discount])))
