@@ -285,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     # other sub-commands live beside the code they drive; each module adds its own parsers
     # (one line per module below)
-    # <simulate-commands>
+    from lifedet.simcli import register as _register_sim; _register_sim(sub)
     # <verify-commands>
     # <demo-command>
     return parser

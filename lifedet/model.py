@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -103,7 +104,7 @@ class Model:
         vals = np.unravel_index(int(k), self.obs_cards[a])
         return ", ".join(f"{n}={int(v)}" for n, v in zip(self.obs_nodes[a], vals))
 
-    @property
+    @cached_property
     def fingerprint(self) -> str:
         return fingerprint(self)
 

@@ -89,3 +89,157 @@ def _parent_labels(mission: "Mission", node) -> list[str]:
 
     combos = itertools.product(*[mission.nodes[p].states for p in node.parents])
     return [", ".join(f"{p}={v}" for p, v in zip(node.parents, c)) for c in combos]
+
+
+# ---------------------------------------------------------------------------------------------
+# experiment figures: Pareto frontier, action maps, alpha vectors
+
+# paper's action-map legend: declare abiotic red, declare biotic blue, accumulate grey
+ACTION_COLOURS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#a6761d",
+                  "#9e9e9e", "#c0392b", "#2471a3")
+
+
+def action_colours(n_actions: int) -> list[str]:
+    """Colours by the model's action convention (6 instruments, accumulate, declare abiotic,
+    declare biotic); other action counts use matplotlib's colour cycle."""
+    if n_actions == len(ACTION_COLOURS):
+        return list(ACTION_COLOURS)
+    return [f"C{i % 10}" for i in range(n_actions)]
+
+
+def plot_pareto(panels: list[dict], path: str | Path, title: str = "") -> None:
+    """FNR (y) against FPR (x), one panel per metric. Each panel: `title`, `xlabel`, `ylabel`,
+    `series` (list of {label, x, y, color, marker, frontier: bool}) and `inset` = the bounding
+    box (x0, x1, y0, y1) of the low-error points to zoom on, or None; the inset is padded and
+    placed in the emptiest corner. Rates are fractions, shown as percentages; NaN points skipped."""
+    plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator, PercentFormatter
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 5.2), squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        pts = [(np.asarray(s["x"], float), np.asarray(s["y"], float)) for s in panel["series"]]
+        allx = np.concatenate([x[np.isfinite(x) & np.isfinite(y)] for x, y in pts] + [np.zeros(1)])
+        ally = np.concatenate([y[np.isfinite(x) & np.isfinite(y)] for x, y in pts] + [np.zeros(1)])
+        xmax, ymax = max(allx.max() * 1.08, 1e-3), max(ally.max() * 1.08, 1e-3)
+        targets = [ax]
+        box = panel.get("inset")
+        if box is not None:
+            x0, x1, y0, y1 = box
+            px = max(0.15 * (x1 - x0), 0.03 * xmax)
+            py = max(0.15 * (y1 - y0), 0.03 * ymax)
+            box = (max(0.0, x0 - px), x1 + px, max(0.0, y0 - py), y1 + py)
+            ins = ax.inset_axes(_emptiest_corner(allx / xmax, ally / ymax))
+            targets.append(ins)
+        for target in targets:
+            for s, (x, y) in zip(panel["series"], pts):
+                ok = np.isfinite(x) & np.isfinite(y)
+                target.scatter(x[ok], y[ok], s=16 if target is ax else 12, c=s["color"],
+                               marker=s.get("marker", "o"), label=s["label"] if target is ax else None,
+                               alpha=0.85, linewidths=0)
+                if s.get("frontier") and ok.any():
+                    fx, fy = pareto_front(x[ok], y[ok])
+                    target.step(fx, fy, where="post", color=s["color"], lw=0.8, alpha=0.7)
+            target.xaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+            target.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+        if box is not None:
+            ins.set_xlim(box[0], box[1])
+            ins.set_ylim(box[2], box[3])
+            ins.xaxis.set_major_locator(MaxNLocator(3))
+            ins.yaxis.set_major_locator(MaxNLocator(3))
+            ins.tick_params(labelsize=6)
+            ins.set_title(panel.get("inset_title", "low-error region"), fontsize=7)
+            ax.indicate_inset_zoom(ins, edgecolor="0.4")
+        ax.set_xlim(-0.02 * xmax, xmax)  # points at exactly 0 stay visible
+        ax.set_ylim(-0.02 * ymax, ymax)
+        ax.set_xlabel(panel["xlabel"])
+        ax.set_ylabel(panel["ylabel"])
+        ax.set_title(panel["title"], fontsize=10)
+        ax.grid(alpha=0.3, lw=0.5)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8,
+               frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    save(fig, path)
+    plt.close(fig)
+
+
+def _emptiest_corner(x: np.ndarray, y: np.ndarray) -> list[float]:
+    """Inset rectangle (axes fractions) in the corner holding the fewest points (x, y in [0, 1])."""
+    w = 0.44
+    corners = [(0.53, 0.5), (0.1, 0.5), (0.53, 0.1), (0.1, 0.1)]  # UR, UL, LR, LL
+    counts = [int(np.sum((x >= cx - 0.02) & (x <= cx + w + 0.02) & (y >= cy - 0.02) & (y <= cy + w + 0.02)))
+              for cx, cy in corners]
+    cx, cy = corners[int(np.argmin(counts))]
+    return [cx, cy, w, w]
+
+
+def pareto_front(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The non-dominated points (minimise both), sorted by x."""
+    order = np.lexsort((y, x))
+    fx, fy, best = [], [], np.inf
+    for i in order:
+        if y[i] < best:
+            fx.append(x[i]), fy.append(y[i])
+            best = y[i]
+    return np.array(fx), np.array(fy)
+
+
+def plot_action_maps(maps: list[dict], action_names: tuple[str, ...], path: str | Path) -> None:
+    """The action at each (belief, volume), one panel per policy (the paper's action-map figure).
+    Each map: `title`, `actions` (n_volumes, n_beliefs) int array, `beliefs` (n_beliefs,)."""
+    plt = _pyplot()
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.patches import Patch
+
+    A = len(action_names)
+    cols = action_colours(A)
+    cmap, norm = ListedColormap(cols), BoundaryNorm(np.arange(A + 1) - 0.5, A)
+    fig, axes = plt.subplots(1, len(maps), figsize=(6.0 * len(maps), 4.6), squeeze=False)
+    used: set[int] = set()
+    for ax, mp in zip(axes[0], maps):
+        acts = np.asarray(mp["actions"])
+        b = np.asarray(mp["beliefs"])
+        used |= set(np.unique(acts).tolist())
+        ax.imshow(acts, origin="lower", aspect="auto", cmap=cmap, norm=norm, interpolation="nearest",
+                  extent=(b[0], b[-1], -0.5, acts.shape[0] - 0.5))
+        ax.set_xlabel("belief P(biotic)")
+        ax.set_ylabel("sample volume (units)")
+        ax.set_title(mp["title"], fontsize=10)
+    handles = [Patch(color=cols[a], label=f"a{a + 1} {action_names[a]}") for a in range(A) if a in used]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=8,
+               frameon=False, bbox_to_anchor=(0.5, -0.02))
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    save(fig, path)
+    plt.close(fig)
+
+
+def plot_alpha_vectors(alpha: np.ndarray, actions: np.ndarray, action_names: tuple[str, ...],
+                       title: str, path: str | Path) -> None:
+    """Every alpha vector of one volume level as a line over the belief, coloured by action,
+    with the upper envelope (the policy's value) in black (the paper's alpha-vector figure)."""
+    plt = _pyplot()
+    alpha = np.asarray(alpha, float)
+    b = np.linspace(0.0, 1.0, 401)
+    vals = alpha[:, :1] * (1 - b) + alpha[:, 1:2] * b
+    cols = action_colours(len(action_names))
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    seen: set[int] = set()
+    for r in range(len(alpha)):
+        a = int(actions[r])
+        ax.plot(b, vals[r], color=cols[a], lw=0.9, alpha=0.8,
+                label=None if a in seen else f"a{a + 1} {action_names[a]}")
+        seen.add(a)
+    env = vals.max(axis=0)
+    ax.plot(b, env, color="black", lw=1.6, label="upper envelope (policy value)")
+    span = float(env.max() - env.min()) + 1e-3
+    ax.set_ylim(float(env.min()) - 0.6 * span, float(env.max()) + 0.1 * span)  # vectors far below
+    ax.set_xlabel("belief P(biotic)")
+    ax.set_ylabel("expected value")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7, frameon=True, framealpha=0.8, loc="best")
+    ax.grid(alpha=0.3, lw=0.5)
+    fig.tight_layout()
+    save(fig, path)
+    plt.close(fig)

@@ -265,6 +265,9 @@ class AlphaVectorPolicy:
         except (zipfile.BadZipFile, EOFError, OSError) as e:
             raise InputError(f"{p}: not a readable .npz file (truncated or foreign?): {e}") from None
         except ValueError as e:
+            if "pickle" in str(e):
+                raise InputError(f"{p}: not an .npz archive (a foreign or pickled file; pickles "
+                                 "are never loaded)") from None
             raise InputError(f"{p}: not a readable .npz file: {e}") from None
         fv = data["format_version"]
         if fv.shape != () or fv.dtype.kind not in "iu" or int(fv) != FORMAT_VERSION:

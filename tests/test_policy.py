@@ -91,7 +91,7 @@ def test_truncated_foreign_and_missing_files(tmp_path, default_model):
     text.write_text("not a zip")
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, weights=np.ones(3))
-    for path, needle in ((trunc, "not a readable"), (text, "not a readable"),
+    for path, needle in ((trunc, "not a readable"), (text, "not an .npz archive"),
                          (foreign, "not a lifedet policy"), (tmp_path / "nope.npz", "not found")):
         with pytest.raises(InputError) as e:
             AlphaVectorPolicy.load(path)

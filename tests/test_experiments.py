@@ -1,0 +1,110 @@
+"""The experiment pipeline (lifedet/experiments.py) end to end on a tiny configuration: CSV,
+figures and index.html, the cache on a second run, reproducible output, escaped HTML."""
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+
+import pytest
+
+from lifedet import experiments as E
+from lifedet.cli import main
+
+EVIL = '<script>alert("x")</script>'
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    pairings = (E.Pairing("consistent", "default model " + EVIL, "orbilander",
+                          conops_variants=("algorithm1",)),
+                E.Pairing("authors", "authors' pairing", "orbilander-authors",
+                          truth="orbilander-authors-testnet", conops_variants=("authors",)))
+    return E.tiny_config(lambdas=(0.72, 0.935), t_biotic=(0.95, 1.0), t_abiotic=(0.0, 0.05),
+                         rates=(0.03, 0.1), episodes=150, steps=40, pairings=pairings)
+
+
+@pytest.fixture(scope="module")
+def first_run(tiny, tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp")
+    res = E.run("all", tiny, out, jobs=2, quiet=True)
+    files = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    return out, res, files
+
+
+def test_outputs_exist_and_count_every_run(first_run, tiny):
+    out, res, files = first_run
+    for name in ("runs.csv", "results.json", "index.html", "pareto-consistent.svg",
+                 "pareto-authors.svg", "action-maps-consistent.svg", "alpha-vectors-consistent.svg"):
+        assert name in files, name
+    rows = list(csv.DictReader(files["runs.csv"].decode().splitlines()))
+    # per pairing: 2 λ + 4 ConOps (pareto); 2 rates × (2 λ × 2 modes + 1 ConOps) (off-nominal)
+    assert len(rows) == 2 * (2 + 4 + 2 * (2 * 2 + 1))
+    assert {r["section"] for r in rows} == {"pareto", "offnominal"}
+    assert all(r["seed"] == "0" and r["episodes"] == "150" and r["steps"] == "40" for r in rows)
+    fixed = [r for r in rows if r["policy_mode"] == "nominal fixed" and r["env_rate"] == "0.1"]
+    assert fixed and all(r["solve_rate"] == "0.03" for r in fixed)
+    # 2 planning missions × (2 λ nominal + 2 λ at 0.1) policies, 8 + 22 distinct runs
+    assert res.computed == 2 * 4 + len({r["run"] for r in rows})
+    data = json.loads(files["results.json"])
+    assert set(data["summary"]["pairings"]) == {"consistent", "authors"}
+    assert files["pareto-consistent.svg"].startswith(b"<?xml")
+
+
+def test_paper_numbers_printed_beside_ours(first_run):
+    _, res, _ = first_run
+    text = E.format_summary(res)
+    assert "31.7 %" in text and "72.4 %" in text and "17.0 %" in text
+    off = res.summary["pairings"]["authors"]["offnominal"]
+    assert any(e["method"].startswith("ConOps authors' code") for e in off)
+
+
+def test_second_run_hits_the_cache_and_reproduces(first_run, tiny):
+    out, res, files = first_run
+    again = E.run("all", tiny, out, jobs=2, quiet=True)
+    assert again.computed == 0 and again.cached == res.computed
+    for name, data in files.items():
+        assert (out / name).read_bytes() == data, name  # CSV, JSON, SVG and HTML byte-identical
+
+
+def test_a_changed_setting_recomputes_only_what_changed(first_run, tiny):
+    out, res, _ = first_run
+    more = replace(tiny, t_abiotic=(0.0, 0.05, 0.02))
+    r = E.run("pareto", more, out, jobs=1, quiet=True)
+    assert r.computed == 2 * 2  # the new T_abiotic column of each pairing's ConOps grid
+
+
+def test_html_escapes_every_value(first_run):
+    _, _, files = first_run
+    html = files["index.html"].decode()
+    assert EVIL not in html and "<script" not in html
+    assert "&lt;script&gt;alert(&#34;x&#34;)&lt;/script&gt;" in html
+    assert 'src="pareto-consistent.svg"' in html and "Off-nominal" in html
+
+
+def test_offnominal_alone_and_bad_input(tmp_path, tiny, capsys):
+    r = E.run("offnominal", replace(tiny, pairings=tiny.pairings[:1]), tmp_path, quiet=True)
+    assert all(row["section"] == "offnominal" for row in r.rows)
+    assert not list(tmp_path.glob("*.svg"))
+    with pytest.raises(E.InputError):
+        E.run("sweep", tiny, tmp_path)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(E.InputError, match="not a folder"):
+        E.run("all", tiny, tmp_path / "file")
+    for argv, flag in ((["experiment", "all", "--episodes", "0"], "--episodes"),
+                       (["experiment", "all", "--jobs", "0"], "--jobs"),
+                       (["experiment", "all", "--precision", "-1"], "--precision")):
+        assert main(argv) == 2
+        assert flag in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # argparse rejects the choice itself
+        main(["experiment", "nope"])
+    assert e.value.code == 2
+
+
+def test_default_grids_are_the_papers():
+    cfg = E.Config()
+    assert len(cfg.lambdas) == 61 and cfg.lambdas[0] == 0.7 and cfg.lambdas[-1] == 1.0
+    assert 0.72 in cfg.lambdas and 0.935 in cfg.lambdas
+    assert cfg.t_biotic == tuple(round(0.9 + 0.01 * i, 2) for i in range(11))
+    assert cfg.t_abiotic == tuple(round(0.01 * i, 2) for i in range(11))
+    assert (cfg.episodes, cfg.steps) == (10_000, 200) and cfg.rates == (0.03, 0.1)
