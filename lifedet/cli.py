@@ -286,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     # other sub-commands live beside the code they drive; each module adds its own parsers
     # (one line per module below)
     from lifedet.simcli import register as _register_sim; _register_sim(sub)
-    # <verify-commands>
+    from verify.cli import register as _register_verify; _register_verify(sub)
     # <demo-command>
     return parser
 

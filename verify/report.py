@@ -1,0 +1,215 @@
+"""Rendering verdicts: the terminal table, JSON (schema `lifedet-verify/1`) and JUnit XML.
+
+Renderers only read a `Report`; they never decide anything. The exit code is a pure function
+of the verdicts (`exit_code`). An HTML renderer (a later issue) belongs here too, as another
+function of `Report`, with its jinja2 templates in `verify/templates/` and
+`autoescape=True` (DESIGN.md pitfalls).
+"""
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Any
+
+from verify.specs import Property, Severity
+from verify.verdict import Status, Verdict
+
+SCHEMA = "lifedet-verify/1"
+EXIT_OK, EXIT_VIOLATION = 0, 1
+
+
+@dataclass(frozen=True)
+class Row:
+    prop: Property
+    verdict: Verdict
+    seconds: float
+
+    @property
+    def blocking(self) -> bool:
+        """A critical or major violation (what makes `lifedet verify` exit 1)."""
+        return self.verdict.status == Status.VIOLATED and self.prop.severity >= Severity.MAJOR
+
+    @property
+    def warning(self) -> bool:
+        return self.verdict.status == Status.VIOLATED and self.prop.severity == Severity.MINOR
+
+
+@dataclass(frozen=True)
+class Report:
+    rows: tuple[Row, ...]
+    meta: dict[str, Any] = field(default_factory=dict)
+    strict: bool = False
+
+    @property
+    def exit_code(self) -> int:
+        return exit_code(self.rows, self.strict)
+
+
+def exit_code(rows, strict: bool) -> int:
+    """1 if a critical or major property is violated (or, with `strict`, any property is
+    inconclusive), else 0. Minor violations are warnings."""
+    if any(r.blocking for r in rows):
+        return EXIT_VIOLATION
+    if strict and any(r.verdict.status == Status.INCONCLUSIVE for r in rows):
+        return EXIT_VIOLATION
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON
+
+
+def to_json(report: Report) -> dict[str, Any]:
+    counts = {s.name.lower(): sum(1 for r in report.rows if r.verdict.status == s) for s in Status}
+    return {
+        "schema": SCHEMA,
+        **report.meta,
+        "strict": report.strict,
+        "exit_code": report.exit_code,
+        "summary": {**counts, "total": len(report.rows),
+                    "blocking": [r.prop.id for r in report.rows if r.blocking],
+                    "warnings": [r.prop.id for r in report.rows if r.warning],
+                    "inconclusive_ids": [r.prop.id for r in report.rows
+                                         if r.verdict.status == Status.INCONCLUSIVE]},
+        "verdicts": [row_json(r) for r in report.rows],
+    }
+
+
+def row_json(r: Row) -> dict[str, Any]:
+    v = r.verdict.as_dict()
+    return {"id": r.prop.id, "kind": r.prop.kind, "scope": r.prop.scope.value,
+            "severity": r.prop.severity.name.lower(), "description": r.prop.description,
+            "source": f"{r.prop.source}:{r.prop.line}" if r.prop.line else r.prop.source,
+            "paired_with": r.prop.paired_with, "params": dict(r.prop.params),
+            "status": v["status"], "reason": v["reason"], "bounds": v["bounds"], "exact": v["exact"],
+            "engine": v["engine"], "time_s": round(r.seconds, 4), "trace": v["trace"],
+            "evidence": _jsonable(v["evidence"])}
+
+
+def _jsonable(x: Any) -> Any:
+    """Plain JSON values (numpy scalars and arrays converted, non-finite floats as strings)."""
+    import numpy as np
+
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        f = float(x)
+        return f if math.isfinite(f) else ("inf" if f > 0 else "-inf" if f < 0 else "nan")
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    return x
+
+
+def dumps(report: Report) -> str:
+    return json.dumps(to_json(report), indent=2, allow_nan=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# terminal table
+
+
+def _clean(s: str) -> str:
+    """Printable text only (descriptions come from spec files)."""
+    return "".join(c if c.isprintable() else " " for c in str(s))
+
+
+def render_table(report: Report) -> str:
+    head = ("status", "severity", "id", "kind", "scope", "bounds", "time", "reason")
+    rows = []
+    for r in report.rows:
+        v = r.verdict
+        st = v.status.name + (" (warning)" if r.warning else "")
+        bd = "" if v.lower is None else f"[{v.lower:.4g}, {v.upper:.4g}]"
+        rows.append((st, r.prop.severity.name.lower(), r.prop.id, r.prop.kind, r.prop.scope.value,
+                     bd, f"{r.seconds:.2f}s", v.reason))
+    rows = [tuple(_clean(c) for c in row) for row in rows]
+    w = [max(len(head[i]), *(len(row[i]) for row in rows)) if rows else len(head[i]) for i in range(7)]
+    fmt = "  ".join(f"{{:<{n}}}" for n in w) + "  {}"
+    lines = [fmt.format(*head), fmt.format(*("-" * n for n in w), "-" * 6)]
+    lines += [fmt.format(*row) for row in rows]
+    c = {s: sum(1 for r in report.rows if r.verdict.status == s) for s in Status}
+    m = report.meta
+    lines.append("")
+    lines.append(f"{len(report.rows)} properties: {c[Status.PROVED]} proved, {c[Status.VIOLATED]} violated, "
+                 f"{c[Status.INCONCLUSIVE]} inconclusive; exit {report.exit_code}"
+                 + (f" (policy {_clean(m.get('policy', ''))}, λ = {m.get('lambda')})" if m else ""))
+    for r in report.rows:
+        if r.verdict.status == Status.VIOLATED and r.verdict.trace is not None:
+            lines.append("")
+            lines.append(f"trace for {_clean(r.prop.id)} ({r.prop.scope.value}):")
+            lines += ["  " + _clean(t) for t in format_trace(r.verdict.trace)]
+    return "\n".join(lines)
+
+
+def format_trace(tr) -> list[str]:
+    out = []
+    for i, s in enumerate(tr.steps):
+        loop = "↻ " if tr.loop_start is not None and i == tr.loop_start else "  "
+        out.append(f"{loop}{i:>3}  x={s.volume:<3} P(biotic)={s.belief:<12.6g} {s.action_name:<16} "
+                   f"{s.outcome_label}  (p={s.probability:.3g})")
+    if tr.loop_start is not None:
+        out.append(f"     steps {tr.loop_start}.. repeat forever")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# JUnit XML
+
+
+def to_junit(report: Report) -> str:
+    """One <testcase> per property. A testcase fails (<failure>) exactly when it makes the
+    command exit 1: a critical or major violation, or an inconclusive verdict with --strict
+    (reported as <error>). Minor violations pass with a warning in <system-out>; other
+    inconclusive verdicts are <skipped>."""
+    rows = report.rows
+    fails = sum(1 for r in rows if r.blocking)
+    errs = sum(1 for r in rows if report.strict and r.verdict.status == Status.INCONCLUSIVE)
+    skips = sum(1 for r in rows if not report.strict and r.verdict.status == Status.INCONCLUSIVE)
+    total = sum(r.seconds for r in rows)
+    suites = ET.Element("testsuites", name="lifedet verify", tests=str(len(rows)),
+                        failures=str(fails), errors=str(errs), skipped=str(skips), time=f"{total:.3f}")
+    suite = ET.SubElement(suites, "testsuite", name="lifedet verify " + str(report.meta.get("policy", "")),
+                          tests=str(len(rows)), failures=str(fails), errors=str(errs),
+                          skipped=str(skips), time=f"{total:.3f}")
+    props = ET.SubElement(suite, "properties")
+    for k in ("policy", "mission", "model_fingerprint", "lambda"):
+        if k in report.meta:
+            ET.SubElement(props, "property", name=k, value=_clean(str(report.meta[k])))
+    for r in rows:
+        v = r.verdict
+        tc = ET.SubElement(suite, "testcase", classname=f"lifedet.verify.{r.prop.kind}",
+                           name=_clean(f"{r.prop.id} [{r.prop.scope.value}]"), time=f"{r.seconds:.3f}")
+        detail = _detail(r)
+        if r.blocking:
+            f = ET.SubElement(tc, "failure", message=_clean(v.reason), type=f"VIOLATED/{r.prop.severity.name.lower()}")
+            f.text = detail
+        elif v.status == Status.INCONCLUSIVE:
+            if report.strict:
+                e = ET.SubElement(tc, "error", message=_clean(v.reason), type="INCONCLUSIVE")
+                e.text = detail
+            else:
+                ET.SubElement(tc, "skipped", message="INCONCLUSIVE: " + _clean(v.reason))
+        out = ET.SubElement(tc, "system-out")
+        out.text = ("WARNING: minor property violated\n" if r.warning else "") + detail
+    ET.indent(suites)
+    return ET.tostring(suites, encoding="unicode", xml_declaration=True) + "\n"
+
+
+def _detail(r: Row) -> str:
+    v = r.verdict
+    lines = [f"status: {v.status.name}", f"severity: {r.prop.severity.name.lower()}",
+             f"reason: {v.reason}"]
+    if v.lower is not None:
+        lines.append(f"bounds: [{v.lower!r}, {v.upper!r}] (lower <= truth <= upper)")
+    if v.trace is not None:
+        lines.append("trace:")
+        lines += format_trace(v.trace)
+    return "\n".join(_clean(l) for l in lines)

@@ -1,0 +1,225 @@
+"""Property specs: `[[property]]` tables in the TOML files of a folder, validated up front.
+
+Each property has `id`, `kind`, the kind's parameters, and optionally `scope` (reachable |
+resets | all, default reachable), `severity` (critical | major | minor, default major),
+`description` and `paired_with` (the id of the time-to-declaration property that keeps a
+"never a wrong declaration" property from passing trivially). Every defect — unknown kind,
+unknown or missing key, wrong type, a scope the kind does not handle, a duplicate id, a
+dangling reference — is a `SpecError` (exit 2) naming the file, its line, the property id and
+the key.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from enum import IntEnum
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from lifedet.errors import InputError
+from lifedet.tomlsource import line_of
+from verify.subject import Scope
+
+COMMON = ("id", "kind", "scope", "severity", "description", "paired_with")
+
+
+class Severity(IntEnum):
+    MINOR = 0
+    MAJOR = 1
+    CRITICAL = 2
+
+
+class SpecError(InputError):
+    def __init__(self, file: str, pid: str | None, key: str, expected: str, line: int | None = None):
+        self.file, self.pid, self.key, self.line = file, pid, key, line
+        where = f"{file}:{line}" if line else file
+        who = f"property '{pid}'" if pid else "property"
+        super().__init__(f"{where}: {who}: key '{key}': {expected}")
+
+
+@dataclass(frozen=True)
+class Property:
+    id: str
+    kind: str
+    scope: Scope
+    severity: Severity
+    description: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+    source: str = "<spec>"
+    line: int | None = None
+    paired_with: str | None = None
+
+
+def default_specs_dir() -> Path:
+    """The shipped pre-launch property set for the Orbilander (package data)."""
+    return Path(str(resources.files("verify") / "specs"))
+
+
+def load_specs(path: str | Path | None = None) -> list[Property]:
+    """All properties of a folder of spec files (sorted by file name), or of one file."""
+    p = default_specs_dir() if path is None else Path(path)
+    if p.is_dir():
+        files = sorted(p.glob("*.toml"))
+        if not files:
+            raise InputError(f"{p}: no spec files (*.toml) in this folder")
+    elif p.is_file():
+        files = [p]
+    else:
+        raise InputError(f"{p}: spec folder or file not found")
+    props: list[Property] = []
+    seen: dict[str, Property] = {}
+    for f in files:
+        for q in load_file(f):
+            if q.id in seen:
+                raise SpecError(q.source, q.id, "id", f"duplicate id (already defined in "
+                                f"{seen[q.id].source}:{seen[q.id].line})", q.line)
+            seen[q.id] = q
+            props.append(q)
+    _check_references(props, seen)
+    return props
+
+
+def load_file(path: Path) -> list[Property]:
+    src = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{src}: cannot read spec file ({e})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{src}: not valid TOML: {e}") from None
+    for k in data:
+        if k != "property":
+            raise SpecError(src, None, k, "unknown top-level key (expected [[property]] tables)",
+                            line_of(text, (k,)))
+    entries = data.get("property", [])
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise SpecError(src, None, "property", "expected [[property]] tables", line_of(text, ("property",)))
+    return [_read(src, text, i, e, path.parent) for i, e in enumerate(entries)]
+
+
+def _read(src: str, text: str, i: int, e: dict, folder: Path) -> Property:
+    from verify.properties import KINDS
+
+    def fail(key: str, expected: str, pid: str | None = None):
+        raise SpecError(src, pid, key, expected, line_of(text, ("property", i, key)) or
+                        line_of(text, ("property", i)))
+
+    pid = e.get("id")
+    if not isinstance(pid, str) or not pid.strip():
+        fail("id", "missing required key, expected a non-empty string" if "id" not in e else
+             f"expected a non-empty string, got {_tname(pid)}")
+    kind = e.get("kind")
+    if kind is None:
+        fail("kind", "missing required key, expected one of " + ", ".join(KINDS), pid)
+    if not isinstance(kind, str) or kind not in KINDS:
+        fail("kind", f"unknown kind {kind!r} (expected one of {', '.join(KINDS)})", pid)
+    k = KINDS[kind]
+    allowed = set(COMMON) | {p.name for p in k.params}
+    for key in e:
+        if key not in allowed:
+            fail(key, f"unknown key for kind {kind} (allowed: {', '.join(sorted(allowed))})", pid)
+    scope = e.get("scope", "reachable")
+    if not isinstance(scope, str) or scope not in {s.value for s in Scope}:
+        fail("scope", f"expected one of reachable, resets, all, got {scope!r}", pid)
+    if Scope(scope) not in k.scopes:
+        fail("scope", f"kind {kind} handles scopes {', '.join(s.value for s in k.scopes)}, not {scope}", pid)
+    sev = e.get("severity", "major")
+    if not isinstance(sev, str) or sev.upper() not in Severity.__members__:
+        fail("severity", f"expected one of critical, major, minor, got {sev!r}", pid)
+    desc = e.get("description", "")
+    if not isinstance(desc, str):
+        fail("description", f"expected a string, got {_tname(desc)}", pid)
+    pair = e.get("paired_with")
+    if pair is not None and not isinstance(pair, str):
+        fail("paired_with", f"expected a property id (a string), got {_tname(pair)}", pid)
+    params: dict[str, Any] = {}
+    for prm in k.params:
+        if prm.name not in e:
+            if prm.required:
+                fail(prm.name, f"missing required key for kind {kind}, expected {_expect(prm.type)}", pid)
+            continue
+        params[prm.name] = _typed(e[prm.name], prm.type, lambda exp: fail(prm.name, exp, pid))
+    if kind in ("declares_within",) and params["steps"] < 1:
+        fail("steps", "expected an integer ≥ 1", pid)
+    if kind == "evidence_before_declaration" and params["min_outcomes"] < 1:
+        fail("min_outcomes", "expected an integer ≥ 1", pid)
+    if kind == "declaration_confidence" and not params["min_posterior"]:
+        fail("min_posterior", "expected at least one hidden class", pid)
+    if kind == "robust_to":
+        if ("accumulation_rate" in params) == ("mission" in params):
+            fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, mission", pid)
+        if "accumulation_rate" in params and not 0 < params["accumulation_rate"] <= 1:
+            fail("accumulation_rate", "expected a fraction of capacity in (0, 1]", pid)
+        if "mission" in params:
+            mp = Path(params["mission"])
+            if not mp.is_absolute() and (folder / mp).exists():
+                params["mission"] = str(folder / mp)
+    return Property(id=pid, kind=kind, scope=Scope(scope), severity=Severity[sev.upper()],
+                    description=desc, params=params, source=src,
+                    line=line_of(text, ("property", i)), paired_with=pair)
+
+
+def _check_references(props: list[Property], byid: dict[str, Property]) -> None:
+    from verify.properties import KINDS
+
+    for q in props:
+        if q.paired_with is not None:
+            other = byid.get(q.paired_with)
+            if other is None:
+                raise SpecError(q.source, q.id, "paired_with", f"unknown property id '{q.paired_with}'", q.line)
+            if not KINDS[other.kind].liveness:
+                raise SpecError(q.source, q.id, "paired_with", f"'{q.paired_with}' is a {other.kind} "
+                                "property, expected a time-to-declaration kind (declares_within, "
+                                "declares_eventually)", q.line)
+        if q.kind == "robust_to":
+            for r in q.params["properties"]:
+                if r not in byid:
+                    raise SpecError(q.source, q.id, "properties", f"unknown property id '{r}'", q.line)
+                if byid[r].kind == "robust_to":
+                    raise SpecError(q.source, q.id, "properties", f"'{r}' is itself a robust_to property", q.line)
+
+
+def _typed(v: Any, t: str, fail) -> Any:
+    if t == "int":
+        if not isinstance(v, int) or isinstance(v, bool):
+            fail(f"expected an integer, got {_tname(v)}")
+        return v
+    if t in ("number", "probability"):
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            fail(f"expected {_expect(t)}, got {_tname(v)}")
+        if t == "probability" and not 0.0 <= v <= 1.0:
+            fail(f"expected a probability in [0, 1], got {v}")
+        return float(v)
+    if t == "str":
+        if not isinstance(v, str):
+            fail(f"expected a string, got {_tname(v)}")
+        return v
+    if t == "list[str]":
+        if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+            fail(f"expected a non-empty array of property ids, got {_tname(v)}")
+        return list(v)
+    if t == "table[probability]":
+        if not isinstance(v, dict):
+            fail(f"expected a table of class = probability, got {_tname(v)}")
+        for kk, vv in v.items():
+            if not isinstance(vv, (int, float)) or isinstance(vv, bool) or not 0 <= vv <= 1:
+                fail(f"expected a probability in [0, 1] for class '{kk}', got {vv!r}")
+        return {kk: float(vv) for kk, vv in v.items()}
+    raise AssertionError(t)
+
+
+def _expect(t: str) -> str:
+    return {"int": "an integer", "number": "a number", "probability": "a probability in [0, 1]",
+            "str": "a string", "list[str]": "an array of property ids",
+            "table[probability]": "a table of class = probability"}[t]
+
+
+def _tname(v: Any) -> str:
+    if isinstance(v, bool):
+        return "a boolean"
+    return {int: "an integer", float: "a number", str: "a string", list: "an array",
+            dict: "a table"}.get(type(v), type(v).__name__)

@@ -1,0 +1,117 @@
+"""What is verified: one model and one policy, with everything derived from them.
+
+Derived structures (exact regions, outcome groups, cell partitions, abstractions) are computed
+once per run and shared by the checkers; they live in this object, never in module globals.
+Scopes name the start points: `reachable` = the operational start (empty chamber, prior
+belief), `resets` = the prior at every volume level, `all` = every cell of every volume.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from functools import cached_property
+
+import numpy as np
+
+from lifedet.model import Model
+from lifedet.policy import AlphaVectorPolicy
+from verify.cells import Partition, Resolution, build_partition
+from verify.reach import Abstraction, build_abstraction, outcome_groups, reach_mask
+from verify.regions import ExactRegions, certify
+
+
+class Scope(str, Enum):
+    REACHABLE = "reachable"
+    RESETS = "resets"
+    ALL = "all"
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Effort limits of a run (frozen: the same for every checker)."""
+
+    refinements: int = 3  # rounds of cell refinement before INCONCLUSIVE
+    candidates: int = 12  # abstract counterexamples replayed per round
+    replay_states: int = 4000  # concrete beliefs kept per replay step
+    resolution: Resolution = field(default_factory=Resolution)
+    smt: bool = True  # z3 second opinion on region properties (two classes)
+    max_sweeps: int = 2000  # interval value iteration
+    max_hyperedges: int = 6_000_000  # no global grid refinement beyond this (memory)
+
+
+class Subject:
+    """The model and the policy under verification, plus the run's caches."""
+
+    def __init__(self, model: Model, policy: AlphaVectorPolicy, mission=None,
+                 budget: Budget = Budget(), thresholds: tuple[float, ...] = ()):
+        self.model, self.policy, self.mission, self.budget = model, policy, mission, budget
+        self.thresholds = tuple(sorted(set(float(t) for t in thresholds)))
+        self._partitions: dict = {}
+        self._abstractions: dict = {}
+        self.timings: dict[str, float] = {}
+
+    @property
+    def two_class(self) -> bool:
+        return self.model.n_hidden == 2
+
+    @cached_property
+    def regions(self) -> ExactRegions:
+        t = time.perf_counter()
+        er = certify(self.policy)
+        self.timings["regions_s"] = time.perf_counter() - t
+        return er
+
+    @cached_property
+    def groups(self):
+        return outcome_groups(self.model)
+
+    def partition(self, splits: dict[int, tuple[float, ...]] | None = None, refine: int = 0) -> Partition:
+        """Cells for this run: the budget's grid (spacing halved `refine` times), property
+        thresholds cut at every volume, and `splits` from counterexample refinement."""
+        key = (tuple(sorted((k, tuple(sorted(v))) for k, v in (splits or {}).items())), refine)
+        if key not in self._partitions:
+            r = self.budget.resolution
+            res = Resolution(r.spacing / 2 ** refine, r.half_width, r.outer_spacing / 2 ** refine,
+                             r.outer_limit, r.refine_levels)
+            thr = np.array([np.log(t) - np.log1p(-t) for t in self.thresholds if 0 < t < 1])
+            sp = {k: np.array(v) for k, v in (splits or {}).items()}
+            t = time.perf_counter()
+            self._partitions[key] = build_partition(self.policy, self.regions, self.model.prior, res, thr, sp)
+            self.timings["partition_s"] = self.timings.get("partition_s", 0.0) + time.perf_counter() - t
+        return self._partitions[key]
+
+    def abstraction(self, part: Partition, scope: Scope) -> Abstraction:
+        """The abstraction of `part` expanded from the priors (serves `reachable` and `resets`)
+        or from every cell (`all`)."""
+        everything = scope == Scope.ALL
+        key = (id(part), everything)
+        if key not in self._abstractions:
+            starts = np.arange(part.n_cells) if everything else part.prior_cell
+            t = time.perf_counter()
+            self._abstractions[key] = build_abstraction(self.model, self.policy, part, starts, self.groups)
+            self.timings["abstraction_s"] = self.timings.get("abstraction_s", 0.0) + time.perf_counter() - t
+        return self._abstractions[key]
+
+    def starts(self, part: Partition, scope: Scope) -> np.ndarray:
+        if scope == Scope.REACHABLE:
+            return part.prior_cell[:1]
+        if scope == Scope.RESETS:
+            return part.prior_cell
+        return np.arange(part.n_cells)
+
+    def active(self, ab: Abstraction, scope: Scope) -> np.ndarray:
+        """Cells reachable in the scope's closed loop (declarations reset to the prior)."""
+        if scope == Scope.ALL:
+            return ab.reached.copy()
+        return reach_mask(ab.adjacency, self.starts(ab.partition, scope))
+
+    def drop_refined(self) -> None:
+        """Forget refined partitions and their abstractions (they serve one property only)."""
+        base = self._partitions.get(((), 0))
+        self._partitions = {} if base is None else {((), 0): base}
+        self._abstractions = {k: v for k, v in self._abstractions.items() if base is not None and k[0] == id(base)}
+
+    def with_model(self, model: Model, mission=None) -> "Subject":
+        """The same policy against another model (robustness checks)."""
+        return Subject(model, self.policy, mission, self.budget, self.thresholds)

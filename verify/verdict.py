@@ -1,0 +1,88 @@
+"""What a checker answers: a status, sound bounds, and the evidence behind them.
+
+A verdict is data, never a printout: reports and the CLI only render it. Each bound says which
+side of the truth it is on (`lower` ≤ truth ≤ `upper`, Storm's `SolverGuarantee`), and a
+VIOLATED verdict carries a concrete, replayable trace that has been re-checked in exact
+rational arithmetic with the onboard tie rule.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Any, Mapping
+
+
+class Status(IntEnum):
+    """Ordered by badness, so `max()` over verdicts gives the worst."""
+
+    PROVED = 0
+    INCONCLUSIVE = 1
+    VIOLATED = 2
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of a concrete trace: at (volume, belief) the policy takes `action`, and
+    `outcome` happens with `probability` (given that belief and action)."""
+
+    volume: int
+    belief: float  # P(class 1) for two hidden classes (b = P(biotic) for the Orbilander)
+    action: int
+    action_name: str
+    outcome: int | None  # instrument outcome index, new volume for accumulate, None otherwise
+    outcome_label: str
+    probability: float
+    belief_exact: str = ""  # the same belief as an exact fraction "p/q" (re-checked)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"volume": self.volume, "belief": self.belief, "belief_exact": self.belief_exact,
+                "action": self.action, "action_name": self.action_name,
+                "outcome": self.outcome, "outcome_label": self.outcome_label,
+                "probability": self.probability}
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A concrete path from a start point. For a lasso, `loop_start` is the index of the step
+    where the repeated part begins: steps[loop_start:] repeat forever."""
+
+    steps: tuple[Step, ...]
+    loop_start: int | None = None
+    note: str = ""
+
+    @property
+    def probability(self) -> float:
+        """Probability of the finite prefix (product of step probabilities)."""
+        p = 1.0
+        for s in self.steps:
+            p *= s.probability
+        return p
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"steps": [s.as_dict() for s in self.steps], "loop_start": self.loop_start,
+                "probability": self.probability, "note": self.note}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The answer of one checker on one model and policy.
+
+    `lower`/`upper` bound the property's quantity where it is quantitative (None otherwise);
+    `exact` says the bounds (or the qualitative answer) involve no abstraction slack."""
+
+    status: Status
+    reason: str
+    lower: float | None = None
+    upper: float | None = None
+    exact: bool = False
+    trace: Trace | None = None
+    evidence: Mapping[str, Any] = field(default_factory=dict)
+    engine: str = ""
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"status": self.status.name, "reason": self.reason,
+                "bounds": None if self.lower is None and self.upper is None else
+                {"lower": self.lower, "upper": self.upper},
+                "exact": self.exact, "engine": self.engine,
+                "trace": None if self.trace is None else self.trace.as_dict(),
+                "evidence": dict(self.evidence)}
