@@ -242,6 +242,45 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The main job on the default mission: solve, write the policy, verify it with the
+    shipped pre-launch specs, print the verdict table (findings are reported, not hidden)."""
+    import time
+    from pathlib import Path
+
+    from lifedet import mission as M
+    from lifedet import solvers
+    from lifedet.fileio import write_text
+    from lifedet.model import build_model
+    from verify import report as R
+    from verify.cli import verify_policy
+
+    out = Path(args.out)
+    mission = M.load(args.mission)
+    if mission.kind != "bayesnet":
+        raise InputError(f"{mission.source}: the demo needs a bayesnet mission")
+    t0 = time.perf_counter()
+    model = build_model(mission)
+    print(f"1. model    {mission.name}: {model.n_volumes} volume levels, {model.n_actions} actions, "
+          f"fingerprint {model.fingerprint[:16]}… ({time.perf_counter() - t0:.1f} s)")
+    sol = solvers.run(model, "sarsop", precision=args.precision, timeout=200.0)
+    policy_path = out / "policy.npz"
+    sol.to_policy(model, mission.text, mission.reward.lam).save(policy_path)
+    print(f"2. solve    SARSOP, lambda {mission.reward.lam:g}: root gap {sol.root_gap:.2e} after "
+          f"{sol.wall_s:.2f} s, {len(sol.alpha)} alpha vectors; value at the start in "
+          f"[{sol.root_lower[0]:.6f}, {sol.root_upper[0]:.6f}] -> {policy_path}")
+    rep = verify_policy(policy_path)
+    write_text(out / "verdicts.json", R.dumps(rep) + "\n")
+    write_text(out / "junit.xml", R.to_junit(rep))
+    print(f"3. verify   default pre-launch specs -> {out / 'verdicts.json'}, {out / 'junit.xml'}\n")
+    print(R.render_table(rep))
+    code = rep.exit_code
+    print(f"\n`lifedet verify {policy_path}` would exit {code} "
+          f"({'a critical or major property is violated' if code else 'nothing critical or major violated'}); "
+          "violations of an optimal policy are findings about the mission's reward, not errors of the demo.")
+    return code if args.gate else EXIT_OK
+
+
 def _add_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lambda", dest="lam", type=float, default=None, metavar="L",
                    help="weight of a wrong declaration vs running cost, in [0, 1] (default: mission)")
@@ -287,7 +326,14 @@ def build_parser() -> argparse.ArgumentParser:
     # (one line per module below)
     from lifedet.simcli import register as _register_sim; _register_sim(sub)
     from verify.cli import register as _register_verify; _register_verify(sub)
-    # <demo-command>
+    p = sub.add_parser("demo", help="solve the default mission, verify the policy, print verdicts")
+    _add_mission(p)
+    p.add_argument("--out", metavar="DIR", default="lifedet-demo",
+                   help="where policy.npz, verdicts.json and junit.xml go (default: lifedet-demo)")
+    p.add_argument("--precision", type=float, default=1e-6, help="SARSOP root-gap target")
+    p.add_argument("--gate", action="store_true",
+                   help="exit with the verifier's code (1 on a critical or major violation)")
+    p.set_defaults(func=cmd_demo)
     return parser
 
 

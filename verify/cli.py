@@ -34,34 +34,10 @@ def register(sub) -> None:
 
 def cmd_verify(args: argparse.Namespace) -> int:
     from lifedet.fileio import write_text
-    from lifedet.policy import AlphaVectorPolicy, rebuild_model
-    from verify import properties as P
     from verify import report as R
-    from verify.specs import default_specs_dir, load_specs
-    from verify.subject import Subject
 
-    t0 = time.perf_counter()
-    policy = AlphaVectorPolicy.load(args.policy)
-    specs_path = default_specs_dir() if args.specs is None else args.specs
-    props = load_specs(specs_path)
-    mission, model = rebuild_model(policy, str(args.policy), args.mission, args.allow_mismatch)
-    t_model = time.perf_counter() - t0
-    subject = Subject(model, policy, mission, thresholds=P.thresholds_of(props))
-    results = P.run(subject, props)
-    rows = tuple(R.Row(p, v, dt) for p, v, dt in results)
-    meta = {
-        "policy": str(args.policy), "specs": str(specs_path),
-        "mission": mission.name, "mission_source": args.mission or "embedded in the policy",
-        "model_fingerprint": model.fingerprint, "policy_fingerprint": policy.model_fingerprint,
-        "fingerprint_match": model.fingerprint == policy.model_fingerprint,
-        "lambda": policy.solver.get("lambda"),
-        "solver": {k: policy.solver.get(k) for k in ("name", "version", "root_gap", "alpha_count")},
-        "float_region_mismatches": list(subject.regions.mismatches) if subject.two_class else [],
-        "resolution": vars(subject.budget.resolution).copy(),
-        "timing": {"model_s": round(t_model, 3), "total_s": round(time.perf_counter() - t0, 3),
-                   **{k: round(v, 3) for k, v in subject.timings.items()}},
-    }
-    rep = R.Report(rows, meta, strict=args.strict)
+    rep = verify_policy(args.policy, args.specs, mission_path=args.mission,
+                        allow_mismatch=args.allow_mismatch, strict=args.strict)
     text = R.render_table(rep)
     if args.json_out:
         write_text(args.json_out, R.dumps(rep) + "\n")
@@ -73,3 +49,36 @@ def cmd_verify(args: argparse.Namespace) -> int:
     else:
         print(text)
     return rep.exit_code
+
+
+def verify_policy(policy_path, specs=None, *, mission_path=None, allow_mismatch=False,
+                  strict=False):
+    """Load a policy and specs, rebuild the model, check every property: a `Report`."""
+    from lifedet.policy import AlphaVectorPolicy, rebuild_model
+    from verify import properties as P
+    from verify import report as R
+    from verify.specs import default_specs_dir, load_specs
+    from verify.subject import Subject
+
+    t0 = time.perf_counter()
+    policy = AlphaVectorPolicy.load(policy_path)
+    specs_path = default_specs_dir() if specs is None else specs
+    props = load_specs(specs_path)
+    mission, model = rebuild_model(policy, str(policy_path), mission_path, allow_mismatch)
+    t_model = time.perf_counter() - t0
+    subject = Subject(model, policy, mission, thresholds=P.thresholds_of(props))
+    results = P.run(subject, props)
+    rows = tuple(R.Row(p, v, dt) for p, v, dt in results)
+    meta = {
+        "policy": str(policy_path), "specs": str(specs_path),
+        "mission": mission.name, "mission_source": mission_path or "embedded in the policy",
+        "model_fingerprint": model.fingerprint, "policy_fingerprint": policy.model_fingerprint,
+        "fingerprint_match": model.fingerprint == policy.model_fingerprint,
+        "lambda": policy.solver.get("lambda"),
+        "solver": {k: policy.solver.get(k) for k in ("name", "version", "root_gap", "alpha_count")},
+        "float_region_mismatches": list(subject.regions.mismatches) if subject.two_class else [],
+        "resolution": vars(subject.budget.resolution).copy(),
+        "timing": {"model_s": round(t_model, 3), "total_s": round(time.perf_counter() - t0, 3),
+                   **{k: round(v, 3) for k, v in subject.timings.items()}},
+    }
+    return R.Report(rows, meta, strict=strict)
