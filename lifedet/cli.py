@@ -110,7 +110,7 @@ def format_model_summary(s: dict) -> str:
              f"fingerprint  {s['fingerprint']}",
              f"size         {s['n_volumes']} volume levels × {s['n_hidden']} hidden classes "
              f"({', '.join(s['hidden_states'])}), {s['n_actions']} actions, discount {s['discount']}",
-             f"prior        " + ", ".join(f"{h} {p:g}" for h, p in zip(s["hidden_states"], s["prior"]))]
+             "prior        " + ", ".join(f"{h} {p:g}" for h, p in zip(s["hidden_states"], s["prior"]))]
     if "nodes" in s:
         lines += ["", "nodes"]
         for n in s["nodes"]:

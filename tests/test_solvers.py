@@ -11,7 +11,7 @@ from lifedet import mission as M
 from lifedet import solvers
 from lifedet.model import ActionKind, build_model, group_outcomes
 from lifedet.policy import AlphaVectorPolicy
-from lifedet.solvers import grid, sarsop
+from lifedet.solvers import sarsop
 
 TIGER_APPL = (19.3711, 19.3721)  # APPL's converged bounds at the uniform belief
 

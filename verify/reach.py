@@ -183,7 +183,7 @@ def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
 def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps) -> dict:
     """Hyperedges of the frontier cells F (all kinds), as flat arrays."""
     out = []
-    act, vol = part.action[F], part.volume[F]
+    act = part.action[F]
     kinds = model.kind[act]
     # declarations: reset to the prior of the same volume
     d = F[kinds == ActionKind.DECLARE]
@@ -211,7 +211,6 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
         if np.any(info):
             c, xi = cells[info], xn[info]
             g = groups[ai]
-            G = len(g.llr)
             bl, bh = expit(part.lo[c]), expit(part.hi[c])
             plo = (1 - bl)[:, None] * g.lik[None, :, 0] + bl[:, None] * g.lik[None, :, 1]
             phi = (1 - bh)[:, None] * g.lik[None, :, 0] + bh[:, None] * g.lik[None, :, 1]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import fft as sfft
@@ -48,16 +48,10 @@ class GridResult:
     stop_reason: str
     grid_points: int
     spacing: float
-    upper_grid: np.ndarray = field(repr=False)  # (X, G+2) upper values incl. certainty points
-    beliefs: np.ndarray = field(repr=False)  # (G+2,) b at those points
 
     @property
     def root_gap(self) -> float:
         return float(np.max(self.root_upper - self.root_lower))
-
-    def upper_at(self, x: int, b: np.ndarray) -> np.ndarray:
-        """Chord interpolation of the upper bound at beliefs b (an upper bound on V*(x, b))."""
-        return np.interp(b, self.beliefs, self.upper_grid[x])
 
 
 @dataclass
@@ -228,7 +222,7 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
     return GridResult(alpha=alpha, action=action, volume=volume, root_lower=root_lower,
                       root_upper=U[:, prior_pt].copy(), sweeps=sweeps,
                       wall_s=time.perf_counter() - t0, stop_reason=reason, grid_points=G,
-                      spacing=h, upper_grid=U.copy(), beliefs=bel[:, 1].copy())
+                      spacing=h)
 
 
 def _chords(bel: np.ndarray, u: np.ndarray) -> np.ndarray:

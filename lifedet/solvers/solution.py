@@ -48,7 +48,6 @@ class Solution:
             "root_lower": [float(v) for v in self.root_lower],
             "root_upper": [float(v) for v in self.root_upper],
             "root_gap": self.root_gap, "mean_gap": self.mean_gap,
-            "start_lower": float(self.root_lower[0]), "start_upper": float(self.root_upper[0]),
             "iterations": self.iterations, "alpha_count": int(len(self.alpha)),
             "stop_reason": self.stop_reason,
             "timing": {"wall_s": round(self.wall_s, 6), **self.timing},
