@@ -218,7 +218,6 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
             ci, gi = np.nonzero(keep)
             f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
             out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo[ci, gi], phi[ci, gi], f, l))
-            del G
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
 
 
