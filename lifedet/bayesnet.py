@@ -1,17 +1,9 @@
-"""The mission's Bayesian network (pgmpy), its discretisation, and instrument likelihoods.
+"""The mission's Bayesian network (pgmpy) and the instrument likelihoods compiled from it.
 
 The planner never sees the network: `instrument_likelihoods` runs one exact joint query per
 instrument and compiles P(outcome | hidden class) into numpy arrays once. pgmpy is imported
 lazily (it costs 2–3 s and ~300 MiB), so commands that do not build a model start fast.
-
-Discretisation (mission key `choices.discretisation`):
-
-* `point` — the authors' code: a Beta is evaluated at `bins` equally spaced points of [0, 1],
-  both ends included; a Gaussian at the bin centres of [lo, hi]; then normalised. A Beta with a
-  shape parameter below 1 has infinite density at an end point, which the authors' V_B network
-  turned into NaN; here it is an error that names the key.
-* `bin` — the paper's text ("histogram binning"): the density is integrated over `bins` equal
-  intervals of [0, 1] (Beta) or [lo, hi] (Gaussian) and renormalised.
+(The CPDs themselves are compiled by the mission loader: `lifedet.cpds`.)
 """
 from __future__ import annotations
 
@@ -19,47 +11,9 @@ import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import stats
 
 if TYPE_CHECKING:  # pragma: no cover
-    from lifedet.mission import Dist, Domain, Mission
-
-
-def discretise(dist: "Dist", domain: "Domain | None", card: int, mode: str) -> np.ndarray:
-    """Probability vector over `card` bins for one distribution spec."""
-    fam, prm = dist.family, dist.params
-    if fam == "probs":
-        return np.asarray(prm, dtype=float)
-    if fam == "weights":
-        w = np.asarray(prm, dtype=float)
-        return w / w.sum()
-    if fam == "beta":
-        a, b = prm
-        if mode == "point":
-            x = np.linspace(0.0, 1.0, card)
-            with np.errstate(divide="ignore"):
-                w = stats.beta.pdf(x, a, b)
-            if not np.all(np.isfinite(w)):
-                raise ValueError(
-                    f"Beta({a:g}, {b:g}) has infinite density at an end point, so point "
-                    "discretisation is undefined (NaN after normalising, as in the authors' V_B "
-                    "network); expected both parameters >= 1, or choices.discretisation = 'bin'")
-        else:
-            w = np.diff(stats.beta.cdf(np.linspace(0.0, 1.0, card + 1), a, b))
-    elif fam == "gaussian":
-        mu, sd = prm
-        lo, hi = domain.lo, domain.hi
-        if mode == "point":
-            x = lo + (np.arange(card) + 0.5) * (hi - lo) / card
-            w = stats.norm.pdf(x, mu, sd)
-        else:
-            w = np.diff(stats.norm.cdf(np.linspace(lo, hi, card + 1), mu, sd))
-    else:  # pragma: no cover - the loader admits only the families above
-        raise ValueError(f"unknown family {fam}")
-    s = w.sum()
-    if not s > 0:
-        raise ValueError(f"{fam}{tuple(prm)} puts no mass on the node's bins")
-    return w / s
+    from lifedet.mission import Mission
 
 
 def _import_pgmpy():

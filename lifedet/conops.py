@@ -1,6 +1,6 @@
 """The mission's threshold Concept of Operations (ConOps), the paper's baseline.
 
-Two variants (mission key `choices.conops`, CLI `--conops-variant`):
+Two variants (mission key `choices.conops`; `VARIANTS`):
 
 * `algorithm1` — the paper's Algorithm 1. Accumulate until the chamber is full (x = V); then run
   the instruments in mission order while the next one fits (use ≤ x), updating the belief after
@@ -8,7 +8,7 @@ Two variants (mission key `choices.conops`, CLI `--conops-variant`):
   when the sequence ends (or the next instrument does not fit) without a declaration, accumulate
   again. After a declaration (the rollout resets the sample in place) a new cycle starts with
   accumulation. Thresholds are checked only after an instrument's update, as in Phase 4.
-* `authors` — the authors' coded `conops_orbiter` (reference-model.md §8): refill only to
+* `authors` — the authors' coded `conops_orbiter` (docs/model.md §8.2): refill only to
   S = Σ use of the first five instruments (12 units), run a1…a5 (never the nanopore) with a
   strict volume test use < x, declare on a belief that lags one observation (the belief at the
   start of the previous step; the prior after a reset and at the start), and fall back to
@@ -25,10 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from lifedet.errors import InputError
+from lifedet.mission import CONOPS_VARIANTS
 from lifedet.model import ActionKind, Model
 
-VARIANTS = ("algorithm1", "authors")
-DEFAULT_T_BIOTIC, DEFAULT_T_ABIOTIC = 0.999, 0.001  # the authors' stored sweep config (ref §8)
+VARIANTS = CONOPS_VARIANTS  # the mission key `choices.conops` names one of them
+DEFAULT_T_BIOTIC, DEFAULT_T_ABIOTIC = 0.999, 0.001  # the authors' stored sweep config (docs/model.md §8)
 AUTHORS_SEQUENCE = 5  # the coded sequence a1..a5: the nanopore (a6) is never used
 
 
@@ -56,11 +57,12 @@ def _actions(model: Model) -> _Actions:
 
 
 def _check_thresholds(t_biotic: float, t_abiotic: float) -> None:
-    for flag, v in (("--t-biotic", t_biotic), ("--t-abiotic", t_abiotic)):
+    for name, v in (("t_biotic", t_biotic), ("t_abiotic", t_abiotic)):
         if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-            raise InputError(f"{flag}: expected a probability in [0, 1], got {v!r}")
+            raise InputError(f"ConOps threshold {name}: expected a probability in [0, 1], got {v!r}")
     if not t_abiotic < t_biotic:
-        raise InputError(f"--t-abiotic ({t_abiotic}) must be below --t-biotic ({t_biotic})")
+        raise InputError(f"ConOps thresholds: t_abiotic ({t_abiotic}) must be below t_biotic "
+                         f"({t_biotic})")
 
 
 def conops(model: Model, variant: str = "algorithm1", t_biotic: float = DEFAULT_T_BIOTIC,
@@ -72,7 +74,7 @@ def conops(model: Model, variant: str = "algorithm1", t_biotic: float = DEFAULT_
         return Algorithm1(acts, float(t_biotic), float(t_abiotic), float(model.prior[1]))
     if variant == "authors":
         return AuthorsConOps(acts, float(t_biotic), float(t_abiotic), float(model.prior[1]))
-    raise InputError(f"--conops-variant: expected one of {', '.join(VARIANTS)}, got '{variant}'")
+    raise InputError(f"ConOps variant: expected one of {', '.join(VARIANTS)}, got '{variant}'")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -26,6 +26,7 @@ import hashlib
 from dataclasses import dataclass, field
 from enum import IntEnum
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,7 @@ class Model:
     kind: np.ndarray  # (A,) ActionKind values
     use: np.ndarray  # (A,) volume units consumed (0 unless an instrument)
     declares: np.ndarray  # (A,) declared class index, -1 unless a declaration
-    obs: tuple[np.ndarray | None, ...] = field(repr=False)  # per action (K_a, n_y) or None
+    obs: tuple[Any, ...] = field(repr=False)  # per action: (K_a, n_y) array, None unless an instrument
     informative: np.ndarray = field(repr=False)  # (A, X) bool
     feasible: np.ndarray = field(repr=False)  # (A, X) bool
     next_volume: np.ndarray = field(repr=False)  # (A, X) deterministic successor, -1 for accumulate
@@ -58,6 +59,7 @@ class Model:
     discount: float
     declaration: str  # 'terminal' | 'reset'
     capacity: int
+    zero_likelihood: str  # the mission's rule for outcomes of probability 0 (lifedet.belief)
     obs_nodes: tuple[tuple[str, ...], ...] = ()  # per action: observed node names (for traces)
     obs_cards: tuple[tuple[int, ...], ...] = ()  # per action: their cardinalities
     likelihoods: tuple[np.ndarray, ...] = field(default=(), repr=False)  # per instrument, for reuse
@@ -171,7 +173,8 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  use=use, declares=declares, obs=obs, informative=informative,
                  feasible=feasible, next_volume=next_volume, acc_kernel=kernel,
                  prior=m.prior.copy(), reward=reward, discount=m.discount,
-                 declaration=m.choices.declaration, capacity=V, obs_nodes=nodes,
+                 declaration=m.choices.declaration, capacity=V,
+                 zero_likelihood=m.choices.zero_likelihood, obs_nodes=nodes,
                  obs_cards=cards, likelihoods=tuple(liks))
 
 
@@ -188,6 +191,7 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  feasible=np.ones((A, 1), dtype=bool), next_volume=np.zeros((A, 1), dtype=np.int64),
                  acc_kernel=np.ones((1, 1)), prior=m.prior.copy(), reward=reward[:, None, :],
                  discount=m.discount, declaration=m.choices.declaration, capacity=0,
+                 zero_likelihood=m.choices.zero_likelihood,
                  obs_nodes=tuple(("outcome",) for _ in range(ni)) + ((),) * nd,
                  obs_cards=tuple((len(i.outcomes),) for i in m.instruments) + ((),) * nd,
                  likelihoods=tuple(liks))
@@ -218,38 +222,6 @@ def accumulation_kernel(V: int, rate: float, sd_fraction: float, kernel: str) ->
 
 
 # ---------------------------------------------------------------------------------------------
-# belief update
-
-
-def bayes_update(belief: np.ndarray, lik: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Posterior ∝ belief ⊙ P(o | y), broadcast over leading axes (many beliefs × outcomes).
-
-    Returns (posterior, zero) where `zero` flags outcomes of zero probability under the belief;
-    there the belief is returned unchanged (the mission's `zero_likelihood = keep_belief`), and
-    callers count the event rather than crash as the authors' updater did.
-    """
-    joint = np.asarray(belief, dtype=float) * np.asarray(lik, dtype=float)
-    z = joint.sum(axis=-1, keepdims=True)
-    zero = z[..., 0] <= 0.0
-    post = np.where(zero[..., None], np.broadcast_to(belief, joint.shape),
-                    joint / np.where(z > 0.0, z, 1.0))
-    return post, zero
-
-
-def outcome_probabilities(belief: np.ndarray, lik: np.ndarray) -> np.ndarray:
-    """P(o | b) = Σ_y b_y P(o | y); belief (..., n_y), lik (K, n_y) -> (..., K)."""
-    return np.asarray(belief) @ np.asarray(lik).T
-
-
-def log_likelihood_ratio(lik: np.ndarray) -> np.ndarray:
-    """For two hidden classes: log P(o|y=1) − log P(o|y=0), ±inf where one is zero, nan if both.
-
-    In log-odds the Bayes update is the addition l' = l + llr(o)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.log(lik[:, 1]) - np.log(lik[:, 0])
-
-
-# ---------------------------------------------------------------------------------------------
 # fingerprint
 
 
@@ -271,6 +243,8 @@ def fingerprint(model: Model) -> str:
     the fingerprint identifies the decision problem, not its labels."""
     h = hashlib.sha256()
     h.update(f"lifedet-model-v1;{model.n_hidden};{model.declaration};".encode())
+    if model.zero_likelihood != "keep_belief":  # the default is not hashed (older fingerprints stay valid)
+        h.update(f"zero_likelihood={model.zero_likelihood};".encode())
     h.update(_canon(np.array([model.discount])))
     for arr in (model.kind, model.use, model.declares, model.informative.astype(np.int64),
                 model.feasible.astype(np.int64), model.next_volume, model.acc_kernel,
@@ -279,48 +253,3 @@ def fingerprint(model: Model) -> str:
     for o in model.obs:
         h.update(b"none" if o is None else _canon(o))
     return h.hexdigest()
-
-
-# ---------------------------------------------------------------------------------------------
-# outcomes grouped by their effect on the belief (two hidden classes)
-
-LLR_DECIMALS = 10
-
-
-@dataclass(frozen=True)
-class OutcomeGroups:
-    """An outcome table grouped by log-likelihood ratio (two hidden classes).
-
-    Outcomes with the same LLR move every belief to the same posterior, so for backups and
-    reachability only their summed likelihoods matter: an HRMS use has 5750 outcomes but about
-    420 distinct shifts. `lik[g] = Σ_{o in g} P(o | y)`; `llr[g]` is +inf for outcomes impossible
-    under class 0 (posterior certainty of class 1) and −inf for the reverse. `members[g]` lists a
-    representative outcome (for traces). Outcomes of probability 0 under both classes are dropped.
-    """
-
-    llr: np.ndarray  # (G,) sorted ascending
-    lik: np.ndarray  # (G, 2)
-    representative: np.ndarray  # (G,) an outcome index of each group
-
-    @property
-    def finite(self) -> np.ndarray:
-        return np.isfinite(self.llr)
-
-
-def group_outcomes(lik: np.ndarray, decimals: int = LLR_DECIMALS) -> OutcomeGroups:
-    """Group outcomes whose LLRs agree to `decimals` places (1e-10 by default).
-
-    Merging outcomes whose shifts differ by < 1e-10 changes a posterior by < 1e-10 relative:
-    far below any solver precision, and lower-bound backups stay valid lower bounds."""
-    lik = np.asarray(lik, dtype=float)
-    if lik.shape[1] != 2:
-        raise ValueError("outcome groups are defined for two hidden classes")
-    keep = np.flatnonzero((lik > 0).any(axis=1))
-    llr = log_likelihood_ratio(lik[keep])
-    key = np.where(np.isfinite(llr), np.round(llr, decimals), llr)
-    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
-    sums = np.zeros((len(uniq), 2))
-    np.add.at(sums, inv, lik[keep])
-    # the group's own LLR from the summed likelihoods (exact for identical members)
-    g_llr = np.where(np.isfinite(uniq), log_likelihood_ratio(sums), uniq)
-    return OutcomeGroups(llr=g_llr, lik=sums, representative=keep[first])

@@ -181,7 +181,8 @@ def pareto_front(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     fx, fy, best = [], [], np.inf
     for i in order:
         if y[i] < best:
-            fx.append(x[i]), fy.append(y[i])
+            fx.append(x[i])
+            fy.append(y[i])
             best = y[i]
     return np.array(fx), np.array(fy)
 

@@ -29,14 +29,15 @@ import io
 import json
 import math
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
-from lifedet.errors import InputError
+from lifedet.errors import FingerprintMismatch, InputError
 from lifedet.fileio import atomic_path
 
 FORMAT_VERSION = 1
@@ -165,7 +166,9 @@ def compute_regions(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, n
         if len(rows) == 0:
             raise InputError(f"policy has no alpha vector for volume level {x}")
         p, pr, orr = envelope(alpha, rows)
-        pts.append(p), prow.append(pr), orow.append(orr)
+        pts.append(p)
+        prow.append(pr)
+        orow.append(orr)
         offs.append(offs[-1] + len(p))
     return Regions(start=np.array(offs), points=np.concatenate(pts),
                    point_row=np.concatenate(prow), open_row=np.concatenate(orow),
@@ -340,7 +343,7 @@ def assemble(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, *, model
 def rebuild_model(policy: AlphaVectorPolicy, source: str = "<policy>", mission_path: str | None = None,
                   allow_mismatch: bool = False):
     """(mission, model) the policy was solved for: from its embedded effective mission, or from
-    `mission_path`. A fingerprint mismatch is an InputError unless `allow_mismatch`."""
+    `mission_path`. A fingerprint mismatch is a `FingerprintMismatch` unless `allow_mismatch`."""
     from lifedet import mission as M
     from lifedet.model import build_model
 
@@ -351,7 +354,7 @@ def rebuild_model(policy: AlphaVectorPolicy, source: str = "<policy>", mission_p
     model = build_model(mission)
     policy.check_model(model, source)
     if model.fingerprint != policy.model_fingerprint and not allow_mismatch:
-        raise InputError(f"{source}: model fingerprint mismatch: the policy was solved for "
-                         f"{policy.model_fingerprint[:16]}…, the mission gives "
-                         f"{model.fingerprint[:16]}… (use --allow-mismatch to proceed anyway)")
+        raise FingerprintMismatch(f"{source}: model fingerprint mismatch: the policy was solved "
+                                  f"for {policy.model_fingerprint[:16]}…, the mission gives "
+                                  f"{model.fingerprint[:16]}…")
     return mission, model

@@ -1,15 +1,20 @@
-"""TOML text helpers: locate a key's line, and rewrite one value in place.
+"""TOML text helpers: locate a key's line, rewrite one value in place, typed access.
 
 `tomllib` gives line numbers only for syntax errors, but a user fixing a semantic error (a CPD
 column that does not sum to 1) wants the line too; `line_of` finds it by a light scan of the
-text. `set_value` writes CLI overrides (`--lambda`) into the text itself, so that the effective
-mission embedded in a policy keeps the author's comments and still parses to the same data.
+text. `set_value` writes overrides (`--lambda`) into the text itself with tomlkit, so that the
+effective mission embedded in a policy keeps the author's comments and still parses to the same
+data. `Reader` is the typed access every loader uses: each failure names file, key and line.
 """
 from __future__ import annotations
 
+import math
 import re
 import tomllib
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from lifedet.errors import MissionError
 
 PathT = Sequence[str | int]
 
@@ -83,49 +88,105 @@ def line_of(text: str, path: PathT) -> int | None:
     return best
 
 
-def format_value(value: Any) -> str:
-    """A TOML literal for a float, int, bool or string (floats keep full precision)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        r = repr(value)
-        return r if any(c in r for c in ".eE") or r in ("inf", "-inf", "nan") else r + ".0"
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    raise TypeError(f"cannot write {type(value).__name__} as a TOML value")
-
-
 def set_value(text: str, section: tuple[str, ...], key: str, value: Any) -> str:
-    """Return `text` with `section.key = value`; replaces the value in place, keeping comments.
+    """Return `text` with `section.key = value`, edited by tomlkit so that every comment and the
+    author's layout survive (the effective mission embedded in a policy stays readable).
 
-    The key is added under the section header if absent, and the section is appended if absent.
-    The result is re-parsed to confirm the override took effect.
-    """
-    lines = text.splitlines()
-    literal = format_value(value)
-    target = tuple(section) + (key,)
-    header_line = None
-    for no, full, is_header in _scan(text):
-        if is_header and full == tuple(section):
-            header_line = no
-        if not is_header and full == target:
-            raw = lines[no - 1]
-            m = re.match(r"^(\s*[^=]+=\s*)([^#]*?)(\s*#.*)?$", raw)
-            if m is None:
-                raise ValueError(f"cannot rewrite line {no}: {raw!r}")
-            lines[no - 1] = m.group(1) + literal + (m.group(3) or "")
-            break
-    else:
-        if header_line is None:
-            lines += ["", "[" + ".".join(section) + "]", f"{key} = {literal}"]
-        else:
-            lines.insert(header_line, f"{key} = {literal}")
-    out = "\n".join(lines) + "\n"
-    data = tomllib.loads(out)
-    for k in target:
+    The section is created if absent. The result is re-parsed with `tomllib` (the reader every
+    other part uses) to confirm the override took effect."""
+    import tomlkit
+
+    doc = tomlkit.parse(text)
+    table: Any = doc
+    for name in section:
+        if name not in table:
+            table[name] = tomlkit.table()
+        table = table[name]
+    table[key] = value
+    out = tomlkit.dumps(doc)
+    data: Any = tomllib.loads(out)
+    for k in tuple(section) + (key,):
         data = data[k]
     if data != value:
-        raise ValueError(f"override of {'.'.join(target)} did not take effect")
+        raise ValueError(f"override of {'.'.join(tuple(section) + (key,))} did not take effect")
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# typed access with errors that name the file, the key and its line
+
+
+class Reader:
+    """Typed access to parsed TOML that raises `MissionError` with file, key and line."""
+
+    def __init__(self, source: str, text: str):
+        self.source, self.text = source, text
+
+    def fail(self, path: PathT, expected: str) -> NoReturn:
+        raise MissionError(self.source, dotted(path), expected, line_of(self.text, path))
+
+    def keys(self, table: Any, path: PathT, required: set[str],
+             optional: set[str] | frozenset[str] = frozenset()) -> None:
+        if not isinstance(table, dict):
+            self.fail(path, f"expected a table, got {tname(table)}")
+        for k in required:
+            if k not in table:
+                where = f"in [{dotted(path)}]" if path else "at the top level"
+                self.fail(tuple(path) + (k,), f"missing required key (expected {where})")
+        for k in table:
+            if k not in required and k not in optional:
+                allowed = ", ".join(sorted(set(required) | set(optional)))
+                self.fail(tuple(path) + (k,), f"unknown key (allowed here: {allowed})")
+
+    def get(self, table: dict, path: PathT, key: str, kind: str, default: Any = ...) -> Any:
+        p = tuple(path) + (key,)
+        if key not in table:
+            if default is ...:
+                self.fail(p, f"missing required key, expected {kind}")
+            return default
+        return self.check(table[key], p, kind)
+
+    def check(self, v: Any, p: PathT, kind: str) -> Any:
+        ok = {
+            "str": lambda v: isinstance(v, str),
+            "int": lambda v: isinstance(v, int) and not isinstance(v, bool),
+            "number": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool),
+            "table": lambda v: isinstance(v, dict),
+            "list": lambda v: isinstance(v, list),
+            "list[str]": lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+            "list[number]": lambda v: isinstance(v, list) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v),
+            "list[table]": lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+        }[kind]
+        if not ok(v):
+            self.fail(p, f"expected {_article(kind)}, got {tname(v)} {short(v)}")
+        if kind == "number" and not math.isfinite(v):
+            self.fail(p, f"expected a finite number, got {v}")
+        if kind == "list[number]" and not all(math.isfinite(x) for x in v):
+            self.fail(p, "expected finite numbers, got inf or nan")
+        return float(v) if kind == "number" else v
+
+    def choice(self, table: dict, path: PathT, key: str, options: tuple[str, ...], default: str) -> str:
+        v = self.get(table, path, key, "str", default)
+        if v not in options:
+            self.fail(tuple(path) + (key,), f"expected one of {', '.join(options)}, got '{v}'")
+        return str(v)
+
+
+def _article(kind: str) -> str:
+    return {"str": "a string", "int": "an integer", "number": "a number", "table": "a table",
+            "list": "an array", "list[str]": "an array of strings",
+            "list[number]": "an array of numbers", "list[table]": "an array of tables"}[kind]
+
+
+def tname(v: Any) -> str:
+    """A value's TOML type in words, for error messages."""
+    if isinstance(v, bool):
+        return "a boolean"
+    return {int: "an integer", float: "a number", str: "a string", list: "an array",
+            dict: "a table"}.get(type(v), type(v).__name__)
+
+
+def short(v: Any) -> str:
+    s = repr(v)
+    return f"({s[:40]}...)" if len(s) > 43 else f"({s})"

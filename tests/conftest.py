@@ -3,14 +3,21 @@ inference takes a second or two), policies are solved once. Tests must not mutat
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from lifedet import mission as M
 from lifedet.model import build_model
 
 DATA = Path(__file__).resolve().parent / "data"
+
+# CI runs derandomised (the same examples every run, so a red build is reproducible)
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 
 @pytest.fixture(scope="session")
@@ -45,8 +52,8 @@ def tiger_model(tiger_mission):
 
 @pytest.fixture(scope="session")
 def reference_tables() -> dict:
-    """The paper authors' tables re-derived independently from their code (a copy of
-    shared/reference-model-tables.json, so that a clean clone can run the tests)."""
+    """The paper authors' tables, re-derived independently from their public code (every CPD,
+    both network versions, the full HRMS likelihoods; the numbers docs/model.md quotes)."""
     return json.loads((DATA / "reference-model-tables.json").read_text())
 
 

@@ -1,9 +1,8 @@
 """Rendering verdicts: the terminal table, JSON (schema `lifedet-verify/1`) and JUnit XML.
 
 Renderers only read a `Report`; they never decide anything. The exit code is a pure function
-of the verdicts (`exit_code`). An HTML renderer (a later issue) belongs here too, as another
-function of `Report`, with its jinja2 templates in `verify/templates/` and
-`autoescape=True` (DESIGN.md pitfalls).
+of the verdicts (`exit_code`). An HTML renderer belongs here too, as another function of
+`Report`, with its jinja2 templates in `verify/templates/` and `autoescape=True`.
 """
 from __future__ import annotations
 
@@ -13,11 +12,11 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from typing import Any
 
+from lifedet.errors import ExitCode
 from verify.specs import Property, Severity
 from verify.verdict import Status, Verdict
 
 SCHEMA = "lifedet-verify/1"
-EXIT_OK, EXIT_VIOLATION = 0, 1
 
 
 @dataclass(frozen=True)
@@ -51,10 +50,10 @@ def exit_code(rows, strict: bool) -> int:
     """1 if a critical or major property is violated (or, with `strict`, any property is
     inconclusive), else 0. Minor violations are warnings."""
     if any(r.blocking for r in rows):
-        return EXIT_VIOLATION
+        return ExitCode.VIOLATION
     if strict and any(r.verdict.status == Status.INCONCLUSIVE for r in rows):
-        return EXIT_VIOLATION
-    return EXIT_OK
+        return ExitCode.VIOLATION
+    return ExitCode.OK
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from lifedet.errors import InputError
 from lifedet.tomlsource import line_of
@@ -54,7 +55,7 @@ class Property:
 
 def default_specs_dir() -> Path:
     """The shipped pre-launch property set for the Orbilander (package data)."""
-    return Path(str(resources.files("verify") / "specs"))
+    return Path(str(resources.files("verify") / "default_specs"))
 
 
 def load_specs(path: str | Path | None = None) -> list[Property]:

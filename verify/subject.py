@@ -16,9 +16,9 @@ import numpy as np
 
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy
-from verify.cells import Partition, Resolution, build_partition
-from verify.reach import Abstraction, build_abstraction, outcome_groups, reach_mask
-from verify.regions import ExactRegions, certify
+from verify.abstraction.cells import Partition, Resolution, build_partition
+from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, reach_mask
+from verify.regions.exact import ExactRegions, certify
 
 
 class Scope(str, Enum):

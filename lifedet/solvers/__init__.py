@@ -6,15 +6,23 @@ certified dense-grid reference that checks it. Both return a `Solution`.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from lifedet.model import Model
-from lifedet.solvers.solution import Solution
+if TYPE_CHECKING:  # pragma: no cover
+    from lifedet.model import Model
+    from lifedet.solvers.solution import Solution
 
-SOLVERS = ("sarsop", "grid")
+SOLVERS = {
+    "sarsop": "point-based SARSOP on the mixed-observability model (production)",
+    "grid": "certified dense log-odds grid (reference: checks SARSOP)",
+}
+DEFAULT_SOLVER = "sarsop"
+DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)
+DEFAULT_TIMEOUT = 200.0  # seconds, the authors' SARSOP budget
 
 
-def run(model: Model, solver: str = "sarsop", *, precision: float = 1e-6, timeout: float = 200.0,
-        seed: int = 0, progress=None) -> Solution:
+def run(model: "Model", solver: str = DEFAULT_SOLVER, *, precision: float = DEFAULT_PRECISION,
+        timeout: float = DEFAULT_TIMEOUT, seed: int = 0, progress=None) -> "Solution":
     """Solve `model`; `progress(report: dict)` receives time, iterations, bounds and alpha count."""
     if solver == "sarsop":
         from lifedet.solvers import sarsop
@@ -22,6 +30,7 @@ def run(model: Model, solver: str = "sarsop", *, precision: float = 1e-6, timeou
         return sarsop.solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress)
     if solver == "grid":
         from lifedet.solvers import grid
+        from lifedet.solvers.solution import Solution
 
         def grid_progress(sweep, wall, lo, up):
             if progress is not None:

@@ -25,9 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import fft as sfft
-from scipy.special import expit
 
-from lifedet.model import ActionKind, Model, group_outcomes
+from lifedet import belief as B
+from lifedet.errors import InputError
+from lifedet.model import ActionKind, Model
 from lifedet.policy import envelope
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
@@ -67,7 +68,7 @@ class _Instrument:
 
 
 def _offsets(model: Model, a: int, h: float, G: int) -> _Instrument:
-    g = group_outcomes(model.obs[a])
+    g = B.group_outcomes(model.obs[a])
     fin = np.isfinite(g.llr)
     d = np.floor(g.llr[fin] / h).astype(np.int64)
     d = np.clip(d, -G - 1, G + 1)  # beyond the grid every offset clips to the same segment
@@ -97,15 +98,16 @@ def _correlate(inst: _Instrument, seg: np.ndarray, G: int) -> np.ndarray:
     return out[..., M - 1: M - 1 + G]
 
 
-def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precision: float = 1e-6,
-          tol: float = 1e-13, max_sweeps: int = 100_000, timeout: float = math.inf,
+def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
+          spacing: float = 1.0 / 64, tol: float = 1e-13, max_sweeps: int = 100_000,
           progress=None) -> GridResult:
     """Iterate both bounds until the root gap is at most `precision`, a sweep changes nothing
     by more than `tol`, or `timeout` seconds pass (precision 0 iterates to convergence).
     `progress(sweep, wall, root_lower, root_upper)` is called after each sweep; Ctrl-C stops
     after the current volume update with valid bounds."""
     if model.n_hidden != 2:
-        raise ValueError("the grid solver handles two hidden classes")
+        raise InputError(f"{model.name}: the grid solver handles two hidden classes; this "
+                         f"model has {model.n_hidden} ({', '.join(model.hidden_states)})")
     if points < 3:
         raise ValueError("points must be >= 3")
     if spacing <= 0 or math.frexp(spacing)[0] != 0.5:
@@ -113,19 +115,19 @@ def solve(model: Model, *, points: int = 4001, spacing: float = 1.0 / 64, precis
     t0 = time.perf_counter()
     X, A, G, gamma = model.n_volumes, model.n_actions, points, model.discount
     h = spacing
-    lp = math.log(model.prior[1] / model.prior[0])
+    lp = B.prior_logodds(model.prior)
     k0 = int(np.clip(round((G - 1) / 2 - lp / h), 0, G - 1))  # prior's grid index
     l = lp + (np.arange(G) - k0) * h
     bel = np.zeros((G + 2, 2))  # padded points: 0 -> b=0, 1..G grid, G+1 -> b=1
     bel[0] = (1.0, 0.0)
     bel[G + 1] = (0.0, 1.0)
-    bel[1:G + 1, 0] = expit(-l)
-    bel[1:G + 1, 1] = expit(l)
+    bel[1:G + 1, 0] = B.expit(-l)
+    bel[1:G + 1, 1] = B.expit(l)
     prior_pt = k0 + 1  # padded index of the prior
     mid = np.zeros((G + 1, 2))  # a belief inside each segment, where lower vectors are chosen
     mid[0], mid[G] = bel[0], bel[G + 1]
     lm = l[:-1] + h / 2
-    mid[1:G, 0], mid[1:G, 1] = expit(-lm), expit(lm)
+    mid[1:G, 0], mid[1:G, 1] = B.expit(-lm), B.expit(lm)
 
     insts = {int(a): _offsets(model, int(a), h, G) for a in model.instruments}
 
@@ -269,5 +271,7 @@ def _prune(Lvec: np.ndarray, Lact: np.ndarray):
         vecs, acts = uniq[:, :2], uniq[:, 2].astype(np.int64)
         _, prow, orow = envelope(vecs)
         keep = np.unique(np.concatenate([prow, orow]))
-        al.append(vecs[keep]), ac.append(acts[keep]), vo.append(np.full(len(keep), x))
+        al.append(vecs[keep])
+        ac.append(acts[keep])
+        vo.append(np.full(len(keep), x))
     return np.concatenate(al), np.concatenate(ac), np.concatenate(vo).astype(np.int64)

@@ -18,14 +18,14 @@ to about 420), and the Bayes update is an addition in log-odds.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import expit
 
-from lifedet.model import ActionKind, Model, group_outcomes
+from lifedet import belief as B
+from lifedet.errors import InputError
+from lifedet.model import ActionKind, Model
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
 from lifedet.solvers.solution import Solution
@@ -149,7 +149,8 @@ class Sarsop:
 
     def __init__(self, model: Model, seed: int = 0):
         if model.n_hidden != 2:
-            raise ValueError("the SARSOP solver handles two hidden classes")
+            raise InputError(f"{model.name}: the SARSOP solver handles two hidden classes; this "
+                             f"model has {model.n_hidden} ({', '.join(model.hidden_states)})")
         self.m = model
         self.rng = np.random.default_rng(seed)
         self.gamma = model.discount
@@ -158,7 +159,7 @@ class Sarsop:
         self.scale = float(np.max(np.abs(model.reward[model.feasible])))
         self.groups: dict[int, _Groups] = {}
         for a in model.instruments:
-            g = group_outcomes(model.obs[a])
+            g = B.group_outcomes(model.obs[a])
             self.groups[int(a)] = _Groups(g.llr, g.lik[:, 0].copy(), g.lik[:, 1].copy(), g.lik)
         self.backups = 0
         self.trials = 0
@@ -195,12 +196,7 @@ class Sarsop:
         """Posterior b and probability of every outcome group of instrument a at belief b:
         in log-odds the update is l + llr(group); certainty groups give exactly 0 or 1."""
         g = self.groups[a]
-        p = (1.0 - b) * g.S0 + b * g.S1
-        if 0.0 < b < 1.0:
-            post = expit(math.log(b / (1.0 - b)) + g.llr)
-        else:
-            post = np.full(len(p), b)
-        return post, p
+        return B.posteriors(b, g.llr), (1.0 - b) * g.S0 + b * g.S1
 
     def backup(self, x: int, b: float) -> tuple[np.ndarray, int, list]:
         """Point-based backup at (x, b): improves both bounds there. Returns (Q_upper per
@@ -356,7 +352,7 @@ def _kinks(q: np.ndarray) -> list[float]:
     return [float(p) for p in pts[1:-1]]
 
 
-def solve(model: Model, *, precision: float = 1e-3, timeout: float = 200.0, seed: int = 0,
+def solve(model: Model, *, precision: float, timeout: float, seed: int = 0,
           progress=None) -> Solution:
     t0 = time.perf_counter()
     s = Sarsop(model, seed=seed)

@@ -1,0 +1,84 @@
+"""The `lifedet` command: one sub-command per user job, one module per sub-command.
+
+Exit codes (`lifedet.errors.ExitCode`): 0 success (for `verify`: nothing critical or major
+violated), 1 a blocking property violation (or an INCONCLUSIVE verdict under --strict), 2
+unusable input (bad file, bad option, model mismatch), 3 internal error (a bug: one line asking
+for a report; the traceback with --debug or LIFEDET_DEBUG=1), 130 interrupted. Input errors
+print one message naming the file, field and expected form — never a traceback.
+
+Heavy imports (numpy, scipy, pgmpy, z3, matplotlib) happen inside the commands, so that
+`lifedet --help` stays fast.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import traceback
+
+from lifedet.errors import ExitCode, FingerprintMismatch, InputError
+
+# the sub-commands, in the order `lifedet --help` lists them (module lifedet.cli.<name>)
+COMMANDS = ("model", "solve", "inspect", "simulate", "experiment", "verify", "demo")
+
+EPILOG = """exit codes:
+  0    success (verify: nothing critical or major violated)
+  1    a critical or major property violated (or INCONCLUSIVE with --strict)
+  2    unusable input: a bad file, option or spec; a model fingerprint mismatch
+  3    internal error (please report it; --debug or LIFEDET_DEBUG=1 shows the traceback)
+  130  interrupted (Ctrl-C)"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse exits 2 on bad options already; keep its message short and ours consistent."""
+
+    def error(self, message: str):  # pragma: no cover - exercised through the CLI tests
+        self.print_usage(sys.stderr)
+        self.exit(ExitCode.INPUT, f"lifedet: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="lifedet", description="Verifiable autonomous science operations: "
+                     "solve, simulate and verify life-detection policies.", epilog=EPILOG,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an internal error")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMANDS:
+        importlib.import_module(f"lifedet.cli.{name}").register(sub)
+    for p in sub.choices.values():  # `lifedet solve ... --debug` works too
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of an internal error")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit code (the console script exits with it)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, or a bad option (argparse already printed why)
+        return int(e.code or 0)
+    debug = args.debug or os.environ.get("LIFEDET_DEBUG", "") not in ("", "0")
+    try:
+        return int(args.func(args) or 0)
+    except FingerprintMismatch as e:
+        print(f"lifedet: error: {e} (use --allow-mismatch to proceed anyway)", file=sys.stderr)
+        return ExitCode.INPUT
+    except InputError as e:
+        print(f"lifedet: error: {e}", file=sys.stderr)
+        return ExitCode.INPUT
+    except KeyboardInterrupt:
+        print("lifedet: interrupted", file=sys.stderr)
+        return ExitCode.INTERRUPTED
+    except BrokenPipeError:  # e.g. `lifedet model | head`
+        return ExitCode.OK
+    except Exception as e:  # a bug: never let it look like a verdict (exit 1)
+        if debug:
+            traceback.print_exc()
+        where = "" if debug else " (run with --debug or LIFEDET_DEBUG=1 for the traceback)"
+        print(f"lifedet: internal error: {type(e).__name__}: {e} — please report{where}",
+              file=sys.stderr)
+        return ExitCode.INTERNAL

@@ -1,0 +1,6 @@
+"""`python -m lifedet.cli`: the same as the `lifedet` command."""
+import sys
+
+from lifedet.cli import main
+
+sys.exit(main())

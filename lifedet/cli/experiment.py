@@ -1,0 +1,51 @@
+"""`lifedet experiment`: the paper's figures and tables, reproducible with one command."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from lifedet.cli.common import positive_float, positive_int
+from lifedet.cli.simulate import add_rollout_size
+from lifedet.errors import ExitCode
+
+NAME = "experiment"
+
+
+def register(sub) -> None:
+    from lifedet import experiments as E
+
+    p = sub.add_parser(
+        NAME, help="reproduce the paper's Pareto figure, action maps and off-nominal table",
+        description="λ sweep and ConOps grid (Pareto figure, action maps, alpha vectors) and the "
+                    "off-nominal accumulation table, for the consistent default model and for "
+                    "the authors' model with the authors' test network. Results are cached in "
+                    "DIR/.cache, so a rerun computes only what changed.")
+    p.add_argument("which", choices=E.WHICH)
+    p.add_argument("--out", metavar="DIR", default=os.path.join("reports", "experiments"),
+                   help="output folder (default reports/experiments)")
+    add_rollout_size(p)
+    p.add_argument("--precision", type=positive_float, default=None, metavar="P",
+                   help="SARSOP root-gap target (default: the solver default)")
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="J",
+                   help="worker processes (default: every core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from lifedet import experiments as E
+    from lifedet.errors import InputError
+
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise InputError(f"--out {args.out}: exists and is not a folder")
+    jobs = (os.cpu_count() or 1) if args.jobs is None else args.jobs
+    cfg = E.Config(episodes=args.episodes, steps=args.steps, seed=args.seed,
+                   **({"precision": args.precision} if args.precision is not None else {}))
+    t0 = time.perf_counter()
+    result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet)
+    print(E.format_summary(result))
+    print(f"wrote {os.path.join(args.out, 'index.html')} ({result.computed} computed, "
+          f"{result.cached} cached, {time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    return ExitCode.OK

@@ -1,0 +1,54 @@
+"""`lifedet inspect`: a policy file's solver metadata and its exact action regions."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from lifedet.cli.common import nonnegative_int
+from lifedet.errors import ExitCode, InputError
+
+NAME = "inspect"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(NAME, help="show a policy file's metadata and exact action regions")
+    p.add_argument("policy", metavar="POLICY.npz")
+    p.add_argument("--volume", type=nonnegative_int, default=None, help="only this volume level")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from lifedet.policy import AlphaVectorPolicy
+
+    policy = AlphaVectorPolicy.load(args.policy)
+    if policy.n_hidden != 2:
+        raise InputError(f"{args.policy}: regions are shown for two hidden classes only")
+    if args.volume is not None and not 0 <= args.volume < policy.n_volumes:
+        raise InputError(f"--volume: expected 0..{policy.n_volumes - 1}, got {args.volume}")
+    vols = range(policy.n_volumes) if args.volume is None else [args.volume]
+    names = policy.action_names
+    regions = {x: [{"from": lo, "to": hi, "action": names[policy.action[row]],
+                    "action_at_from": names[policy.action[prow]]}
+                   for lo, hi, row, prow in policy.regions.volume(x)] for x in vols}
+    meta = policy.solver
+    if args.json:
+        print(json.dumps({"policy": str(args.policy), "model_fingerprint": policy.model_fingerprint,
+                          "alpha_count": int(len(policy.alpha)), "solver": meta,
+                          "regions": {str(x): r for x, r in regions.items()}}, indent=1))
+        return ExitCode.OK
+    print(f"policy       {args.policy}")
+    print(f"solver       {meta.get('name')} v{meta.get('version')}, lambda {meta.get('lambda')}, "
+          f"stop: {meta.get('stop_reason')}, root gap {meta.get('root_gap', float('nan')):.3e}")
+    print(f"fingerprint  {policy.model_fingerprint}")
+    print(f"vectors      {len(policy.alpha)} over {policy.n_volumes} volume levels")
+    print("regions      volume: b = P(class 1) intervals and their actions (same-action runs merged)")
+    for x, regs in regions.items():
+        merged: list[list] = []
+        for r in regs:
+            if merged and merged[-1][2] == r["action"]:
+                merged[-1][1] = r["to"]
+            else:
+                merged.append([r["from"], r["to"], r["action"]])
+        print(f"  {x:>4}: " + "  ".join(f"[{lo:.4f}, {hi:.4f}] {a}" for lo, hi, a in merged))
+    return ExitCode.OK

@@ -1,0 +1,72 @@
+"""`lifedet solve`: compute an offline policy and write it as `policy.npz`."""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from lifedet.cli.common import (
+    add_mission,
+    add_overrides,
+    load_mission_with_overrides,
+    nonnegative_int,
+    npz_path,
+    positive_float,
+)
+from lifedet.errors import ExitCode
+
+NAME = "solve"
+
+
+def register(sub) -> None:
+    from lifedet import solvers
+
+    p = sub.add_parser(NAME, help="compute an offline policy (SARSOP or the grid reference)")
+    add_mission(p)
+    add_overrides(p)
+    p.add_argument("--solver", choices=tuple(solvers.SOLVERS), default=solvers.DEFAULT_SOLVER,
+                   help="; ".join(f"{k}: {v}" for k, v in solvers.SOLVERS.items()))
+    p.add_argument("--precision", type=positive_float, default=solvers.DEFAULT_PRECISION,
+                   help="stop when the root gap (max over volumes at the prior) is below this "
+                        f"(default {solvers.DEFAULT_PRECISION:g})")
+    p.add_argument("--timeout", type=positive_float, default=solvers.DEFAULT_TIMEOUT,
+                   help=f"wall-clock limit in seconds (default {solvers.DEFAULT_TIMEOUT:g})")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the solver's tie-breaking")
+    p.add_argument("-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from lifedet import solvers
+    from lifedet.model import build_model
+    from lifedet.progress import SolveTable
+
+    t0 = time.perf_counter()
+    mission = load_mission_with_overrides(args)
+    model = build_model(mission)
+    t_model = time.perf_counter() - t0
+    table = SolveTable(quiet=args.quiet)
+    sol = solvers.run(model, args.solver, precision=args.precision, timeout=args.timeout,
+                      seed=args.seed, progress=table)
+    lam = mission.reward.lam if mission.reward else None
+    policy = sol.to_policy(model, mission.text, lam)
+    policy.save(args.output)
+    summary = {
+        "policy": str(args.output), "solver": sol.solver, "mission": mission.name,
+        "lambda": lam, "model_fingerprint": model.fingerprint, "stop_reason": sol.stop_reason,
+        "root_gap": sol.root_gap, "mean_gap": sol.mean_gap,
+        "start": {"lower": float(sol.root_lower[0]), "upper": float(sol.root_upper[0])},
+        "root_lower": sol.root_lower.tolist(), "root_upper": sol.root_upper.tolist(),
+        "alpha_count": int(len(sol.alpha)), "iterations": sol.iterations,
+        "wall_s": round(sol.wall_s, 4), "model_s": round(t_model, 4),
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"{sol.solver}: {sol.stop_reason} after {sol.wall_s:.2f} s "
+              f"(model {t_model:.2f} s); root gap {sol.root_gap:.3e} (mean {sol.mean_gap:.3e}); "
+              f"value at the start in [{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; "
+              f"{len(sol.alpha)} alpha vectors -> {args.output}")
+    return ExitCode.OK

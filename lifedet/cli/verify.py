@@ -1,0 +1,52 @@
+"""`lifedet verify POLICY [SPECS]`: prove the properties of a policy before launch.
+
+Exit codes: 0 nothing critical or major violated, 1 a critical or major property violated (or,
+with --strict, any property inconclusive), 2 unusable input (bad policy or spec file, model
+fingerprint mismatch without --allow-mismatch), 3 an internal error.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+NAME = "verify"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(NAME, help="prove properties of a policy against its model (CI exit codes)",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("policy", metavar="POLICY", help="policy.npz written by `lifedet solve`")
+    p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
+                   help="folder of property spec files (*.toml) or one file "
+                        "(default: the shipped Orbilander pre-launch set)")
+    p.add_argument("--mission", metavar="FILE", default=None,
+                   help="rebuild the model from this mission instead of the one embedded in the policy")
+    p.add_argument("--allow-mismatch", action="store_true",
+                   help="proceed although the model's fingerprint differs from the policy's")
+    p.add_argument("--json", action="store_true", help="print every verdict as JSON on stdout "
+                   "(the table then goes to stderr)")
+    p.add_argument("--json-out", metavar="FILE", default=None, help="write the JSON report to FILE")
+    p.add_argument("--junit", metavar="FILE", default=None, help="write JUnit XML to FILE "
+                   "(one testcase per property)")
+    p.add_argument("--strict", action="store_true", help="exit 1 on inconclusive verdicts too")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from lifedet.fileio import write_text
+    from verify import report as R
+    from verify.run import verify_policy
+
+    rep = verify_policy(args.policy, args.specs, mission_path=args.mission,
+                        allow_mismatch=args.allow_mismatch, strict=args.strict)
+    text = R.render_table(rep)
+    if args.json_out:
+        write_text(args.json_out, R.dumps(rep) + "\n")
+    if args.junit:
+        write_text(args.junit, R.to_junit(rep))
+    if args.json:
+        print(R.dumps(rep))
+        print(text, file=sys.stderr)
+    else:
+        print(text)
+    return rep.exit_code

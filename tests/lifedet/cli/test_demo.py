@@ -1,0 +1,30 @@
+"""`lifedet demo`: the README's main job, end to end on the default mission."""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from lifedet.cli import main
+from lifedet.policy import AlphaVectorPolicy
+
+
+@pytest.mark.slow
+def test_demo_solves_verifies_and_reports(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "PROVED" in text and "feasible-actions" in text
+    policy = AlphaVectorPolicy.load(out / "policy.npz")
+    assert policy.solver["root_gap"] <= 1e-6
+    report = json.loads((out / "verdicts.json").read_text())
+    ids = {v["id"] for v in report["verdicts"]}
+    assert {"feasible-actions", "declares-eventually"} <= ids
+    cases = ET.parse(out / "junit.xml").getroot().iter("testcase")
+    assert {c.get("name").split(" ")[0] for c in cases} == ids
+    # the default λ = 0.72 policy declares at the prior at high volumes: a real finding that
+    # `--gate` turns into the verifier's exit code
+    statuses = {v["id"]: v["status"] for v in report["verdicts"]}
+    assert statuses["evidence-before-declaration"] == "VIOLATED"
+    assert main(["demo", "--out", str(out), "--gate"]) == 1

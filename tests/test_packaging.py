@@ -1,0 +1,87 @@
+"""Packaging matches the tree: a wheel built from a clean copy of the repository, installed in
+a fresh virtual environment, runs `lifedet demo` and `lifedet verify` with the default specs
+from a folder outside the repository (so package data, not the checkout, is what is found).
+
+The venv sees the already-installed dependencies (`--system-site-packages`) and gets the wheel
+with `--no-deps`, so the test needs no network beyond what building a wheel needs.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import venv
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _clean_copy(dst: Path) -> None:
+    """The files git would check out (tracked, plus new files not ignored)."""
+    out = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout.split("\n")
+    for rel in filter(None, out):
+        src = ROOT / rel
+        if src.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("needs a git checkout to know which files are part of the repository")
+    src = tmp_path_factory.mktemp("clone")
+    _clean_copy(src)
+    dist = tmp_path_factory.mktemp("dist")
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    (whl,) = dist.glob("lifedet-*.whl")
+    return whl
+
+
+def test_wheel_ships_every_data_file_and_no_phantom(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for m in ("orbilander", "orbilander-authors", "orbilander-authors-testnet", "tiger"):
+        assert f"lifedet/missions/{m}.toml" in names
+    specs = {n for n in names if n.startswith("verify/default_specs/")}
+    assert specs == {f"verify/default_specs/{f.name}" for f in (ROOT / "specs").glob("*.toml")}
+    assert "lifedet/experiments/templates/index.html.j2" in names
+    assert not any(n.startswith(("tests/", "benchmarks/", "scripts/")) for n in names)
+
+
+def test_default_specs_are_the_repository_specs():
+    """`specs/` (what users copy and edit) and the shipped set are the same files."""
+    ours = {p.name: p.read_bytes() for p in (ROOT / "specs").glob("*.toml")}
+    shipped = {p.name: p.read_bytes() for p in (ROOT / "verify" / "default_specs").glob("*.toml")}
+    assert ours == shipped, "copy specs/*.toml to verify/default_specs/ (they must stay identical)"
+
+
+@pytest.mark.slow
+def test_installed_wheel_runs_demo_and_verify(wheel, tmp_path):
+    env_dir = tmp_path / "venv"
+    venv.EnvBuilder(system_site_packages=True, with_pip=True).create(env_dir)
+    py = env_dir / "bin" / "python"
+    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    where = subprocess.run([str(py), "-c", "import lifedet, verify; print(lifedet.__file__); print(verify.__file__)"],
+                           cwd=work, capture_output=True, text=True, check=True).stdout.split()
+    assert all(str(env_dir) in w for w in where), where  # the wheel, not the checkout
+    exe = env_dir / "bin" / "lifedet"
+    demo = subprocess.run([str(exe), "demo", "--out", "out", "--precision", "1e-3"], cwd=work,
+                          capture_output=True, text=True, timeout=600)
+    assert demo.returncode == 0, demo.stderr[-2000:]
+    ver = subprocess.run([str(exe), "verify", "out/policy.npz", "--json"], cwd=work,
+                         capture_output=True, text=True, timeout=600)
+    assert ver.returncode in (0, 1), ver.stderr[-2000:]
+    rep = json.loads(ver.stdout)
+    assert rep["summary"]["total"] == sum(p.read_text().count("[[property]]") for p in (ROOT / "specs").glob("*.toml"))
+    assert "default_specs" in rep["specs"]

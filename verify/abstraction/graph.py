@@ -1,0 +1,247 @@
+"""The sound interval abstraction of the closed loop (engine (b); engine (a) is the exact
+enumeration in `verify.abstraction.enumeration`).
+
+Two hidden classes, beliefs in log-odds l. The closed loop at (x, l) with action a = π(x, l):
+
+* informative instrument: x' = next_volume[a, x], l' = l + llr(o) for every outcome o of
+  nonzero probability (outcomes grouped by their LLR: an HRMS use has 5750 outcomes but about
+  420 distinct shifts; ±∞ shifts lead to certainty);
+* uninformative instrument: x' = next_volume[a, x], l' = l;
+* accumulate: x' ~ acc_kernel[x], l' = prior (a new sample);
+* declaration: back to the prior at the same volume (the closed loop of the rollouts; checkers
+  that need the declaration to end the run treat declaring cells as absorbing).
+
+`build_abstraction` is exhaustive: the image of a cell (lo, hi) under a shift s is exactly
+(lo + s, hi + s) because the update is monotone; it is widened by `EPS` (far above float
+rounding and the 1e-10 LLR grouping) and connected to every cell it overlaps, so every concrete
+successor is covered. Only cells reachable from the start cells are expanded, in bulk, one
+breadth-first layer at a time. Each abstract transition ("hyperedge") keeps P(group | b) at
+both ends of the cell: the probability is linear in b, so the two ends bound it over the whole
+cell.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from lifedet.belief import OutcomeGroups, group_outcomes
+from lifedet.model import ActionKind, Model
+from lifedet.policy import AlphaVectorPolicy
+from verify.abstraction.cells import Partition
+from verify.arithmetic import expit
+
+EPS = 1e-9  # log-odds widening of every image
+FMAX = np.finfo(float).max
+
+
+class EdgeKind(IntEnum):
+    OUTCOME = 0  # an informative instrument outcome group
+    SILENT = 1  # an uninformative instrument use (belief unchanged)
+    ACCUMULATE = 2  # to the prior at a new volume
+    DECLARE = 3  # reset to the prior at the same volume
+
+
+def outcome_groups(model: Model) -> tuple[OutcomeGroups | None, ...]:
+    """LLR groups of every instrument's outcome table (None for other actions)."""
+    return tuple(group_outcomes(model.obs[a]) if model.kind[a] == ActionKind.INSTRUMENT else None
+                 for a in range(model.n_actions))
+
+
+# ---------------------------------------------------------------------------------------------
+# engine (b): the abstraction
+
+
+@dataclass(frozen=True)
+class Abstraction:
+    """Abstract transitions of the reachable cells, sorted by source cell.
+
+    Hyperedge h leaves cell `src[h]`; with probability between `p_lo[h]` and `p_hi[h]` (its
+    values at the two ends of the cell, linear in between) the successor is one of the cells
+    `targets(h)` = `tgt[tstart[h]:tstart[h+1]]`, a contiguous run of cells of one volume."""
+
+    partition: Partition
+    starts: np.ndarray
+    reached: np.ndarray  # (C,) bool: expanded (reachable from `starts`)
+    src: np.ndarray  # (H,)
+    kind: np.ndarray  # (H,) EdgeKind
+    label: np.ndarray  # (H,) group index (OUTCOME), new volume (ACCUMULATE), else -1
+    p_lo: np.ndarray  # (H,)
+    p_hi: np.ndarray  # (H,)
+    tstart: np.ndarray  # (H+1,)
+    tgt: np.ndarray  # (E,)
+    hstart: np.ndarray = field(repr=False)  # (C+1,) hyperedges of cell c: hstart[c]:hstart[c+1]
+
+    @property
+    def n_cells(self) -> int:
+        return self.partition.n_cells
+
+    @property
+    def n_hyperedges(self) -> int:
+        return len(self.src)
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.tgt)
+
+    @cached_property
+    def edge_src(self) -> np.ndarray:
+        return np.repeat(self.src, np.diff(self.tstart))
+
+    @cached_property
+    def edge_h(self) -> np.ndarray:
+        return np.repeat(np.arange(self.n_hyperedges), np.diff(self.tstart))
+
+    @cached_property
+    def adjacency(self) -> sp.csr_matrix:
+        """Cell graph (an edge for every hyperedge target), C × C."""
+        n = self.n_cells
+        return sp.csr_matrix((np.ones(self.n_edges, dtype=np.int8), (self.edge_src, self.tgt)),
+                             shape=(n, n))
+
+    @cached_property
+    def weighted(self) -> sp.csr_matrix:
+        """Cell graph weighted by −log of an upper bound on P(c → t) (the larger end
+        probabilities of the hyperedges from c that overlap t, summed), plus 1e-9 since sparse
+        graphs drop zero weights: shortest paths are the most probable ones. Used only to
+        choose which abstract counterexample to replay first."""
+        p = np.maximum(self.p_lo, self.p_hi)[self.edge_h]
+        g = sp.csr_matrix((p, (self.edge_src, self.tgt)), shape=(self.n_cells, self.n_cells))
+        g.sum_duplicates()
+        g.data = -np.log(np.clip(g.data, 1e-300, 1.0)) + 1e-9
+        return g
+
+    def targets(self, h: int) -> np.ndarray:
+        return self.tgt[self.tstart[h]:self.tstart[h + 1]]
+
+
+def reach_mask(adj: sp.csr_matrix, starts: np.ndarray) -> np.ndarray:
+    """Nodes reachable from any of `starts` (bool mask), by one BFS from a virtual root."""
+    n = adj.shape[0]
+    starts = np.unique(np.asarray(starts, dtype=np.int64))
+    root = sp.csr_matrix((np.ones(len(starts), dtype=np.int8), (np.zeros(len(starts), dtype=np.int64), starts)),
+                         shape=(1, n + 1))
+    big = sp.vstack([sp.hstack([adj, sp.csr_matrix((n, 1), dtype=np.int8)]), root]).tocsr()
+    order = csgraph.breadth_first_order(big, n, directed=True, return_predecessors=False)
+    mask = np.zeros(n + 1, dtype=bool)
+    mask[order] = True
+    return mask[:n]
+
+
+def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
+                      starts: np.ndarray, groups: tuple[OutcomeGroups | None, ...] | None = None,
+                      eps: float = EPS) -> Abstraction:
+    """Expand the cells reachable from `starts`, one breadth-first layer at a time."""
+    if model.n_hidden != 2:
+        raise ValueError("the interval abstraction needs two hidden classes")
+    groups = outcome_groups(model) if groups is None else groups
+    C = part.n_cells
+    reached = np.zeros(C, dtype=bool)
+    frontier = np.unique(np.asarray(starts, dtype=np.int64))
+    reached[frontier] = True
+    parts: list[dict[str, np.ndarray]] = []
+    keys_lo, keys_hi = part.keys(part.lo), part.keys(part.hi)
+    while len(frontier):
+        hs = _expand(model, part, groups, frontier, keys_lo, keys_hi, eps)
+        parts.append(hs)
+        mark = np.zeros(C, dtype=bool)
+        mark[_ranges(hs["first"], hs["last"])] = True
+        frontier = np.flatnonzero(mark & ~reached)
+        reached[frontier] = True
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    order = np.argsort(cat["src"], kind="stable")
+    cat = {k: v[order] for k, v in cat.items()}
+    counts = cat["last"] - cat["first"] + 1
+    tstart = np.concatenate([[0], np.cumsum(counts)])
+    hstart = np.searchsorted(cat["src"], np.arange(C + 1), side="left")
+    return Abstraction(partition=part, starts=np.unique(np.asarray(starts, dtype=np.int64)),
+                       reached=reached, src=cat["src"], kind=cat["kind"], label=cat["label"],
+                       p_lo=cat["p_lo"], p_hi=cat["p_hi"], tstart=tstart,
+                       tgt=_ranges(cat["first"], cat["last"]), hstart=hstart)
+
+
+def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Concatenation of the integer ranges first[i]..last[i] (inclusive)."""
+    n = last - first + 1
+    if len(n) == 0:
+        return np.zeros(0, dtype=np.int64)
+    off = np.repeat(np.cumsum(n) - n, n)
+    return np.repeat(first, n) + (np.arange(n.sum()) - off)
+
+
+def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps) -> dict:
+    """Hyperedges of the frontier cells F (all kinds), as flat arrays."""
+    out = []
+    act = part.action[F]
+    kinds = model.kind[act]
+    # declarations: reset to the prior of the same volume
+    d = F[kinds == ActionKind.DECLARE]
+    if len(d):
+        t = part.prior_cell[part.volume[d]]
+        out.append(_pack(d, EdgeKind.DECLARE, -1, 1.0, 1.0, t, t))
+    # accumulation: prior at every new volume of nonzero kernel probability
+    a = F[kinds == ActionKind.ACCUMULATE]
+    if len(a):
+        K = model.acc_kernel[part.volume[a]]
+        i, xp = np.nonzero(K > 0)
+        p = K[i, xp]
+        t = part.prior_cell[xp]
+        out.append(_pack(a[i], EdgeKind.ACCUMULATE, xp, p, p, t, t))
+    # instruments
+    for ai in np.unique(act[kinds == ActionKind.INSTRUMENT]):
+        cells = F[act == ai]
+        x = part.volume[cells]
+        xn = model.next_volume[ai, x]
+        info = model.informative[ai, x]
+        if np.any(~info):
+            c = cells[~info]
+            f, l = _image(part, keys_lo, keys_hi, c, xn[~info], 0.0, eps)
+            out.append(_pack(c, EdgeKind.SILENT, -1, 1.0, 1.0, f, l))
+        if np.any(info):
+            c, xi = cells[info], xn[info]
+            g = groups[ai]
+            bl, bh = expit(part.lo[c]), expit(part.hi[c])
+            plo = (1 - bl)[:, None] * g.lik[None, :, 0] + bl[:, None] * g.lik[None, :, 1]
+            phi = (1 - bh)[:, None] * g.lik[None, :, 0] + bh[:, None] * g.lik[None, :, 1]
+            keep = (plo > 0) | (phi > 0)
+            ci, gi = np.nonzero(keep)
+            f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
+            out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo[ci, gi], phi[ci, gi], f, l))
+    return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def _pack(src, kind, label, p_lo, p_hi, first, last) -> dict:
+    n = len(src)
+    return {"src": np.asarray(src, dtype=np.int64), "kind": np.full(n, int(kind), dtype=np.int8),
+            "label": np.broadcast_to(np.asarray(label, dtype=np.int64), (n,)).copy(),
+            "p_lo": np.broadcast_to(np.asarray(p_lo, dtype=float), (n,)).copy(),
+            "p_hi": np.broadcast_to(np.asarray(p_hi, dtype=float), (n,)).copy(),
+            "first": np.asarray(first, dtype=np.int64), "last": np.asarray(last, dtype=np.int64)}
+
+
+def _image(part: Partition, keys_lo, keys_hi, c: np.ndarray, xn: np.ndarray, s, eps):
+    """Target cell runs [first, last] at volume xn of the cells c shifted by s (±inf allowed)."""
+    s = np.broadcast_to(np.asarray(s, dtype=float), c.shape)
+    lo, hi = part.lo[c], part.hi[c]
+    certain_src = (lo == hi) & np.isinf(lo)
+    to_inf = np.where(np.isinf(s), np.sign(s), np.where(certain_src, np.sign(lo), 0.0))
+    with np.errstate(invalid="ignore"):
+        u = np.clip(lo + s - eps, -FMAX, FMAX)
+        v = np.clip(hi + s + eps, -FMAX, FMAX)
+    first = np.searchsorted(keys_hi, _cx(xn, u), side="left")
+    last = np.searchsorted(keys_lo, _cx(xn, v), side="right") - 1
+    neg, pos = part.start[xn], part.start[xn + 1] - 1  # the certainty cells of xn
+    first = np.where(to_inf < 0, neg, np.where(to_inf > 0, pos, first))
+    last = np.where(to_inf < 0, neg, np.where(to_inf > 0, pos, last))
+    return first, last
+
+
+def _cx(x, l):
+    k = np.empty(len(x), dtype=complex)
+    k.real = x
+    k.imag = l
+    return k

@@ -1,0 +1,99 @@
+"""What the property checkers share: the kind record, and the quantitative check driver.
+
+A kind is declared by a `Kind` record: its parameters (name, type, required, check), the
+scopes it handles and its checker. `verify.specs` validates spec files against these records;
+a checker is only called with parameters and a scope its record accepts.
+
+`quantitative` drives the kinds whose answer is a number (a probability): sound lower and upper
+bounds at the scope's start points by interval value iteration (`verify.abstraction.iteration`),
+the worst start deciding, the whole grid refined while the bounds straddle the threshold.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from lifedet.errors import InputError
+from verify.abstraction import iteration as IV
+from verify.abstraction.cells import Partition
+from verify.abstraction.graph import Abstraction
+from verify.properties.search import summary
+from verify.subject import Scope, Subject
+from verify.verdict import Status, Verdict
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    type: str  # 'int' | 'number' | 'probability' | 'str' | 'list[str]' | 'table[probability]'
+    required: bool = True
+    doc: str = ""
+
+@dataclass(frozen=True)
+class Kind:
+    name: str
+    params: tuple[Param, ...]
+    scopes: tuple[Scope, ...]
+    check: Callable[..., Verdict]
+    doc: str
+    declaration_safety: bool = False  # a "never a wrong declaration" kind: needs a liveness pair
+    liveness: bool = False  # a time-to-declaration kind
+
+def need_two_classes(s: Subject, prop) -> None:
+    if not s.two_class:
+        raise InputError(f"{prop.source}: property '{prop.id}': kind {prop.kind} in scope "
+                         f"{prop.scope.value} needs a model with two hidden classes")
+
+def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, np.ndarray], IV.Bounds],
+                  worst: str, threshold: float, what: str) -> Verdict:
+    """Bounds at the scope's start cells; the worst start decides. `worst` is 'min' (a lower
+    limit on the quantity) or 'max' (an upper limit). The grid is refined globally while the
+    bounds straddle the threshold."""
+    need_two_classes(s, prop)
+    for rnd in range(s.budget.refinements + 1):
+        part = s.partition(refine=rnd)
+        ab = s.abstraction(part, prop.scope)
+        active = s.active(ab, prop.scope)
+        starts = s.starts(part, prop.scope)
+        starts = starts[active[starts]]
+        bd = compute(ab, active, starts)
+        L = np.clip(bd.lower[starts], 0.0, 1.0)
+        U = np.clip(bd.upper[starts], 0.0, 1.0)
+        if worst == "min":
+            k = int(np.argmin(L))
+            lo, hi = float(L.min()), float(U.min())
+            ok, bad = lo >= threshold, hi < threshold
+            kb = int(np.argmin(U))
+        else:
+            k = int(np.argmax(U))
+            lo, hi = float(L.max()), float(U.max())
+            ok, bad = hi <= threshold, lo > threshold
+            kb = int(np.argmax(L))
+        ev = summary(ab, active, rnd, iterations=bd.iterations, converged=bd.converged,
+                      threshold=threshold, quantity=f"{worst} over start points of {what}",
+                      start_points=int(len(starts)),
+                      worst_start=part.describe(int(starts[kb if bad else k])),
+                      per_start=per_start(part, starts, L, U))
+        if not (ok or bad) and 2 * int(active[ab.src].sum()) > s.budget.max_hyperedges:
+            return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g}; "
+                           f"a finer grid would exceed {s.budget.max_hyperedges} abstract transitions",
+                           lower=lo, upper=hi, evidence=ev, engine="interval value iteration")
+        if ok or bad:
+            c = int(starts[kb if bad else k])
+            where = f"volume {int(part.volume[c])}"
+            return Verdict(Status.PROVED if ok else Status.VIOLATED,
+                           f"{what} in [{lo:.6g}, {hi:.6g}] "
+                           f"({'meets' if ok else 'fails'} {'≥' if worst == 'min' else '≤'} {threshold:g}; "
+                           f"worst start: {where})", lower=lo, upper=hi, exact=lo == hi,
+                           evidence=ev, engine="interval value iteration")
+    return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g} after "
+                   f"{s.budget.refinements} grid refinements", lower=lo, upper=hi, evidence=ev,
+                   engine="interval value iteration")
+
+def per_start(part: Partition, starts: np.ndarray, L: np.ndarray, U: np.ndarray) -> list[dict]:
+    if len(starts) > 200:
+        return []
+    return [{"volume": int(part.volume[c]), "lower": float(l), "upper": float(u)}
+            for c, l, u in zip(starts, L, U)]

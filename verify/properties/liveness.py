@@ -1,0 +1,121 @@
+"""Time to a declaration: `declares_eventually` (qualitative, a lasso is the counterexample)
+and `declares_within` (P(a declaration within N steps), sound bounds)."""
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+from scipy.sparse import csgraph
+
+from lifedet.model import ActionKind
+from verify.abstraction import iteration as IV
+from verify.abstraction.cells import Partition
+from verify.abstraction.graph import Abstraction, reach_mask
+from verify.properties.common import need_two_classes, quantitative
+from verify.properties.search import Candidates, likely_paths, scope_starts, search
+from verify.regions import exact as RG
+from verify.subject import Subject
+from verify.verdict import Status, Verdict
+
+
+def check_declares_eventually(s: Subject, prop, siblings=None) -> Verdict:
+    """Every bottom strongly connected component of the closed loop contains a declaration.
+
+    Sound test: the adversary picks, for every outcome group, any of the cells its image
+    overlaps, and any end of the cell (so outcomes of probability 0 there may vanish). Cells
+    from which it can avoid declarations forever (Prob0E, a greatest fixpoint) must not be
+    reachable. A concrete violation is a belief, reached by a concrete path, in a cell that
+    cannot reach any declaration at all (a closed set: no concrete continuation declares)."""
+    need_two_classes(s, prop)
+    m = s.model
+
+    def find(ab: Abstraction, active: np.ndarray):
+        part = ab.partition
+        dec = active & (m.kind[part.action] == ActionKind.DECLARE)
+        can = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(dec)) if dec.any() else np.zeros_like(dec)
+        never = active & ~can
+        avoid = _prob0e(ab, active & ~dec)
+        info = {"declaring_cells": int(dec.sum()), "cells_that_cannot_declare": int(never.sum()),
+                "cells_that_may_avoid_declaring": int(avoid.sum()),
+                "bottom_components_without_declaration": _bottom_components(ab, never)}
+        target = never if never.any() else avoid
+        if not target.any():
+            return Candidates([], info, proof="every reachable cell declares with probability 1 "
+                              "however the abstraction's choices are resolved (no cell can avoid declaring)")
+        paths = likely_paths(ab.weighted, scope_starts(s, ab, active, prop.scope), target,
+                              s.budget.candidates)
+
+        def final(x: int, b: Fraction, a: int) -> bool:
+            # every cell that may represent the concrete belief (its closure within 1e-9,
+            # same action) cannot reach a declaration: the concrete run never declares again
+            c = _representing_cells(s, part, x, b, a)
+            return len(c) > 0 and bool(np.all(never[c]))
+
+        return Candidates(paths, info, final)
+
+    v = search(s, prop.scope, find, lambda x, b, a: False, "reachable non-declaring closed set",
+                lasso=True)
+    if v.status == Status.VIOLATED:
+        return Verdict(v.status, "with positive probability no declaration ever follows; " + v.reason,
+                       exact=True, trace=v.trace, evidence=v.evidence, engine=v.engine)
+    return v
+
+def _representing_cells(s: Subject, part: Partition, x: int, b: Fraction, a: int) -> np.ndarray:
+    """Cells that may stand for the exact belief b at volume x: the degenerate cell when b is
+    exactly its point (the prior, a breakpoint, certainty), else every open cell whose closure
+    comes within 1e-9 of b in log-odds and carries the action a."""
+    a0, e0 = int(part.start[x]), int(part.start[x + 1])
+    if b == part.prior_belief:
+        return np.array([part.prior_cell[x]])
+    if b in (0, 1):
+        return np.array([a0 if b == 0 else e0 - 1])
+    l = RG.logit(b)
+    if b in s.regions.volumes[x].points:
+        deg = np.flatnonzero((part.lo[a0:e0] == part.hi[a0:e0]) & (part.lo[a0:e0] == l))
+        return a0 + deg
+    c = part.near(x, l, 1e-9)
+    return c[(part.lo[c] < part.hi[c]) & (part.action[c] == a)]
+
+def _prob0e(ab: Abstraction, R0: np.ndarray) -> np.ndarray:
+    """Greatest set R ⊆ R0 such that every cell of R has an end e where every hyperedge of
+    positive probability at e has a target in R: from R an adversary can avoid leaving R."""
+    R = R0.copy()
+    src, plo, phi = ab.src, ab.p_lo > 0, ab.p_hi > 0
+    idx = ab.tstart[:-1]
+    while True:
+        hit = np.maximum.reduceat(R[ab.tgt].astype(np.int8), idx) > 0
+        bad_lo = np.bincount(src, weights=(plo & ~hit), minlength=ab.n_cells) > 0
+        bad_hi = np.bincount(src, weights=(phi & ~hit), minlength=ab.n_cells) > 0
+        new = R & ~(bad_lo & bad_hi)
+        if np.array_equal(new, R):
+            return R
+        R = new
+
+def _bottom_components(ab: Abstraction, never: np.ndarray) -> int:
+    """Bottom strongly connected components of the cell graph inside `never` (networkx on
+    the condensation)."""
+    if not never.any():
+        return 0
+    import networkx as nx
+
+    idx = np.flatnonzero(never)
+    sub = ab.adjacency[idx][:, idx]
+    n, lab = csgraph.connected_components(sub, directed=True, connection="strong")
+    coo = sub.tocoo()
+    g = nx.DiGraph()
+    g.add_nodes_from(range(n))
+    e = np.unique(np.stack([lab[coo.row], lab[coo.col]], axis=1), axis=0)
+    g.add_edges_from((int(a), int(b)) for a, b in e if a != b)
+    return sum(1 for v in g.nodes if g.out_degree(v) == 0)
+
+def check_declares_within(s: Subject, prop, siblings=None) -> Verdict:
+    N, p = int(prop.params["steps"]), float(prop.params["probability"])
+    m = s.model
+
+    def compute(ab, active, starts):
+        part = ab.partition
+        dec = active & (m.kind[part.action] == ActionKind.DECLARE)
+        one = np.ones(part.n_cells)
+        return IV.bounded(ab, active, dec, one, one, N)
+
+    return quantitative(s, prop, compute, "min", p, f"P(a declaration within {N} steps)")

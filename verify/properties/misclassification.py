@@ -1,0 +1,34 @@
+"""`misclassification_bound`: P(the first declaration after a sample starts is wrong) ≤ ε,
+with sound bounds from unbounded interval value iteration."""
+from __future__ import annotations
+
+import numpy as np
+
+from lifedet.model import ActionKind
+from verify.abstraction import iteration as IV
+from verify.abstraction.graph import reach_mask
+from verify.properties.common import quantitative
+from verify.subject import Subject
+from verify.verdict import Verdict
+
+
+def check_misclassification_bound(s: Subject, prop, siblings=None) -> Verdict:
+    eps = float(prop.params["epsilon"])
+    m = s.model
+
+    def compute(ab, active, starts):
+        part = ab.partition
+        dec = active & (m.kind[part.action] == ActionKind.DECLARE)
+        y = m.declares[part.action]
+        bl, bh = part.b_lo, part.b_hi
+        # P(wrong | declare class y at b): b for class 0, 1 - b for class 1 (linear in b)
+        wl = np.where(y == 1, 1 - bh, bl)
+        wh = np.where(y == 1, 1 - bl, bh)
+        can = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(dec)) if dec.any() else dec
+        cut = np.zeros(part.n_cells, dtype=bool)
+        cut[part.prior_cell] = True
+        return IV.unbounded(ab, active, dec, wl, wh, can.astype(float), cut,
+                            max_sweeps=s.budget.max_sweeps)
+
+    return quantitative(s, prop, compute, "max", eps,
+                         "P(the first declaration after a sample starts is wrong)")

@@ -1,0 +1,77 @@
+"""Region properties over every belief of every volume (scope `all`).
+
+For two hidden classes the exact envelope (`verify.regions`) decides, every witness is
+re-checked in rational arithmetic, and z3 (`verify.smt`) must agree volume by volume — a
+disagreement is reported as INCONCLUSIVE, never resolved silently. For more hidden classes z3
+is the engine.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from verify.regions import exact as RG
+from verify.subject import Subject
+from verify.verdict import Status, Step, Trace, Verdict
+
+
+def _witness_trace(s: Subject, w: RG.RegionWitness, i: int = 0) -> Trace:
+    b = w.beliefs[i]
+    a = w.actions[i]
+    return Trace((Step(w.volume, float(b), a, s.model.action_names[a], None, w.what, 1.0, str(b)),),
+                 note="a belief at which the region defect shows (any belief: scope all)")
+
+
+def _smt_disagree(kind: str, x: int, regions_says: bool, smt_says: bool) -> Verdict:
+    return Verdict(Status.INCONCLUSIVE, f"engines disagree at volume {x}: exact regions say "
+                   f"{'defect' if regions_says else 'none'}, z3 says {'defect' if smt_says else 'none'} "
+                   f"({kind})", engine="regions+z3")
+
+
+def volume_alpha(s: Subject, x: int) -> tuple[np.ndarray, np.ndarray]:
+    a, e = int(s.policy.start[x]), int(s.policy.start[x + 1])
+    return s.policy.alpha[a:e], s.policy.action[a:e]
+
+
+def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], list],
+                  smt_defect: Callable[[int, np.ndarray, np.ndarray], Any]) -> Verdict:
+    """A region property over every belief of every volume: exact regions decide (two
+    classes), z3 agrees or the verdict is INCONCLUSIVE; z3 decides for more classes."""
+    X = s.model.n_volumes
+    found, checked_smt = [], 0
+    if s.two_class:
+        for x in range(X):
+            ws = regions_defects(x)
+            ok = [w for w in ws if RG.recheck_witness(s.policy, w)]
+            if len(ok) != len(ws):
+                return Verdict(Status.INCONCLUSIVE, f"a region witness at volume {x} failed the "
+                               "exact re-check", engine="regions")
+            if s.budget.smt:
+                A, act = volume_alpha(s, x)
+                z = smt_defect(x, A, act)
+                checked_smt += 1
+                if (z is not None) != bool(ws):
+                    return _smt_disagree(prop.kind, x, bool(ws), z is not None)
+            found.extend(ws)
+        ev = {"volumes": X, "defects": len(found), "smt_checked_volumes": checked_smt,
+              "float_region_mismatches": list(s.regions.mismatches[:5]),
+              "witnesses": [w.as_dict() for w in found[:10]]}
+        if found:
+            return Verdict(Status.VIOLATED, f"{what} at {len(found)} region(s), first at volume "
+                           f"{found[0].volume}, P(class 1) = {float(found[0].beliefs[0]):.6g}",
+                           exact=True, trace=_witness_trace(s, found[0]), evidence=ev,
+                           engine="regions" + ("+z3" if s.budget.smt else ""))
+        return Verdict(Status.PROVED, f"no {what} at any belief of any volume", exact=True,
+                       evidence=ev, engine="regions" + ("+z3" if s.budget.smt else ""))
+    wit = []
+    for x in range(X):
+        A, act = volume_alpha(s, x)
+        z = smt_defect(x, A, act)
+        if z is not None:
+            wit.append((x, z))
+    ev = {"volumes": X, "defects": len(wit), "witnesses": [{"volume": x, **z.as_dict()} for x, z in wit[:10]]}
+    if wit:
+        return Verdict(Status.VIOLATED, f"{what} at volume {wit[0][0]}", exact=True, evidence=ev, engine="z3")
+    return Verdict(Status.PROVED, f"no {what} at any belief of any volume", exact=True, evidence=ev, engine="z3")

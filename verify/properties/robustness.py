@@ -1,0 +1,43 @@
+"""`robust_to`: re-check listed properties with the same policy in a changed environment (another
+mission, or another accumulation rate)."""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from lifedet.errors import InputError
+from verify.subject import Subject
+from verify.verdict import Status, Verdict
+
+
+def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None) -> Verdict:
+    """Re-check the listed properties with the same policy against a changed environment."""
+    from lifedet import mission as M
+    from lifedet.model import build_model
+
+    params = prop.params
+    if s.mission is None:
+        raise InputError(f"{prop.source}: property '{prop.id}': robust_to needs the mission")
+    if "mission" in params:
+        path = params["mission"]
+        mission = M.load(path)
+        change = f"mission {path}"
+    else:
+        mission = s.mission.with_overrides(accumulation_rate=float(params["accumulation_rate"]))
+        change = f"accumulation rate {params['accumulation_rate']:g}"
+    model = build_model(mission, likelihoods=None if "mission" in params else s.model.likelihoods)
+    s.policy.check_model(model, f"{prop.source}: property '{prop.id}'")
+    sub = s.with_model(model, mission)
+    out, worst = [], Status.PROVED
+    for pid in params["properties"]:
+        q = (siblings or {}).get(pid)
+        if q is None:
+            raise InputError(f"{prop.source}: property '{prop.id}': key 'properties': unknown id '{pid}'")
+        from verify.properties import KINDS
+
+        v = KINDS[q.kind].check(sub, q, siblings)
+        out.append({"id": pid, "kind": q.kind, "scope": q.scope.value, **v.as_dict()})
+        worst = max(worst, v.status)
+    reason = f"under {change}: " + ", ".join(f"{o['id']} {o['status']}" for o in out)
+    return Verdict(worst, reason, evidence={"environment": change, "fingerprint": model.fingerprint,
+                                            "verdicts": out}, engine="re-check")
