@@ -19,8 +19,9 @@ import traceback
 
 from lifedet.errors import ExitCode, FingerprintMismatch, InputError
 
-# the sub-commands, in the order `lifedet --help` lists them (module lifedet.cli.<name>)
-COMMANDS = ("model", "solve", "inspect", "simulate", "experiment", "verify", "demo")
+# A sub-command is a module of this package with `NAME`, `ORDER` (its place in `--help`) and
+# `register(subparsers)`; adding a command is adding a module.
+HELPERS = ("common", "__main__")
 
 EPILOG = """exit codes:
   0    success (verify: nothing critical or major violated)
@@ -38,6 +39,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(ExitCode.INPUT, f"lifedet: error: {message}\n")
 
 
+def commands() -> list:
+    """The sub-command modules, in `--help` order."""
+    import pkgutil
+
+    mods = [importlib.import_module(f"{__name__}.{m.name}") for m in pkgutil.iter_modules(__path__)
+            if m.name not in HELPERS]
+    return sorted((m for m in mods if hasattr(m, "register")), key=lambda m: (m.ORDER, m.NAME))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="lifedet", description="Verifiable autonomous science operations: "
                      "solve, simulate and verify life-detection policies.", epilog=EPILOG,
@@ -46,8 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="show the traceback of an internal error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMANDS:
-        importlib.import_module(f"lifedet.cli.{name}").register(sub)
+    for mod in commands():
+        mod.register(sub)
     for p in sub.choices.values():  # `lifedet solve ... --debug` works too
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the traceback of an internal error")

@@ -7,6 +7,7 @@ from lifedet.cli.common import add_mission, positive_float
 from lifedet.errors import ExitCode, InputError
 
 NAME = "demo"
+ORDER = 70
 
 
 def register(sub) -> None:

@@ -11,6 +11,7 @@ from lifedet.cli.simulate import add_rollout_size
 from lifedet.errors import ExitCode
 
 NAME = "experiment"
+ORDER = 50
 
 
 def register(sub) -> None:

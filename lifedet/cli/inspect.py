@@ -8,6 +8,7 @@ from lifedet.cli.common import nonnegative_int
 from lifedet.errors import ExitCode, InputError
 
 NAME = "inspect"
+ORDER = 30
 
 
 def register(sub) -> None:

@@ -9,6 +9,7 @@ from lifedet.cli.common import add_mission
 from lifedet.errors import ExitCode, InputError
 
 NAME = "model"
+ORDER = 10
 
 
 def register(sub) -> None:

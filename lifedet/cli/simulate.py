@@ -10,6 +10,7 @@ from lifedet.cli.common import add_mission, capacity_fraction, flagged, nonnegat
 from lifedet.errors import ExitCode, InputError
 
 NAME = "simulate"
+ORDER = 40
 
 
 def register(sub) -> None:

@@ -16,6 +16,7 @@ from lifedet.cli.common import (
 from lifedet.errors import ExitCode
 
 NAME = "solve"
+ORDER = 20
 
 
 def register(sub) -> None:

@@ -10,6 +10,7 @@ import argparse
 import sys
 
 NAME = "verify"
+ORDER = 60
 
 
 def register(sub) -> None:
