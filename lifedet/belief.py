@@ -84,6 +84,7 @@ class OutcomeGroups:
     llr: np.ndarray  # (G,) sorted ascending
     lik: np.ndarray  # (G, 2)
     representative: np.ndarray  # (G,)
+    count: np.ndarray | None = None  # (G,) outcomes per group (bounds the rounding of `lik`)
 
     @property
     def finite(self) -> np.ndarray:
@@ -106,7 +107,8 @@ def group_outcomes(lik: np.ndarray, decimals: int = LLR_DECIMALS) -> OutcomeGrou
     np.add.at(sums, inv, lik[keep])
     # the group's own LLR from the summed likelihoods (exact for identical members)
     g_llr = np.where(np.isfinite(uniq), log_likelihood_ratio(sums), uniq)
-    return OutcomeGroups(llr=g_llr, lik=sums, representative=keep[first])
+    return OutcomeGroups(llr=g_llr, lik=sums, representative=keep[first],
+                         count=np.bincount(inv, minlength=len(uniq)))
 
 
 def group_probabilities(b, lik: np.ndarray) -> np.ndarray:

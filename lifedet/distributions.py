@@ -49,8 +49,6 @@ class Domain:
 
 def discretise(dist: Dist, domain: Domain | None, card: int, mode: str) -> np.ndarray:
     """Probability vector over `card` bins for one distribution spec (ValueError if undefined)."""
-    from scipy import stats  # lazily: importing scipy.stats costs about a second
-
     fam, prm = dist.family, dist.params
     if fam == "probs":
         return np.asarray(prm, dtype=float)
@@ -61,15 +59,15 @@ def discretise(dist: Dist, domain: Domain | None, card: int, mode: str) -> np.nd
         a, b = prm
         if mode == "point":
             x = np.linspace(0.0, 1.0, card)
-            with np.errstate(divide="ignore"):
-                w = stats.beta.pdf(x, a, b)
+            with np.errstate(divide="ignore", over="ignore"):
+                w = beta_pdf(x, a, b)
             if not np.all(np.isfinite(w)):
                 raise ValueError(
                     f"Beta({a:g}, {b:g}) has infinite density at an end point, so point "
                     "discretisation is undefined (NaN after normalising, as in the authors' V_B "
                     "network); expected both parameters >= 1, or choices.discretisation = 'bin'")
         else:
-            w = np.diff(stats.beta.cdf(np.linspace(0.0, 1.0, card + 1), a, b))
+            w = np.diff(beta_cdf(np.linspace(0.0, 1.0, card + 1), a, b))
     elif fam == "gaussian":
         if domain is None:
             raise ValueError("a gaussian needs a numeric domain")
@@ -77,15 +75,66 @@ def discretise(dist: Dist, domain: Domain | None, card: int, mode: str) -> np.nd
         lo, hi = domain.lo, domain.hi
         if mode == "point":
             x = lo + (np.arange(card) + 0.5) * (hi - lo) / card
-            w = stats.norm.pdf(x, mu, sd)
+            w = norm_pdf(x, mu, sd)
         else:
-            w = np.diff(stats.norm.cdf(np.linspace(lo, hi, card + 1), mu, sd))
+            w = np.diff(norm_cdf(np.linspace(lo, hi, card + 1), mu, sd))
     else:  # pragma: no cover - the loader admits only the families above
         raise ValueError(f"unknown family {fam}")
     s = w.sum()
     if not s > 0:
         raise ValueError(f"{fam}{tuple(prm)} puts no mass on the node's bins")
     return w / s
+
+
+# Densities and distribution functions with `scipy.special` only: importing `scipy.stats` costs
+# about a second, and `scipy.special` is loaded anyway (lifedet.belief). Each computes what
+# scipy.stats computes for these arguments, operation for operation, so the numbers (and every
+# model fingerprint) are the same to the bit (tests/lifedet/test_lean_imports.py).
+
+
+def beta_pdf(x: np.ndarray, a: float, b: float) -> np.ndarray:
+    """Beta(a, b) density on [0, 1] (x outside has density 0), as `scipy.stats.beta.pdf`: the
+    Boost routine that scipy.stats itself calls, which recent SciPy keeps in scipy.special. (A
+    formula such as exp((a−1)·log x + (b−1)·log(1−x) − log B(a, b)) differs in the last bits,
+    which is enough to move 12-digit model fingerprints; a SciPy without the ufunc in
+    scipy.special therefore gets scipy.stats itself, slower to import but the same numbers.)"""
+    from scipy import special
+
+    x = np.asarray(x, dtype=float)
+    inside = (x >= 0.0) & (x <= 1.0)
+    boost = getattr(getattr(special, "_ufuncs", None), "_beta_pdf", None)
+    if boost is None:  # pragma: no cover - a SciPy that keeps it elsewhere (before 1.14 it was in scipy.stats)
+        from scipy import stats
+
+        return stats.beta.pdf(x, a, b)
+    return np.where(inside, boost(np.where(inside, x, 0.5), a, b), 0.0)
+
+
+def beta_cdf(x: np.ndarray, a: float, b: float) -> np.ndarray:
+    """Beta(a, b) distribution function, as `scipy.stats.beta.cdf`: the regularised incomplete
+    beta function inside (0, 1), exactly 0 at and below 0, exactly 1 at and above 1."""
+    from scipy import special
+
+    x = np.asarray(x, dtype=float)
+    out = special.betainc(a, b, np.clip(x, 0.0, 1.0))
+    return np.where(x <= 0.0, 0.0, np.where(x >= 1.0, 1.0, out))
+
+
+def norm_pdf(x: np.ndarray, mu: float, sd: float) -> np.ndarray:
+    """Normal(mu, sd²) density, as `scipy.stats.norm.pdf(x, mu, sd)` computes it."""
+    z = (np.asarray(x, dtype=float) - mu) / sd
+    return np.exp(-z ** 2 / 2.0) / _SQRT_2PI / sd
+
+
+def norm_cdf(x: np.ndarray, mu: float, sd: float) -> np.ndarray:
+    """Normal(mu, sd²) distribution function, as `scipy.stats.norm.cdf(x, mu, sd)`: ndtr of
+    the standardised value."""
+    from scipy import special
+
+    return special.ndtr((np.asarray(x, dtype=float) - mu) / sd)
+
+
+_SQRT_2PI = np.sqrt(2 * np.pi)
 
 
 def product_of_experts(factors: list[tuple[np.ndarray, ...]], card: int) -> np.ndarray:
@@ -126,19 +175,17 @@ def binned(d: Dist, domain: Domain | None, card: int) -> np.ndarray:
     """P(bin k) of one continuous draw binned as bin = clamp(⌊(x − lo)/(hi − lo)·card⌋, 0, card−1):
     a Beta lives on [0, 1] (the authors' rule); a Gaussian's tails fall into the end bins.
     `probs` / `weights` specs have no continuous origin and are returned as they are."""
-    from scipy import stats
-
     if d.family == "probs":
         return np.asarray(d.params, dtype=float)
     if d.family == "weights":
         w = np.asarray(d.params, dtype=float)
         return w / w.sum()
     if d.family == "beta":
-        edges = stats.beta.cdf(np.linspace(0.0, 1.0, card + 1), *d.params)
+        edges = beta_cdf(np.linspace(0.0, 1.0, card + 1), *d.params)
     else:
         if domain is None:
             raise ValueError("a gaussian needs a numeric domain")
-        inner = stats.norm.cdf(np.linspace(domain.lo, domain.hi, card + 1)[1:-1], *d.params)
+        inner = norm_cdf(np.linspace(domain.lo, domain.hi, card + 1)[1:-1], *d.params)
         edges = np.concatenate(([0.0], inner, [1.0]))
     edges[0], edges[-1] = 0.0, 1.0
     return np.diff(edges)

@@ -1,15 +1,25 @@
-"""Atomic file output: write to a temporary file beside the target, then rename.
+"""File input and output.
 
-A crash or Ctrl-C mid-write never leaves a truncated policy, report or figure behind, and an
-existing file is only replaced by a complete one.
+Output is atomic: write to a temporary file beside the target, then rename. A crash or Ctrl-C
+mid-write never leaves a truncated policy, report or figure behind, and an existing file is
+only replaced by a complete one.
+
+Input (missions, specs, policies) is read only from a regular file of at most
+`MAX_INPUT_BYTES` (16 MiB): `/dev/zero`, a FIFO, a directory or a huge file is refused at once
+with an `InputError` naming the file, instead of a read that blocks or fills the memory.
 """
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+from lifedet.errors import InputError
+
+MAX_INPUT_BYTES = 16 * 2**20  # missions, specs and policies are kilobytes; 16 MiB is generous
 
 
 @contextlib.contextmanager
@@ -47,3 +57,74 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+class InputFileError(InputError):
+    """An input file that cannot be read: `path` and the `reason` (without the path), so that a
+    caller can re-raise it in its own form (e.g. a MissionError with key '<file>')."""
+
+    def __init__(self, path: str, reason: str):
+        self.path, self.reason = path, reason
+        super().__init__(f"{path}: {reason}")
+
+
+_KINDS = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+          (stat.S_ISSOCK, "a socket"))
+
+
+def read_input_bytes(path: str | os.PathLike, what: str = "input file",
+                     limit: int = MAX_INPUT_BYTES) -> bytes:
+    """The bytes of `path` if it is a regular file of at most `limit` bytes, else an
+    `InputFileError` naming the file. Never blocks on a FIFO (opened non-blocking, then
+    checked with fstat) and never reads more than `limit` + 1 bytes, even from a file whose
+    size the system does not report (/proc) or that grows while read."""
+    p = os.fspath(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(p, flags)
+    except FileNotFoundError:
+        raise InputFileError(p, "file not found") from None
+    except IsADirectoryError:  # Windows; POSIX opens a directory and fstat tells below
+        raise InputFileError(p, f"is a directory, expected a regular {what}") from None
+    except OSError as e:
+        raise InputFileError(p, f"cannot open the {what} ({e.strerror or e})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            kind = next((name for test, name in _KINDS if test(st.st_mode)), "not a regular file")
+            raise InputFileError(p, f"is {kind}, expected a regular {what}")
+        if st.st_size > limit:
+            raise InputFileError(p, f"is {_mib(st.st_size)}; a {what} may have at most {_mib(limit)}")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        chunks, n = [], 0
+        while n <= limit:
+            try:
+                b = os.read(fd, min(limit + 1 - n, max(st.st_size - n + 1, 1 << 16)))
+            except OSError as e:
+                raise InputFileError(p, f"cannot read the {what} ({e.strerror or e})") from None
+            if not b:
+                break
+            chunks.append(b)
+            n += len(b)
+    finally:
+        os.close(fd)
+    if n > limit:
+        raise InputFileError(p, f"is larger than {_mib(limit)}; a {what} may have at most that")
+    return b"".join(chunks)
+
+
+def read_input_text(path: str | os.PathLike, what: str = "input file",
+                    limit: int = MAX_INPUT_BYTES) -> str:
+    """`read_input_bytes` decoded as UTF-8, newlines translated as `Path.read_text` does."""
+    data = read_input_bytes(path, what, limit)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputFileError(os.fspath(path), f"cannot read as UTF-8 text ({e})") from None
+    return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.4g} MiB"

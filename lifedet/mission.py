@@ -65,11 +65,13 @@ class Declaration:
 
 @dataclass(frozen=True)
 class Accumulation:
-    """Plume fallout: mean increment `rate` (fraction of capacity), sd = sd_fraction × rate."""
+    """Plume fallout: mean increment `rate` (fraction of capacity), sd = sd_fraction × rate;
+    increments beyond `support_sd` standard deviations of the mean have probability 0."""
 
     rate: float
     sd_fraction: float
     kernel: str
+    support_sd: float = 12.0
 
 
 @dataclass(frozen=True)
@@ -160,12 +162,12 @@ def load(path: str | Path | None = None) -> Mission:
     p = Path(path)
     if not p.exists() and str(path) in shipped_missions():
         p = mission_path(str(path))
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise MissionError(str(path), "<file>", "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise MissionError(str(path), "<file>", f"cannot read as UTF-8 text ({e})") from None
+    from lifedet.fileio import InputFileError, read_input_text
+
+    try:  # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory)
+        text = read_input_text(p, "mission file")
+    except InputFileError as e:
+        raise MissionError(str(path), "<file>", e.reason) from None
     return loads(text, source=str(path))
 
 
@@ -274,7 +276,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                                       use=int(use), observes=tuple(obs)))
 
     acc = r.get(data, (), "accumulation", "table")
-    r.keys(acc, ("accumulation",), {"rate"}, {"sd_fraction", "kernel"})
+    r.keys(acc, ("accumulation",), {"rate"}, {"sd_fraction", "kernel", "support_sd"})
     rate = r.get(acc, ("accumulation",), "rate", "number")
     if not 0.0 < rate <= 1.0:
         r.fail(("accumulation", "rate"), f"expected a fraction of capacity in (0, 1], got {rate}")
@@ -285,6 +287,10 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     if kernel == "truncated_normal" and sdf == 0:
         r.fail(("accumulation", "sd_fraction"), "expected > 0 for the truncated_normal kernel "
                                                 "(use kernel = \"deterministic\" for no spread)")
+    support = r.get(acc, ("accumulation",), "support_sd", "number", 12.0)
+    if not 1.0 <= support <= 30.0:
+        r.fail(("accumulation", "support_sd"), "expected a number of standard deviations in "
+                                               f"[1, 30], got {support}")
 
     rw = r.get(data, (), "reward", "table")
     r.keys(rw, ("reward",), {"lambda"}, {"tau", "running_cost", "infeasible_penalty"})
@@ -308,7 +314,8 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                    capacity=capacity, volume_unit=unit, hidden_states=hidden_states,
                    hidden_node=hidden_node, prior=prior, nodes=nodes,
                    instruments=tuple(instruments), declarations=decls,
-                   accumulation=Accumulation(rate=rate, sd_fraction=sdf, kernel=kernel),
+                   accumulation=Accumulation(rate=rate, sd_fraction=sdf, kernel=kernel,
+                                             support_sd=support),
                    reward=reward, discount=discount, choices=choices)
 
 

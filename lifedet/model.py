@@ -111,9 +111,18 @@ class Model:
         return fingerprint(self)
 
 
-def build_model(mission: Mission, likelihoods: tuple[np.ndarray, ...] | None = None) -> Model:
+def build_model(mission: Mission, likelihoods: tuple[np.ndarray, ...] | None = None, *,
+                cache: bool = True) -> Model:
     """Compile a Mission. `likelihoods` (from a model of the same network) skips the pgmpy step,
-    e.g. when only λ or the accumulation rate changes."""
+    e.g. when only λ or the accumulation rate changes. Without them, a bayesnet mission's
+    likelihoods come from the compiled-model cache (`lifedet.modelcache`) when it holds a valid
+    entry, else from pgmpy (and are stored); `cache=False`, `--no-cache`, LIFEDET_NO_CACHE=1
+    or `lifedet.modelcache.disabled()` bypass it."""
+    if likelihoods is None and cache and mission.kind == "bayesnet":
+        from lifedet import modelcache
+
+        if modelcache.enabled():
+            return modelcache.cached_model(mission, build_model)
     if likelihoods is None:
         from lifedet.bayesnet import instrument_likelihoods
         likelihoods = instrument_likelihoods(mission)
@@ -150,7 +159,7 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
     next_volume[ni] = -1
 
     acc = m.accumulation
-    kernel = accumulation_kernel(V, acc.rate, acc.sd_fraction, acc.kernel)
+    kernel = accumulation_kernel(V, acc.rate, acc.sd_fraction, acc.kernel, acc.support_sd)
 
     rw = m.reward
     reward = np.zeros((A, X, ny))
@@ -197,12 +206,21 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  likelihoods=tuple(liks))
 
 
-def accumulation_kernel(V: int, rate: float, sd_fraction: float, kernel: str) -> np.ndarray:
+DEFAULT_SUPPORT_SD = 12.0
+
+
+def accumulation_kernel(V: int, rate: float, sd_fraction: float, kernel: str,
+                        support_sd: float = DEFAULT_SUPPORT_SD) -> np.ndarray:
     """P(x' | x, accumulate), shape (V+1, V+1).
 
-    `truncated_normal`: increments d = 0..V−x with P(d) ∝ N(d; μ, σ²) evaluated at integers
-    and renormalised over that range (overflowing increments are removed, not clipped onto the
-    capacity), μ = rate·V, σ = sd_fraction·μ. `deterministic`: x' = min(x + round(μ), V).
+    `truncated_normal`: integer increments d with |d − μ| ≤ support_sd·σ and 0 ≤ d ≤ V − x,
+    P(d) ∝ N(d; μ, σ²) renormalised over that set (overflowing increments are removed, not
+    clipped onto the capacity), μ = rate·V, σ = sd_fraction·μ. When the set is empty (the free
+    volume lies below μ − support_sd·σ) the chamber fills: d = V − x with probability 1.
+    The support is explicit so that which volumes are reachable is a property of the model,
+    not of where floats underflow: at 12 σ the weights kept are ≥ 5e-32 of the mode's (far
+    from subnormal) and the mass dropped is below 1e-32 (docs/model.md §6).
+    `deterministic`: x' = min(x + round(μ), V).
     """
     X = V + 1
     K = np.zeros((X, X))
@@ -213,9 +231,15 @@ def accumulation_kernel(V: int, rate: float, sd_fraction: float, kernel: str) ->
         return K
     sigma = sd_fraction * mu
     d = np.arange(X)
-    logw = -0.5 * ((d - mu) / sigma) ** 2
+    z = (d - mu) / sigma
+    logw = -0.5 * z ** 2
+    inside = np.abs(z) <= support_sd
     for x in range(X):
-        lw = logw[: X - x]
+        ok = inside[: X - x]
+        if not ok.any():
+            K[x, V] = 1.0
+            continue
+        lw = np.where(ok, logw[: X - x], -np.inf)
         w = np.exp(lw - lw.max())
         K[x, x:] = w / w.sum()
     return K

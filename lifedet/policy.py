@@ -246,9 +246,11 @@ class AlphaVectorPolicy:
     @classmethod
     def load(cls, path: str | Path) -> "AlphaVectorPolicy":
         """Read and validate; every defect is an InputError naming the file and the array."""
+        from lifedet.fileio import read_input_bytes
+
         p = str(path)
-        try:
-            with open(p, "rb") as fh:
+        try:  # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory)
+            with io.BytesIO(read_input_bytes(p, "policy file")) as fh:
                 z = np.load(fh, allow_pickle=False)
                 if not isinstance(z, np.lib.npyio.NpzFile):
                     raise InputError(f"{p}: not a lifedet policy: a single .npy array, not an .npz archive")

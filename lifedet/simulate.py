@@ -85,7 +85,8 @@ def environment(model: Model, mission=None, *, truth=None, continuous: bool = Fa
             raise InputError(f"accumulation rate: expected a fraction of capacity in (0, 1], "
                              f"got {accumulation_rate}")
         acc = mission.accumulation
-        kernel = accumulation_kernel(model.capacity, accumulation_rate, acc.sd_fraction, acc.kernel)
+        kernel = accumulation_kernel(model.capacity, accumulation_rate, acc.sd_fraction, acc.kernel,
+                                     acc.support_sd)
     llr = tuple(None if o is None else B.log_likelihood_ratio(o) for o in model.obs)
     p = model.prior
     return Environment(model=model, sampler=sampler, acc_cdf=cdf_rows(kernel),

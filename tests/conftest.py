@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,16 @@ DATA = Path(__file__).resolve().parent / "data"
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_model_cache(tmp_path_factory):
+    """The whole run uses a compiled-model cache of its own, never the user's (tests that
+    need an empty or a broken cache point LIFEDET_CACHE_DIR elsewhere with monkeypatch)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("LIFEDET_CACHE_DIR", str(tmp_path_factory.mktemp("lifedet-cache")))
+        mp.delenv("LIFEDET_NO_CACHE", raising=False)
+        yield
 
 
 @pytest.fixture(scope="session")
@@ -78,3 +89,33 @@ def solved_072(default_mission, default_model):
 def solved_0935(default_mission, default_model):
     """(mission, model, Solution, policy) for the default mission at λ = 0.935."""
     return _solve(default_model, default_mission, 0.935)
+
+
+@pytest.fixture(scope="session")
+def tiny_mission(default_mission) -> M.Mission:
+    """Capacity 3, three cheap instruments: every belief reachable under any action is a
+    finite set (instruments consume volume, accumulation returns to the prior)."""
+    text = default_mission.text
+    head, rest = text.split("[[instruments]]", 1)
+    tail = rest[rest.index("# ----------------------------------------------------------------------------------------------\n# Bayesian network"):]
+    insts = """[[instruments]]
+name = "ESA"
+observes = ["o7", "o8"]
+use = 2
+
+[[instruments]]
+name = "Microscope"
+observes = ["o2", "o3"]
+use = 1
+
+[[instruments]]
+name = "Nanopore"
+observes = ["o1"]
+use = 1
+
+"""
+    text = head + insts + tail
+    text = re.sub(r"capacity = 100", "capacity = 3", text)
+    text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
+    text = re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)  # cheap measurement: worth it
+    return M.loads(text, source="<tiny>")

@@ -25,6 +25,7 @@ LAYERS = {
     "lifedet.policy": 4,
     "lifedet.solvers": 5, "lifedet.testnet": 5, "lifedet.metrics": 5, "lifedet.conops": 5,
     "lifedet.simulate": 5, "lifedet.plots": 5, "lifedet.formats": 5, "lifedet.executor": 5,
+    "lifedet.figures": 5,
     "lifedet.experiments": 6,
     # the verifier: its own stack above the model and policy layers
     "verify.verdict": 6, "verify.arithmetic": 6,
@@ -32,7 +33,7 @@ LAYERS = {
     "verify.abstraction": 8,
     "verify.subject": 9,
     "verify.properties": 10, "verify.specs": 10, "verify.executor": 10,
-    "verify.report": 11,
+    "verify.report": 11, "verify.selfcheck": 11, "verify.html": 11,
     "verify.run": 12,
     "lifedet.cli": 13, "lifedet.__main__": 13,
 }

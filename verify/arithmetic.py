@@ -61,3 +61,40 @@ def posterior(b: Fraction, lik0: float, lik1: float) -> Fraction | None:
     if pz == 0:
         return None
     return b * Fraction(float(lik1)) / pz
+
+
+# ---------------------------------------------------------------------------------------------
+# outward rounding: floats that are sure to lie below (above) the real value they approximate
+
+ULP = 2.0 ** -52  # relative spacing of floats at 1
+TINY = 2.0 ** -1074  # the smallest positive float
+# how every bound of the interval iteration is rounded (reported with each bound in the JSON)
+ROUNDING = ("outward: hyperedge probabilities ×(1 ∓ p_rel), p_rel = (largest outcome group + 8)·2^-52; "
+            "each operator application ×(1 ∓ (n+2)·2^-52) ∓ (n+1)·2^-1074 for n hyperedges per "
+            "cell, then one float further out; beliefs at cell ends as expit(±l) (3 ulps), the prior exact")
+
+
+def down(x: np.ndarray, rel: float = 4 * ULP) -> np.ndarray:
+    """A float at most the real number `x` approximates, when `x` carries a relative error of
+    at most `rel` (and an absolute one below the smallest subnormal): x·(1 − rel) − TINY, one
+    float further down, never below 0 for non-negative x. Exact 0 stays 0."""
+    x = np.asarray(x, dtype=float)
+    y = np.nextafter(x * (1.0 - rel) - TINY, -np.inf)
+    return np.where(x == 0.0, 0.0, np.where(x > 0, np.maximum(y, 0.0), y))
+
+
+def up(x: np.ndarray, rel: float = 4 * ULP, cap: float = np.inf) -> np.ndarray:
+    """A float at least the real number `x` approximates (see `down`), at most `cap` (pass 1
+    for a probability). Exact 0 stays 0 only where the caller knows the value is exactly 0;
+    here 0 stays 0 too, so callers inflate a sum that may have underflowed themselves."""
+    x = np.asarray(x, dtype=float)
+    y = np.nextafter(x * (1.0 + rel) + TINY, np.inf)
+    return np.where(x == 0.0, 0.0, np.minimum(y, cap))
+
+
+def class_weights(l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(1 − b, b) of log-odds l, each computed directly (expit(−l), expit(l)) so that both keep
+    a small relative error even where b is within 1e-17 of 0 or 1 (where 1 − b in floats would
+    be 0). Relative error at most 3 ulps each; exact at ±inf."""
+    l = np.asarray(l, dtype=float)
+    return expit(-l), expit(l)

@@ -82,7 +82,8 @@ def row_json(r: Row) -> dict[str, Any]:
             "severity": r.prop.severity.name.lower(), "description": r.prop.description,
             "source": f"{r.prop.source}:{r.prop.line}" if r.prop.line else r.prop.source,
             "paired_with": r.prop.paired_with, "params": dict(r.prop.params),
-            "status": v["status"], "reason": v["reason"], "bounds": v["bounds"], "exact": v["exact"],
+            "status": v["status"], "reason": v["reason"], "bounds": v["bounds"],
+            "probability": _jsonable(v["probability"]), "exact": v["exact"],
             "engine": v["engine"], "time_s": round(r.seconds, 4), "trace": v["trace"],
             "evidence": _jsonable(v["evidence"])}
 
@@ -121,16 +122,16 @@ def _clean(s: str) -> str:
 
 
 def render_table(report: Report) -> str:
-    head = ("status", "severity", "id", "kind", "scope", "bounds", "time", "reason")
+    head = ("status", "severity", "id", "kind", "scope", "bounds", "limit", "time", "reason")
     rows = []
     for r in report.rows:
         v = r.verdict
         st = v.status.name + (" (warning)" if r.warning else "")
-        bd = "" if v.lower is None else f"[{v.lower:.4g}, {v.upper:.4g}]"
+        bd = "" if v.lower is None else f"[{_sci(v.lower)}, {_sci(v.upper)}]"
         rows.append((st, r.prop.severity.name.lower(), r.prop.id, r.prop.kind, r.prop.scope.value,
-                     bd, f"{r.seconds:.2f}s", v.reason))
+                     bd, limit_text(r), f"{r.seconds:.2f}s", v.reason))
     rows = [tuple(_clean(c) for c in row) for row in rows]
-    w = [max(len(head[i]), *(len(row[i]) for row in rows)) if rows else len(head[i]) for i in range(7)]
+    w = [max(len(head[i]), *(len(row[i]) for row in rows)) if rows else len(head[i]) for i in range(8)]
     fmt = "  ".join(f"{{:<{n}}}" for n in w) + "  {}"
     lines = [fmt.format(*head), fmt.format(*("-" * n for n in w), "-" * 6)]
     lines += [fmt.format(*row) for row in rows]
@@ -146,6 +147,25 @@ def render_table(report: Report) -> str:
             lines.append(f"trace for {_clean(r.prop.id)} ({r.prop.scope.value}):")
             lines += ["  " + _clean(t) for t in format_trace(r.verdict.trace)]
     return "\n".join(lines)
+
+
+def _sci(v: float) -> str:
+    """Bounds in scientific notation where they are small (a 1e-31 bound must read as one)."""
+    return f"{v:.4g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.3e}"
+
+
+def limit_text(r: Row) -> str:
+    """What the bounds are compared with: the budget δ of an event property (`≤ 0` for a
+    qualitative one: any path violates), ε, p or T of a quantitative one."""
+    p = r.prop.params
+    if "max_probability" in p:
+        return f"≤ {p['max_probability']:g}"
+    if r.verdict.probability is not None:
+        return "≤ 0 (any path)"
+    for key, sign in (("epsilon", "≤"), ("probability", "≥"), ("max_steps", "≤")):
+        if key in p:
+            return f"{sign} {p[key]:g}"
+    return ""
 
 
 def format_trace(tr) -> list[str]:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from verify.report import Report
 
 
@@ -41,7 +43,74 @@ def verify_policy(policy_path: str | Path, specs: str | Path | None = None, *,
         "solver": {k: policy.solver.get(k) for k in ("name", "version", "root_gap", "alpha_count")},
         "float_region_mismatches": list(subject.regions.mismatches) if subject.two_class else [],
         "resolution": vars(subject.budget.resolution).copy(),
+        "cells_per_volume": np.diff(subject.partition().start).tolist() if subject.two_class else [],
         "timing": {"model_s": round(t_model, 3), "total_s": round(time.perf_counter() - t0, 3),
                    **{k: round(v, 3) for k, v in subject.timings.items()}},
     }
     return R.Report(rows, meta, strict=strict)
+
+
+def simulate_for_report(policy_path: str | Path, mission_path: str | None = None,
+                        allow_mismatch: bool = False, episodes: int = 10_000, steps: int = 200,
+                        seed: int = 0) -> dict:
+    """Rollouts of the policy and of the mission's ConOps (its variant, the default
+    thresholds) in the paper's protocol, for the report's simulation section."""
+    from lifedet import simulate as S
+    from lifedet.conops import DEFAULT_T_ABIOTIC, DEFAULT_T_BIOTIC, conops
+    from lifedet.policy import AlphaVectorPolicy, rebuild_model
+
+    policy = AlphaVectorPolicy.load(policy_path)
+    mission, model = rebuild_model(policy, str(policy_path), mission_path, allow_mismatch)
+    env = S.environment(model, mission)
+    out = {"settings": {"episodes": episodes, "steps": steps, "seed": seed, "truth": env.sampler.label},
+           "policy_label": f"policy ({Path(policy_path).name})",
+           "policy": S.simulate(env, S.PolicyController(policy), episodes=episodes, steps=steps,
+                                seed=seed).to_dict()}
+    if model.accumulate >= 0 and model.n_hidden == 2:
+        c = conops(model, mission.choices.conops, DEFAULT_T_BIOTIC, DEFAULT_T_ABIOTIC)
+        out["conops_label"] = c.label
+        out["conops"] = S.simulate(env, c, episodes=episodes, steps=steps, seed=seed).to_dict()
+    return out
+
+
+def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
+                  mission_path: str | None = None, allow_mismatch: bool = False, strict: bool = False,
+                  simulate: bool = False, simulation: dict | None = None,
+                  baseline: str | Path | None = None, command: str = "", selfcheck: bool = True,
+                  verified: Report | None = None, executor: dict | None = None):
+    """Verify (unless `verified` is given), run the tool self-check, optionally simulate and
+    compare with a baseline policy; returns (`verify.html.Inputs`, rendered HTML)."""
+    from lifedet.policy import AlphaVectorPolicy, rebuild_model
+    from verify import html as H
+    from verify import selfcheck as SC
+    from verify.specs import default_specs_dir
+
+    t0 = time.perf_counter()
+    rep = verified if verified is not None else verify_policy(
+        policy_path, specs, mission_path=mission_path, allow_mismatch=allow_mismatch, strict=strict)
+    policy = AlphaVectorPolicy.load(policy_path)
+    mission, model = rebuild_model(policy, str(policy_path), mission_path, allow_mismatch=True)
+    timings: dict[str, float] = {}
+    sc = None
+    if selfcheck:
+        t = time.perf_counter()
+        sc = SC.run(model, policy, mission, Path(policy_path).read_bytes())
+        timings["tool self-check"] = time.perf_counter() - t
+    if simulate and simulation is None:
+        t = time.perf_counter()
+        simulation = simulate_for_report(policy_path, mission_path, allow_mismatch)
+        timings["simulation"] = time.perf_counter() - t
+    base = None
+    if baseline is not None:
+        t = time.perf_counter()
+        bpol = AlphaVectorPolicy.load(baseline)
+        bmission, bmodel = rebuild_model(bpol, str(baseline))
+        brep = verify_policy(baseline, specs, strict=strict)
+        base = H.Baseline(str(baseline), brep, bpol, bmission, bmodel)
+        timings["baseline verification"] = time.perf_counter() - t
+    sp = Path(default_specs_dir() if specs is None else specs)
+    files = tuple(sorted(sp.glob("*.toml"))) if sp.is_dir() else (sp,)
+    inp = H.Inputs(report=rep, policy_path=str(policy_path), policy=policy, mission=mission, model=model,
+                   spec_files=files, selfcheck=sc, simulation=simulation, baseline=base, command=command,
+                   executor=executor, extra_timings={**timings, "report": time.perf_counter() - t0})
+    return inp, H.render(inp)

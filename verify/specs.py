@@ -78,16 +78,20 @@ def load_specs(path: str | Path | None = None) -> list[Property]:
                                 f"{seen[q.id].source}:{seen[q.id].line})", q.line)
             seen[q.id] = q
             props.append(q)
+    if not props:  # a gate that checks nothing must not pass
+        what = "folder" if p.is_dir() else "file"
+        raise InputError(f"{p}: the spec {what} defines no [[property]] (expected at least one; "
+                         "a check of nothing would pass every policy)")
     _check_references(props, seen)
     return props
 
 
 def load_file(path: Path) -> list[Property]:
+    from lifedet.fileio import read_input_text
+
     src = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{src}: cannot read spec file ({e})") from None
+    # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory); InputError naming it
+    text = read_input_text(path, "spec file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -150,6 +154,11 @@ def _read(src: str, text: str, i: int, e: dict, folder: Path) -> Property:
         fail("min_outcomes", "expected an integer ≥ 1", pid)
     if kind == "declaration_confidence" and not params["min_posterior"]:
         fail("min_posterior", "expected at least one hidden class", pid)
+    if k.event and Scope(scope) == Scope.ALL:
+        for key in ("max_probability", "horizon"):
+            if key in params:
+                fail(key, "a probability needs start points: use scope reachable or resets (in "
+                          "scope all every belief is a start, so any bad belief has probability 1)", pid)
     if kind == "robust_to":
         if ("accumulation_rate" in params) == ("mission" in params):
             fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, mission", pid)
@@ -195,6 +204,20 @@ def _typed(v: Any, t: str, fail) -> Any:
         if t == "probability" and not 0.0 <= v <= 1.0:
             fail(f"expected a probability in [0, 1], got {v}")
         return float(v)
+    if t == "budget":
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
+            fail(f"expected a probability budget δ with 0 ≤ δ < 1, got {v!r}")
+        return float(v)
+    if t == "positive":
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not (math.isfinite(v) and v > 0):
+            fail(f"expected a positive number, got {v!r}")
+        return float(v)
+    if t == "horizon":
+        if v == "sample":
+            return v
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            fail(f'expected a number of steps ≥ 1 or "sample", got {v!r}')
+        return v
     if t == "str":
         if not isinstance(v, str):
             fail(f"expected a string, got {_tname(v)}")
@@ -216,6 +239,8 @@ def _typed(v: Any, t: str, fail) -> Any:
 def _expect(t: str) -> str:
     return {"int": "an integer", "number": "a number", "probability": "a probability in [0, 1]",
             "str": "a string", "list[str]": "an array of property ids",
+            "budget": "a probability budget δ with 0 ≤ δ < 1", "positive": "a positive number",
+            "horizon": 'a number of steps ≥ 1 or "sample"',
             "table[probability]": "a table of class = probability"}[t]
 
 

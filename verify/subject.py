@@ -21,6 +21,12 @@ from verify.abstraction.graph import Abstraction, build_abstraction, outcome_gro
 from verify.regions.exact import ExactRegions, certify
 
 
+def threshold_margin(lt):
+    """How far the float log-odds of a belief threshold may be from the real one (1e-12
+    relative: the float logit of a float threshold is accurate to a few ulps)."""
+    return 1e-12 * np.maximum(1.0, np.abs(lt))
+
+
 class Scope(str, Enum):
     REACHABLE = "reachable"
     RESETS = "resets"
@@ -49,6 +55,7 @@ class Subject:
         self.thresholds = tuple(sorted(set(float(t) for t in thresholds)))
         self._partitions: dict = {}
         self._abstractions: dict = {}
+        self._results: dict = {}
         self.timings: dict[str, float] = {}
 
     @property
@@ -74,7 +81,10 @@ class Subject:
             r = self.budget.resolution
             res = Resolution(r.spacing / 2 ** refine, r.half_width, r.outer_spacing / 2 ** refine,
                              r.outer_limit, r.refine_levels)
-            thr = np.array([np.log(t) - np.log1p(-t) for t in self.thresholds if 0 < t < 1])
+            # each threshold cut three times: at its float log-odds and THRESHOLD_MARGIN either
+            # side, so the cells beyond the margins are surely on one side of the real value
+            lt = np.array([np.log(t) - np.log1p(-t) for t in self.thresholds if 0 < t < 1])
+            thr = np.concatenate([lt, lt - threshold_margin(lt), lt + threshold_margin(lt)])
             sp = {k: np.array(v) for k, v in (splits or {}).items()}
             t = time.perf_counter()
             self._partitions[key] = build_partition(self.policy, self.regions, self.model.prior, res, thr, sp)
@@ -106,11 +116,20 @@ class Subject:
             return ab.reached.copy()
         return reach_mask(ab.adjacency, self.starts(ab.partition, scope))
 
+    def cached(self, key, compute):
+        """A result shared by the checkers of this run (e.g. the probability of one event,
+        asked by a qualitative property and its budgeted twin), computed once."""
+        if key not in self._results:
+            self._results[key] = compute()
+        return self._results[key]
+
     def drop_refined(self) -> None:
         """Forget refined partitions and their abstractions (they serve one property only)."""
         base = self._partitions.get(((), 0))
         self._partitions = {} if base is None else {((), 0): base}
         self._abstractions = {k: v for k, v in self._abstractions.items() if base is not None and k[0] == id(base)}
+        kept = {id(v) for v in self._abstractions.values()}  # results are keyed by id(abstraction)
+        self._results = {k: v for k, v in self._results.items() if k[1] in kept}
 
     def with_model(self, model: Model, mission=None) -> "Subject":
         """The same policy against another model (robustness checks)."""

@@ -7,6 +7,7 @@ rational arithmetic with the onboard tie rule.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -59,9 +60,17 @@ class Trace:
             p *= s.probability
         return p
 
+    @property
+    def log10_probability(self) -> float:
+        """The same in log10, which does not underflow (a 1e-400 path is still a path)."""
+        if any(s.probability <= 0 for s in self.steps):
+            return -math.inf
+        return sum(math.log10(s.probability) for s in self.steps)
+
     def as_dict(self) -> dict[str, Any]:
         return {"steps": [s.as_dict() for s in self.steps], "loop_start": self.loop_start,
-                "probability": self.probability, "note": self.note}
+                "probability": self.probability, "log10_probability": self.log10_probability,
+                "note": self.note}
 
 
 @dataclass(frozen=True)
@@ -79,11 +88,16 @@ class Verdict:
     trace: Trace | None = None
     evidence: Mapping[str, Any] = field(default_factory=dict)
     engine: str = ""
+    probability: Mapping[str, Any] | None = None  # event kinds: bounds, horizon, budget, rounding
 
     def as_dict(self) -> dict[str, Any]:
+        from verify.arithmetic import ROUNDING
+
         return {"status": self.status.name, "reason": self.reason,
                 "bounds": None if self.lower is None and self.upper is None else
-                {"lower": self.lower, "upper": self.upper},
+                {"lower": self.lower, "upper": self.upper,
+                 "rounding": ROUNDING if not self.exact else "exact"},
+                "probability": None if self.probability is None else dict(self.probability),
                 "exact": self.exact, "engine": self.engine,
                 "trace": None if self.trace is None else self.trace.as_dict(),
                 "evidence": dict(self.evidence)}

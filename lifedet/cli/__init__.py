@@ -54,13 +54,33 @@ def build_parser() -> argparse.ArgumentParser:
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an internal error")
+    no_cache_help = "neither read nor write the compiled-model cache (lifedet cache info)"
+    parser.add_argument("--no-cache", action="store_true", help=no_cache_help)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for mod in commands():
         mod.register(sub)
+
+    def honouring_no_cache(func):
+        """`func(args)`, inside `lifedet.modelcache.disabled()` when --no-cache was given: the
+        switch is scoped to the command (a context variable), nothing global is set."""
+        def run(args: argparse.Namespace):
+            if not getattr(args, "no_cache", False):
+                return func(args)
+            from lifedet.modelcache import disabled
+
+            with disabled():
+                return func(args)
+        return run
+
     for p in sub.choices.values():  # `lifedet solve ... --debug` works too
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the traceback of an internal error")
+        p.add_argument("--no-cache", action="store_true", default=argparse.SUPPRESS,
+                       help=no_cache_help)
+        func = p.get_default("func")
+        if func is not None:
+            p.set_defaults(func=honouring_no_cache(func))
     return parser
 
 

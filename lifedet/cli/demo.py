@@ -1,4 +1,11 @@
-"""`lifedet demo`: the main job on the default mission — solve, verify, print the verdicts."""
+"""`lifedet demo`: the main job on the default mission — solve, verify, report.
+
+Writes the policy, the verdicts (JSON, JUnit) and the simulation beside each other in
+`reports/demo/`, and the validation report `reports/demo.html`; prints the report's path and a
+five-line summary. Exits 0 whenever the report was written (findings are reported, not hidden);
+`--gate` exits with the code `lifedet report` gives (1 on a blocking violation, 3 if the tool
+self-check failed).
+"""
 from __future__ import annotations
 
 import argparse
@@ -13,20 +20,19 @@ ORDER = 70
 def register(sub) -> None:
     from lifedet import solvers
 
-    p = sub.add_parser(NAME, help="solve the default mission, verify the policy, print verdicts")
+    p = sub.add_parser(NAME, help="solve the default mission, verify the policy, write the report")
     add_mission(p)
-    p.add_argument("--out", metavar="DIR", default="lifedet-demo",
-                   help="where policy.npz, verdicts.json and junit.xml go (default: lifedet-demo)")
+    p.add_argument("--out", metavar="DIR", default="reports/demo",
+                   help="folder of the outputs; the report is DIR.html (default reports/demo)")
     p.add_argument("--precision", type=positive_float, default=solvers.DEFAULT_PRECISION,
                    help=f"SARSOP root-gap target (default {solvers.DEFAULT_PRECISION:g})")
     p.add_argument("--gate", action="store_true",
-                   help="exit with the verifier's code (1 on a critical or major violation)")
+                   help="exit with the report's code (1 on a critical or major violation)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Solve, write the policy, verify it with the shipped pre-launch specs, print the verdict
-    table (findings are reported, not hidden)."""
+    import json
     import time
     from pathlib import Path
 
@@ -34,30 +40,37 @@ def run(args: argparse.Namespace) -> int:
     from lifedet import solvers
     from lifedet.fileio import write_text
     from lifedet.model import build_model
+    from verify import html as H
     from verify import report as R
-    from verify.run import verify_policy
+    from verify.run import report_policy, simulate_for_report, verify_policy
 
+    t0 = time.perf_counter()
     out = Path(args.out)
+    page = out.with_name(out.name + ".html")
     mission = M.load(args.mission)
     if mission.kind != "bayesnet":
         raise InputError(f"{mission.source}: the demo needs a bayesnet mission")
-    t0 = time.perf_counter()
     model = build_model(mission)
-    print(f"1. model    {mission.name}: {model.n_volumes} volume levels, {model.n_actions} actions, "
-          f"fingerprint {model.fingerprint[:16]}… ({time.perf_counter() - t0:.1f} s)")
     sol = solvers.run(model, solvers.DEFAULT_SOLVER, precision=args.precision)
     policy_path = out / "policy.npz"
     sol.to_policy(model, mission.text, mission.reward.lam).save(policy_path)
-    print(f"2. solve    SARSOP, lambda {mission.reward.lam:g}: root gap {sol.root_gap:.2e} after "
-          f"{sol.wall_s:.2f} s, {len(sol.alpha)} alpha vectors; value at the start in "
-          f"[{sol.root_lower[0]:.6f}, {sol.root_upper[0]:.6f}] -> {policy_path}")
     rep = verify_policy(policy_path)
     write_text(out / "verdicts.json", R.dumps(rep) + "\n")
     write_text(out / "junit.xml", R.to_junit(rep))
-    print(f"3. verify   default pre-launch specs -> {out / 'verdicts.json'}, {out / 'junit.xml'}\n")
-    print(R.render_table(rep))
-    code = rep.exit_code
-    print(f"\n`lifedet verify {policy_path}` would exit {int(code)} "
-          f"({'a critical or major property is violated' if code else 'nothing critical or major violated'}); "
-          "violations of an optimal policy are findings about the mission's reward, not errors of the demo.")
-    return code if args.gate else ExitCode.OK
+    sim = simulate_for_report(policy_path)
+    write_text(out / "simulation.json", json.dumps(sim, indent=1) + "\n")
+    inp, html = report_policy(policy_path, simulation=sim, verified=rep, command=H.command_line())
+    write_text(page, html)
+    b = H.banner(inp)
+    c = {s: sum(r.verdict.status.name == s for r in rep.rows) for s in ("PROVED", "VIOLATED", "INCONCLUSIVE")}
+    sc = inp.selfcheck
+    print(f"model   {mission.name}: {model.n_volumes} volume levels, {model.n_actions} actions, "
+          f"fingerprint {model.fingerprint[:16]}…")
+    print(f"solve   SARSOP λ = {mission.reward.lam:g}: root gap {sol.root_gap:.1e} in {sol.wall_s:.1f} s, "
+          f"value at the start in [{sol.root_lower[0]:.6f}, {sol.root_upper[0]:.6f}] -> {policy_path}")
+    print(f"verify  {len(rep.rows)} properties: {c['PROVED']} proved, {c['VIOLATED']} violated "
+          f"({len(b['blocking'])} blocking: {', '.join(b['blocking']) or 'none'}), {c['INCONCLUSIVE']} inconclusive")
+    print(f"tool    self-check: {sum(x.caught for x in sc.cases)}/{len(sc.cases)} seeded defects caught"
+          if sc is not None else "tool    self-check not run")
+    print(f"report  {page} — {b['word']} (CI would exit {b['exit_code']}); {time.perf_counter() - t0:.0f} s in all")
+    return b["exit_code"] if args.gate else ExitCode.OK

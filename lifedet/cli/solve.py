@@ -13,7 +13,7 @@ from lifedet.cli.common import (
     npz_path,
     positive_float,
 )
-from lifedet.errors import ExitCode
+from lifedet.errors import ExitCode, InputError
 
 NAME = "solve"
 ORDER = 20
@@ -25,6 +25,10 @@ def register(sub) -> None:
     p = sub.add_parser(NAME, help="compute an offline policy (SARSOP or the grid reference)")
     add_mission(p)
     add_overrides(p)
+    p.add_argument("--pomdp", metavar="FILE", default=None,
+                   help="solve this Cassandra .pomdp file instead of a mission (two hidden states, "
+                        "optionally absorbing ones; the policy embeds it as a tabular mission); "
+                        "excludes --mission, --lambda and --accumulation-rate")
     p.add_argument("--solver", choices=tuple(solvers.SOLVERS), default=solvers.DEFAULT_SOLVER,
                    help="; ".join(f"{k}: {v}" for k, v in solvers.SOLVERS.items()))
     p.add_argument("--precision", type=positive_float, default=solvers.DEFAULT_PRECISION,
@@ -45,7 +49,14 @@ def run(args: argparse.Namespace) -> int:
     from lifedet.progress import SolveTable
 
     t0 = time.perf_counter()
-    mission = load_mission_with_overrides(args)
+    if getattr(args, "pomdp", None) is not None:
+        if args.mission is not None or args.lam is not None or args.accumulation_rate is not None:
+            raise InputError("--pomdp: cannot be combined with --mission, --lambda or --accumulation-rate")
+        from lifedet.formats.pomdp import load_mission as load_pomdp_mission
+
+        mission, _ = load_pomdp_mission(args.pomdp)  # an equivalent tabular mission
+    else:
+        mission = load_mission_with_overrides(args)
     model = build_model(mission)
     t_model = time.perf_counter() - t0
     table = SolveTable(quiet=args.quiet)

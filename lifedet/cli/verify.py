@@ -2,7 +2,8 @@
 
 Exit codes: 0 nothing critical or major violated, 1 a critical or major property violated (or,
 with --strict, any property inconclusive), 2 unusable input (bad policy or spec file, model
-fingerprint mismatch without --allow-mismatch), 3 an internal error.
+fingerprint mismatch without --allow-mismatch), 3 an internal error (or, with --html, the
+tool's self-check on seeded defects failed).
 """
 from __future__ import annotations
 
@@ -30,6 +31,9 @@ def register(sub) -> None:
     p.add_argument("--junit", metavar="FILE", default=None, help="write JUnit XML to FILE "
                    "(one testcase per property)")
     p.add_argument("--strict", action="store_true", help="exit 1 on inconclusive verdicts too")
+    p.add_argument("--html", metavar="FILE", default=None,
+                   help="also write the validation report of this run (with the tool self-check; "
+                        "exit 3 if that check fails)")
     p.set_defaults(func=run)
 
 
@@ -50,4 +54,14 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr)
     else:
         print(text)
+    if args.html:
+        from verify import html as H
+        from verify.run import report_policy
+
+        inp, page = report_policy(args.policy, args.specs, mission_path=args.mission,
+                                  allow_mismatch=args.allow_mismatch, strict=args.strict,
+                                  command=H.command_line(), verified=rep)
+        write_text(args.html, page)
+        print(f"report: {args.html} ({H.banner(inp)['word']})", file=sys.stderr)
+        return H.exit_code(inp)
     return rep.exit_code

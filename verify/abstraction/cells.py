@@ -20,7 +20,7 @@ from fractions import Fraction
 import numpy as np
 
 from lifedet.policy import AlphaVectorPolicy
-from verify.arithmetic import expit, logit, prior_belief, two_class
+from verify.arithmetic import class_weights, down, expit, logit, prior_belief, two_class, up
 from verify.regions.exact import ExactRegions, exact_action
 
 
@@ -72,13 +72,29 @@ class Partition:
     def n_cells(self) -> int:
         return len(self.lo)
 
-    @property
-    def b_lo(self) -> np.ndarray:
-        return expit(self.lo)
+    def end_weights(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(1 − b, b) at the lower and the upper end of every cell: (w0_lo, w1_lo, w0_hi, w1_hi),
+        each within 3 ulps relative of the real value (`verify.arithmetic.class_weights`). A
+        prior cell stands for the exact prior belief (not the float log-odds it is stored at),
+        so its weights are the prior's, rounded to nearest."""
+        w0_lo, w1_lo = class_weights(self.lo)
+        w0_hi, w1_hi = class_weights(self.hi)
+        pb = self.prior_belief
+        for w0, w1 in ((w0_lo, w1_lo), (w0_hi, w1_hi)):
+            w0[self.prior_cell] = float(1 - pb)
+            w1[self.prior_cell] = float(pb)
+        return w0_lo, w1_lo, w0_hi, w1_hi
 
-    @property
-    def b_hi(self) -> np.ndarray:
-        return expit(self.hi)
+    def belief_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sound (b_min, b_max) over every cell's closure: rounded outward, so that a bound
+        computed from them (e.g. P(wrong | declare) = b or 1 − b) is on the safe side."""
+        _, w1_lo, _, w1_hi = self.end_weights()
+        return down(w1_lo), up(w1_hi, cap=1.0)
+
+    def nonbelief_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sound (min, max) of 1 − b over every cell (computed directly, not as 1 − b)."""
+        w0_lo, _, w0_hi, _ = self.end_weights()
+        return down(w0_hi), up(w0_lo, cap=1.0)
 
     def keys(self, ends: np.ndarray) -> np.ndarray:
         """Lexicographic (volume, log-odds) search keys as complex numbers (built part by part:

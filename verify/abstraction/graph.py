@@ -33,7 +33,7 @@ from lifedet.belief import OutcomeGroups, group_outcomes
 from lifedet.model import ActionKind, Model
 from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction.cells import Partition
-from verify.arithmetic import expit
+from verify.arithmetic import ULP
 
 EPS = 1e-9  # log-odds widening of every image
 FMAX = np.finfo(float).max
@@ -75,6 +75,7 @@ class Abstraction:
     tstart: np.ndarray  # (H+1,)
     tgt: np.ndarray  # (E,)
     hstart: np.ndarray = field(repr=False)  # (C+1,) hyperedges of cell c: hstart[c]:hstart[c+1]
+    p_rel: float = 0.0  # relative rounding bound of p_lo / p_hi (outward in the iteration)
 
     @property
     def n_cells(self) -> int:
@@ -145,8 +146,9 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
     reached[frontier] = True
     parts: list[dict[str, np.ndarray]] = []
     keys_lo, keys_hi = part.keys(part.lo), part.keys(part.hi)
+    weights = part.end_weights()
     while len(frontier):
-        hs = _expand(model, part, groups, frontier, keys_lo, keys_hi, eps)
+        hs = _expand(model, part, groups, frontier, keys_lo, keys_hi, eps, weights)
         parts.append(hs)
         mark = np.zeros(C, dtype=bool)
         mark[_ranges(hs["first"], hs["last"])] = True
@@ -161,7 +163,18 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
     return Abstraction(partition=part, starts=np.unique(np.asarray(starts, dtype=np.int64)),
                        reached=reached, src=cat["src"], kind=cat["kind"], label=cat["label"],
                        p_lo=cat["p_lo"], p_hi=cat["p_hi"], tstart=tstart,
-                       tgt=_ranges(cat["first"], cat["last"]), hstart=hstart)
+                       tgt=_ranges(cat["first"], cat["last"]), hstart=hstart,
+                       p_rel=probability_rounding(groups))
+
+
+def probability_rounding(groups) -> float:
+    """A relative bound on the rounding error of every hyperedge probability: a group's
+    likelihood is a float sum of `count` outcome likelihoods ((count − 1) ulps), weighted by
+    (1 − b) and b (3 ulps each), one product and one sum (2 ulps); kernel and declaration
+    probabilities are the model's own floats (exact)."""
+    m = max((int(g.count.max()) for g in groups if g is not None and g.count is not None
+             and len(g.count)), default=1)
+    return (m + 8) * ULP
 
 
 def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
@@ -173,7 +186,8 @@ def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
     return np.repeat(first, n) + (np.arange(n.sum()) - off)
 
 
-def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps) -> dict:
+def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps,
+            weights) -> dict:
     """Hyperedges of the frontier cells F (all kinds), as flat arrays."""
     out = []
     act = part.action[F]
@@ -204,10 +218,14 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
         if np.any(info):
             c, xi = cells[info], xn[info]
             g = groups[ai]
-            bl, bh = expit(part.lo[c]), expit(part.hi[c])
-            plo = (1 - bl)[:, None] * g.lik[None, :, 0] + bl[:, None] * g.lik[None, :, 1]
-            phi = (1 - bh)[:, None] * g.lik[None, :, 0] + bh[:, None] * g.lik[None, :, 1]
-            keep = (plo > 0) | (phi > 0)
+            # P(group | b) = (1 − b)·S0 + b·S1 at both ends, (1 − b) and b each computed
+            # directly (accurate where b is within 1e-17 of 0 or 1); a group is kept exactly
+            # where it has positive probability somewhere in the cell, whatever floats say
+            w0l, w1l, w0h, w1h = (w[c][:, None] for w in weights)
+            S0, S1 = g.lik[None, :, 0], g.lik[None, :, 1]
+            plo = w0l * S0 + w1l * S1
+            phi = w0h * S0 + w1h * S1
+            keep = (((w0l > 0) | (w0h > 0)) & (S0 > 0)) | (((w1l > 0) | (w1h > 0)) & (S1 > 0))
             ci, gi = np.nonzero(keep)
             f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
             out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo[ci, gi], phi[ci, gi], f, l))
@@ -245,3 +263,65 @@ def _cx(x, l):
     k.real = x
     k.imag = l
     return k
+
+
+# ---------------------------------------------------------------------------------------------
+# the product with a counter (evidence since the sample started)
+
+
+@dataclass(frozen=True)
+class CounterProduct:
+    """The abstraction × a counter j = 0..k of informative outcomes since the sample started
+    (saturating at k): node j·C + c. An OUTCOME edge counts up, a SILENT one keeps the count,
+    accumulation and declarations (new samples) reset it to 0. Same interface as
+    `Abstraction` for the interval iteration (`src`, `p_lo`, `p_hi`, `tstart`, `tgt`, …)."""
+
+    base: Abstraction
+    k: int
+    src: np.ndarray
+    p_lo: np.ndarray
+    p_hi: np.ndarray
+    tstart: np.ndarray
+    tgt: np.ndarray
+    p_rel: float
+
+    @property
+    def n_cells(self) -> int:
+        return (self.k + 1) * self.base.n_cells
+
+    @cached_property
+    def edge_src(self) -> np.ndarray:
+        return np.repeat(self.src, np.diff(self.tstart))
+
+    @cached_property
+    def adjacency(self) -> sp.csr_matrix:
+        n = self.n_cells
+        return sp.csr_matrix((np.ones(len(self.tgt), dtype=np.int8), (self.edge_src, self.tgt)),
+                             shape=(n, n))
+
+    def lift(self, mask: np.ndarray, levels: range | None = None) -> np.ndarray:
+        """A cell mask copied to the counter levels `levels` (default all), False elsewhere."""
+        out = np.zeros(self.n_cells, dtype=bool)
+        C = self.base.n_cells
+        for j in (range(self.k + 1) if levels is None else levels):
+            out[j * C:(j + 1) * C] = mask
+        return out
+
+
+def counter_product(ab: Abstraction, k: int) -> CounterProduct:
+    C, H = ab.n_cells, ab.n_hyperedges
+    run = np.diff(ab.tstart)
+    srcs, tstarts, tgts = [], [], []
+    offset = 0
+    for j in range(k + 1):
+        jn = np.where(ab.kind == EdgeKind.OUTCOME, min(j + 1, k),
+                      np.where(ab.kind == EdgeKind.SILENT, j, 0))
+        srcs.append(j * C + ab.src)
+        tgts.append(np.repeat(jn * C, run) + ab.tgt)
+        tstarts.append(offset + ab.tstart[:-1])
+        offset += len(ab.tgt)
+    tstart = np.concatenate(tstarts + [np.array([offset])])
+    return CounterProduct(base=ab, k=k, src=np.concatenate(srcs), p_lo=np.tile(ab.p_lo, k + 1),
+                          p_hi=np.tile(ab.p_hi, k + 1), tstart=tstart, tgt=np.concatenate(tgts),
+                          p_rel=ab.p_rel) if H else CounterProduct(
+        base=ab, k=k, src=ab.src, p_lo=ab.p_lo, p_hi=ab.p_hi, tstart=ab.tstart, tgt=ab.tgt, p_rel=ab.p_rel)

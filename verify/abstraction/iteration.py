@@ -3,13 +3,23 @@
 For a cell c whose action leads by hyperedges h (probability p_h(b), linear in the belief b of
 the cell) to target runs T(h), any concrete belief b in c satisfies
 
-    V(b) = Σ_h p_h(b) V(successor_h(b)) ≥ Σ_h p_h(b) min_{t ∈ T(h)} L(t) ≥ min_{e ∈ ends} Σ_h p_h(e) m_h
+    V(b) = r(c) + Σ_h p_h(b) V(successor_h(b)) ≥ r(c) + min_{e ∈ ends} Σ_h p_h(e) min_{t ∈ T(h)} L(t)
 
-(the middle sum is linear in b, so its minimum over the cell is at an end). The same with max
-gives the upper bound. Starting below (0) or above (a sound overestimate) and applying these
+(the sum is linear in b, so its minimum over the cell is at an end). The same with max gives
+the upper bound. Starting below (0) or above (a sound overestimate) and applying these
 monotone operators in any order keeps L ≤ V ≤ U at every represented belief, so every iterate
-is sound; iterating only tightens. Absorbing cells (declarations, when the run ends there) have
-fixed values, given at their two ends.
+is sound; iterating only tightens. Absorbing cells (declarations, when the run ends there; bad
+cells of an event) have fixed values, given at their two ends; r(c) is a per-step reward
+(0 for probabilities, 1 for expected steps, the volume used for expected volume).
+
+**Rounding.** Bounds are meant to hold at 1e-30, so every float operation that feeds them is
+rounded outward (`ROUNDING` states how, and the JSON reports it): the hyperedge probabilities
+carry a relative error of at most `Abstraction.p_rel` (applied as (1 ∓ p_rel)); each operator
+application of a cell with n hyperedges is a float sum of n products, so its result is widened
+by the relative (n + 2)·2⁻⁵² and the absolute (n + 1)·2⁻¹⁰⁷⁴ (products that underflowed), then
+moved one float further out. A lower bound of 1 or an upper bound of 0 therefore only comes
+from absorbing values and exactly-zero sums, i.e. from events that are certain or impossible
+in the model's own arithmetic.
 
 `bounded` iterates a fixed number of steps (Jacobi: "within N steps"). `unbounded` sweeps the
 cells in the order of the condensation of the graph with edges into sample-start cells cut
@@ -24,7 +34,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from verify.abstraction.graph import Abstraction, _ranges
+from verify.abstraction.graph import _ranges
+from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
 
 @dataclass(frozen=True)
@@ -37,49 +48,76 @@ class Bounds:
 
 @dataclass(frozen=True)
 class _Block:
-    """Hyperedges of a block of source cells (scratch of one computation): target runs
-    first..first+length-1, and the end probabilities as sparse (sources × hyperedges)."""
+    """Hyperedges of a block of source cells (scratch of one computation): each target run is
+    a contiguous range of cells, so its min (max) is a range query answered from a sparse
+    table of L (U) — two lookups at level ⌊log2 length⌋; the end probabilities as one sparse
+    (sources × hyperedges) matrix per end; the outward-rounding factors of the sums."""
 
-    first: np.ndarray  # (H,)
-    longer: tuple[np.ndarray, ...]  # longer[k-1] = hyperedges whose run has more than k cells
+    n_cells: int
+    levels: int  # sparse-table levels needed (the longest run < 2^levels)
+    qa: np.ndarray  # (H,) flat index level·C + first
+    qb: np.ndarray  # (H,) flat index level·C + last − 2^level + 1
     p_lo: sp.csr_matrix
     p_hi: sp.csr_matrix
+    pattern: sp.csr_matrix  # 1 where a hyperedge may have positive probability
+    rel_lo: float  # lower results × (1 − rel_lo)
+    rel_hi: float  # upper results × (1 + rel_hi)
+    absolute: float
+
+    def _table(self, v: np.ndarray, op) -> np.ndarray:
+        t = np.empty((self.levels, self.n_cells))
+        t[0] = v
+        for k in range(1, self.levels):
+            w = 1 << (k - 1)
+            t[k, :-w] = op(t[k - 1, :-w], t[k - 1, w:])
+            t[k, -w:] = t[k - 1, -w:]
+        return t.ravel()
 
     def run_min_max(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """min of L and max of U over each hyperedge's target run (runs are contiguous)."""
-        mlo, mhi = L[self.first], U[self.first]
-        for k, idx in enumerate(self.longer, start=1):
-            t = self.first[idx] + k
-            mlo[idx] = np.minimum(mlo[idx], L[t])
-            mhi[idx] = np.maximum(mhi[idx], U[t])
-        return mlo, mhi
+        """min of L and max of U over each hyperedge's target run."""
+        tl, tu = self._table(L, np.minimum), self._table(U, np.maximum)
+        return np.minimum(tl[self.qa], tl[self.qb]), np.maximum(tu[self.qa], tu[self.qb])
 
     def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One application of the lower and upper operators to the block's sources."""
+        """One application of the lower and upper operators to the block's sources, rounded
+        outward (module docstring)."""
         mlo, mhi = self.run_min_max(L, U)
-        lo = np.minimum(self.p_lo @ mlo, self.p_hi @ mlo)
-        hi = np.maximum(self.p_lo @ mhi, self.p_hi @ mhi)
-        return lo, hi
+        m = np.empty((len(mlo), 2))
+        m[:, 0], m[:, 1] = mlo, mhi
+        a, b = self.p_lo @ m, self.p_hi @ m  # both ends, both bounds: two sparse passes
+        lo = np.minimum(a[:, 0], b[:, 0])
+        hi = np.maximum(a[:, 1], b[:, 1])
+        lo = np.maximum(np.nextafter(lo * (1.0 - self.rel_lo) - self.absolute, -np.inf), 0.0)
+        out = np.nextafter(hi * (1.0 + self.rel_hi) + self.absolute, np.inf)
+        zero = hi == 0.0
+        if zero.any():  # exactly 0 only if no term may be positive (a product may underflow)
+            some = self.pattern @ (mhi != 0.0).astype(np.float64)
+            out[zero & (some == 0)] = 0.0
+        return lo, out
 
 
-def _block(ab: Abstraction, h: np.ndarray, src_pos: np.ndarray, n_src: int) -> _Block:
+def _block(ab, h: np.ndarray, src_pos: np.ndarray, n_src: int) -> _Block:
+    C = ab.n_cells
     first = ab.tgt[ab.tstart[h]]
     length = ab.tstart[h + 1] - ab.tstart[h]
-    longer = []
-    k = 1
-    idx = np.flatnonzero(length > 1)
-    while len(idx):
-        longer.append(idx)
-        k += 1
-        idx = idx[length[idx] > k]
+    lev = np.zeros(len(h), dtype=np.int64) if not len(h) else np.floor(np.log2(length)).astype(np.int64)
+    levels = int(lev.max()) + 1 if len(h) else 1
+    qa = lev * C + first
+    qb = lev * C + first + length - (1 << lev)
     cols = np.arange(len(h))
     shape = (n_src, len(h))
-    return _Block(first=first, longer=tuple(longer),
-                  p_lo=sp.csr_matrix((ab.p_lo[h], (src_pos, cols)), shape=shape),
-                  p_hi=sp.csr_matrix((ab.p_hi[h], (src_pos, cols)), shape=shape))
+    p_lo = sp.csr_matrix((ab.p_lo[h], (src_pos, cols)), shape=shape)
+    p_hi = sp.csr_matrix((ab.p_hi[h], (src_pos, cols)), shape=shape)
+    pattern = sp.csr_matrix((np.ones(len(h)), (src_pos, cols)), shape=shape)
+    n = int(np.max(np.bincount(src_pos, minlength=1))) if len(h) else 0
+    rel = (n + 2) * ULP
+    p_rel = float(getattr(ab, "p_rel", 0.0))
+    return _Block(n_cells=C, levels=levels, qa=qa, qb=qb, p_lo=p_lo, p_hi=p_hi, pattern=pattern,
+                  rel_lo=1.0 - (1.0 - rel) * (1.0 - p_rel), rel_hi=(1.0 + rel) * (1.0 + p_rel) - 1.0 + 2 * ULP,
+                  absolute=(n + 1) * TINY)
 
 
-def _cell_hyperedges(ab: Abstraction, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _cell_hyperedges(ab, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hyperedges leaving `cells` and the position of their source in `cells`."""
     pos = np.full(ab.n_cells, -1, dtype=np.int64)
     pos[cells] = np.arange(len(cells))
@@ -87,31 +125,35 @@ def _cell_hyperedges(ab: Abstraction, cells: np.ndarray) -> tuple[np.ndarray, np
     return h, pos[ab.src[h]]
 
 
-def bounded(ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
+def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
             absorb_hi: np.ndarray, steps: int) -> Bounds:
     """Value of the first `steps` steps: an absorbing cell gives its value when its action is
     taken at a step t ≤ steps (t = 1 at the start cell), nothing else counts. V_1 is the
-    absorbing value itself, so steps − 1 applications of the operators remain."""
+    absorbing value itself, so steps − 1 applications of the operators remain. The values
+    grow with the horizon (absorbing values ≥ 0), so stopping early keeps the lower bound
+    sound; the upper iterate may stop only once it is a post-fixpoint (its next rounded value
+    is nowhere larger), from which no later step can rise."""
     cells = np.flatnonzero(active & ~absorbing)
     h, pos = _cell_hyperedges(ab, cells)
     blk = _block(ab, h, pos, len(cells))
     L = np.where(absorbing, absorb_lo, 0.0)
     U = np.where(absorbing, absorb_hi, 0.0)
-    done = 0
+    done = 1
     for done in range(1, steps):
         if not len(h):
             break
         lo, hi = blk.apply(L, U)
-        if np.array_equal(lo, L[cells]) and np.array_equal(hi, U[cells]):
-            break  # a fixpoint of the (deterministic) float operators: later steps are equal
-        L[cells], U[cells] = lo, hi
+        if np.all(lo <= L[cells]) and np.all(hi <= U[cells]):
+            break  # neither bound can move any more (see above)
+        L[cells], U[cells] = np.maximum(L[cells], lo), hi
     return Bounds(L, U, done + 1 if steps > 0 else 0, True)
 
 
-def unbounded(ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
+def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
               absorb_hi: np.ndarray, upper_init: np.ndarray, cut: np.ndarray,
-              tol: float = 1e-12, max_sweeps: int = 2000) -> Bounds:
-    """Expected value at the first absorbing cell (0 if none is ever entered), from below
+              tol: float = 1e-12, max_sweeps: int = 2000, reward: np.ndarray | None = None) -> Bounds:
+    """Expected value at the first absorbing cell (0 if none is ever entered), plus the
+    per-step `reward` of every non-absorbing cell on the way (None: no reward), from below
     (starting at 0) and above (starting at `upper_init`, a sound overestimate)."""
     levels, cyclic = _levels(ab, active, absorbing, cut)
     blocks = []
@@ -124,13 +166,18 @@ def unbounded(ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, absorb
     for sweeps in range(1, max_sweeps + 1):
         delta = 0.0
         for cells, blk, cyc in zip(levels, blocks, cyclic):
+            r = None if reward is None else reward[cells]
             for _inner in range(10_000 if cyc else 1):
                 lo, hi = blk.apply(L, U)
-                d = max(float(np.max(np.abs(lo - L[cells]), initial=0.0)),
-                        float(np.max(np.abs(hi - U[cells]), initial=0.0)))
-                L[cells], U[cells] = np.maximum(L[cells], lo), np.minimum(U[cells], hi)
+                if r is not None:  # a sum of two non-negative floats: one more ulp each way
+                    lo = np.nextafter(lo + r, -np.inf)
+                    hi = np.nextafter(hi + r, np.inf)
+                newL, newU = np.maximum(L[cells], lo), np.minimum(U[cells], hi)
+                d = max(float(np.max(newL - L[cells], initial=0.0)),
+                        float(np.max(U[cells] - newU, initial=0.0)))
+                L[cells], U[cells] = newL, newU
                 delta = max(delta, d)
-                if d <= tol:
+                if d <= tol * max(1.0, float(np.max(newU, initial=0.0))):
                     break
         if delta <= tol:
             converged = True
@@ -138,7 +185,7 @@ def unbounded(ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, absorb
     return Bounds(L, U, sweeps, converged)
 
 
-def _levels(ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
+def _levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
     """Active non-absorbing cells grouped so that each group depends only on earlier groups,
     absorbing cells and `cut` cells (edges into cut cells are ignored for the order): strongly
     connected components of the rest, peeled from the sinks. Returns (groups, is_cyclic)."""

@@ -26,7 +26,7 @@ from verify.properties.common import Kind, Param
 from verify.properties.confidence import check_declaration_confidence
 from verify.properties.evidence import check_evidence_before_declaration
 from verify.properties.feasible import check_feasible_actions
-from verify.properties.liveness import check_declares_eventually, check_declares_within
+from verify.properties.liveness import check_declares_eventually, check_declares_within, check_mean_steps_to_declaration
 from verify.properties.misclassification import check_misclassification_bound
 from verify.properties.robustness import check_robust_to
 from verify.properties.threshold import check_threshold_structure
@@ -36,9 +36,15 @@ from verify.verdict import Verdict
 _ANY = (Scope.REACHABLE, Scope.RESETS, Scope.ALL)
 _LOOP = (Scope.REACHABLE, Scope.RESETS)
 
+# the risk parameters every event kind accepts (verify.properties.risk)
+_RISK = (Param("max_probability", "budget", required=False,
+               doc="δ in [0, 1): PROVED when P(bad event within the horizon) ≤ δ is proved"),
+         Param("horizon", "horizon", required=False,
+               doc='steps N ≥ 1 from each start point (default 200) or "sample"'))
+
 KINDS: dict[str, Kind] = {k.name: k for k in (
-    Kind("feasible_actions", (), _ANY, check_feasible_actions,
-         "never an instrument whose volume use exceeds the chamber volume"),
+    Kind("feasible_actions", _RISK, _ANY, check_feasible_actions,
+         "never an instrument whose volume use exceeds the chamber volume", event=True),
     Kind("declares_eventually", (), _ANY, check_declares_eventually,
          "with probability 1 a declaration follows (every bottom SCC of the closed loop declares)",
          liveness=True),
@@ -46,16 +52,21 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
                              Param("probability", "probability", doc="p in [0, 1]")),
          _ANY, check_declares_within, "P(a declaration within N steps) ≥ p from every start point",
          liveness=True),
+    Kind("mean_steps_to_declaration", (Param("max_steps", "positive", doc="T > 0"),
+                                       Param("max_volume", "positive", required=False, doc="U > 0")),
+         _LOOP, check_mean_steps_to_declaration,
+         "E[steps to the next declaration] ≤ T (and E[volume used until then] ≤ U) from every start point",
+         liveness=True),
     Kind("declaration_confidence", (Param("min_posterior", "table[probability]",
-                                          doc="hidden class -> minimum posterior of the declared class"),),
+                                          doc="hidden class -> minimum posterior of the declared class"),) + _RISK,
          _ANY, check_declaration_confidence,
-         "declare class y only when P(y) ≥ min_posterior[y]", declaration_safety=True),
-    Kind("evidence_before_declaration", (Param("min_outcomes", "int", doc="k ≥ 1"),), _LOOP,
+         "declare class y only when P(y) ≥ min_posterior[y]", declaration_safety=True, event=True),
+    Kind("evidence_before_declaration", (Param("min_outcomes", "int", doc="k ≥ 1"),) + _RISK, _LOOP,
          check_evidence_before_declaration, "at least k instrument outcomes since the sample started before a declaration",
-         declaration_safety=True),
-    Kind("threshold_structure", (), _ANY, check_threshold_structure,
+         declaration_safety=True, event=True),
+    Kind("threshold_structure", _RISK, _ANY, check_threshold_structure,
          "per volume the biotic region is one upper interval and the abiotic region one lower interval",
-         declaration_safety=True),
+         declaration_safety=True, event=True),
     Kind("misclassification_bound", (Param("epsilon", "probability"),), _ANY, check_misclassification_bound,
          "P(the first declaration after a sample starts is wrong) ≤ ε from every start point",
          declaration_safety=True),

@@ -9,9 +9,10 @@ import numpy as np
 from lifedet.errors import InputError
 from verify.properties.common import need_two_classes
 from verify.properties.region_check import region_check
-from verify.properties.search import bad_cells_finder, search
+from verify.properties.risk import check_event, plain_event
+from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
-from verify.subject import Scope, Subject
+from verify.subject import Scope, Subject, threshold_margin
 from verify.verdict import Verdict
 
 
@@ -34,20 +35,23 @@ def check_declaration_confidence(s: Subject, prop, siblings=None) -> Verdict:
                              lambda x, A, act: _smt_confidence(s, x, A, act, mp))
     need_two_classes(s, prop)
 
-    def bad(ab, active):
+    def cells_below(ab, active, surely: bool):
+        """Declaring cells below their class's threshold: every belief of the cell (surely)
+        or some belief of its closure (possibly), beyond the float threshold's margin."""
         part = ab.partition
         y = m.declares[part.action]
-        rep = np.where(part.lo == part.hi, part.lo,
-                       np.where(np.isinf(part.lo), part.hi - 1, np.where(np.isinf(part.hi), part.lo + 1,
-                                                                          0.5 * (part.lo + part.hi))))
         out = np.zeros(part.n_cells, dtype=bool)
         for cls, t in mp.items():
             lt = math.log(t) - math.log1p(-t) if 0 < t < 1 else (-math.inf if t <= 0 else math.inf)
-            if cls == 1:
-                out |= (y == 1) & (rep < lt)
-            elif cls == 0:
-                out |= (y == 0) & (rep > -lt)
+            mg = float(threshold_margin(lt)) if math.isfinite(lt) else 0.0
+            if cls == 1:  # biotic needs b ≥ T: bad where l < logit(T)
+                out |= (y == 1) & ((part.hi <= lt - mg) if surely else (part.lo < lt + mg))
+            elif cls == 0:  # abiotic needs 1 − b ≥ T, i.e. l ≤ −logit(T)
+                out |= (y == 0) & ((part.lo >= -lt + mg) if surely else (part.hi > -lt - mg))
         return out
+
+    def bad(ab, active):
+        return cells_below(ab, active, surely=True)
 
     def final(x, b, a):
         y = int(m.declares[a])
@@ -56,8 +60,10 @@ def check_declaration_confidence(s: Subject, prop, siblings=None) -> Verdict:
         post = b if y == 1 else 1 - b
         return post < Fraction(mp[y])
 
-    return search(s, prop.scope, bad_cells_finder(s, prop.scope, bad), final,
-                   "reachable declaration below its confidence threshold")
+    return check_event(s, prop, "reachable declaration below its confidence threshold",
+                       plain_event(m, bad, lambda ab, active: cells_below(ab, active, surely=False)),
+                       bad_cells_finder(s, prop.scope, bad), final)
+
 
 def _smt_confidence(s: Subject, x: int, A, act, mp: dict[int, float]):
     from verify.regions import smt

@@ -6,9 +6,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.model import ActionKind
-from verify.abstraction.graph import Abstraction, EdgeKind, reach_mask
+from verify.abstraction.graph import Abstraction, EdgeKind, counter_product, reach_mask
 from verify.properties.common import need_two_classes
-from verify.properties.search import Candidates, likely_paths, search
+from verify.properties.risk import Event, check_event
+from verify.properties.search import Candidates, likely_paths
 from verify.subject import Subject
 from verify.verdict import Status, Trace, Verdict
 
@@ -53,8 +54,9 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
     def final(x, b, a):
         return m.kind[a] == ActionKind.DECLARE
 
-    v = search(s, prop.scope, find, final, f"reachable declaration after fewer than {k} outcomes")
-    if v.status == Status.VIOLATED and v.trace is not None:
+    def post(v: Verdict) -> Verdict:
+        if v.status != Status.VIOLATED or v.trace is None:
+            return v
         n_since = _outcomes_since_start(m, v.trace)
         if n_since >= k:  # the exact count must confirm
             return Verdict(Status.INCONCLUSIVE, "replayed trace declares after enough outcomes",
@@ -62,7 +64,15 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
         return Verdict(v.status, v.reason + f"; {n_since} outcome(s) since the sample started",
                        exact=True, trace=v.trace, evidence={**v.evidence, "outcomes_before_declaration": n_since},
                        engine=v.engine)
-    return v
+
+    def event(ab: Abstraction, active: np.ndarray, starts: np.ndarray) -> Event:
+        prod = counter_product(ab, k)
+        dec = m.kind[ab.partition.action] == ActionKind.DECLARE
+        bad = prod.lift(dec & active, range(k))  # a declaration at counter level < k
+        return Event(prod, prod.lift(active), bad, bad, prod.lift(dec), starts)
+
+    return check_event(s, prop, f"reachable declaration after fewer than {k} outcomes", event,
+                       find, final, post)
 
 def _outcomes_since_start(m, trace: Trace) -> int:
     n = 0

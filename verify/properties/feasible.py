@@ -9,7 +9,8 @@ import numpy as np
 
 from verify.properties.common import need_two_classes
 from verify.properties.region_check import region_check
-from verify.properties.search import bad_cells_finder, search
+from verify.properties.risk import check_event, plain_event
+from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
 from verify.subject import Scope, Subject
 from verify.verdict import Verdict
@@ -29,8 +30,8 @@ def check_feasible_actions(s: Subject, prop, siblings=None) -> Verdict:
         part = ab.partition
         return ~m.feasible[part.action, part.volume]
 
-    return search(s, prop.scope, bad_cells_finder(s, prop.scope, bad),
-                   lambda x, b, a: not m.feasible[a, x], "reachable infeasible instrument use")
+    return check_event(s, prop, "reachable infeasible instrument use", plain_event(m, bad),
+                       bad_cells_finder(s, prop.scope, bad), lambda x, b, a: not m.feasible[a, x])
 
 def _smt_infeasible(s: Subject, x: int, A, act):
     from verify.regions import smt

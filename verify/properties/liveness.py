@@ -11,8 +11,8 @@ from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import Partition
 from verify.abstraction.graph import Abstraction, reach_mask
-from verify.properties.common import need_two_classes, quantitative
-from verify.properties.search import Candidates, likely_paths, scope_starts, search
+from verify.properties.common import need_two_classes, per_start, quantitative
+from verify.properties.search import Candidates, likely_paths, scope_starts, search, summary
 from verify.regions import exact as RG
 from verify.subject import Subject
 from verify.verdict import Status, Verdict
@@ -119,3 +119,62 @@ def check_declares_within(s: Subject, prop, siblings=None) -> Verdict:
         return IV.bounded(ab, active, dec, one, one, N)
 
     return quantitative(s, prop, compute, "min", p, f"P(a declaration within {N} steps)")
+
+
+def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
+    """E[steps to the next declaration] ≤ max_steps (and, with `max_volume`, E[sample volume
+    consumed by instruments until then] ≤ max_volume) from every start point.
+
+    Expected-reward interval iteration on the abstraction (reward 1 per step, or the action's
+    volume use). The upper iteration needs a sound starting point: if from every reachable
+    cell a declaration follows within N steps with probability at least q (a lower bound
+    computed first), the number of steps is dominated by N times a geometric count of
+    N-step rounds, so E[steps] ≤ N / q; the iteration then only tightens it."""
+    need_two_classes(s, prop)
+    m = s.model
+    T = float(prop.params["max_steps"])
+    U = prop.params.get("max_volume")
+    rounds_n = 200
+    for rnd in range(s.budget.refinements + 1):
+        part = s.partition(refine=rnd)
+        ab = s.abstraction(part, prop.scope)
+        active = s.active(ab, prop.scope)
+        starts = s.starts(part, prop.scope)
+        starts = starts[active[starts]]
+        dec = active & (m.kind[part.action] == ActionKind.DECLARE)
+        one = np.ones(part.n_cells)
+        reach = IV.bounded(ab, active, dec, one, one, rounds_n)
+        rest = active & ~dec
+        q = float(reach.lower[rest].min()) if rest.any() else 1.0
+        cap = np.inf if q <= 0 else rounds_n / q * (1 + 1e-9)
+        cut = np.zeros(part.n_cells, dtype=bool)
+        cut[part.prior_cell] = True
+        steps = IV.unbounded(ab, active, dec, one, one, np.full(part.n_cells, cap), cut,
+                             max_sweeps=s.budget.max_sweeps, reward=one)
+        quantities = [("E[steps to a declaration]", steps, T)]
+        if U is not None:
+            use = np.where(m.kind[part.action] == ActionKind.INSTRUMENT, m.use[part.action], 0).astype(float)
+            zero = np.zeros(part.n_cells)
+            vol = IV.unbounded(ab, active, dec, zero, zero, np.full(part.n_cells, cap * float(use.max(initial=0))),
+                               cut, max_sweeps=s.budget.max_sweeps, reward=use)
+            quantities.append(("E[volume used until a declaration]", vol, float(U)))
+        rows, ok_all, bad_any = [], True, False
+        for name, bd, limit in quantities:
+            L, H = bd.lower[starts], bd.upper[starts]
+            lo, hi = float(L.max(initial=0.0)), float(H.max(initial=0.0))
+            ok_all &= hi <= limit
+            bad_any |= lo > limit
+            rows.append({"quantity": name, "lower": lo, "upper": hi, "limit": limit,
+                         "converged": bd.converged, "iterations": bd.iterations,
+                         "per_start": per_start(part, starts, L, H)})
+        ev = summary(ab, active, rnd, min_declaration_probability_within_200=q,
+                     start_points=int(len(starts)), quantities=rows)
+        text = "; ".join(f"{r['quantity']} in [{r['lower']:.4g}, {r['upper']:.4g}] (limit {r['limit']:g})"
+                         for r in rows)
+        lo, hi = rows[0]["lower"], rows[0]["upper"]
+        if ok_all or bad_any:
+            return Verdict(Status.PROVED if ok_all else Status.VIOLATED, text, lower=lo, upper=hi,
+                           evidence=ev, engine="interval value iteration (expected reward)")
+    return Verdict(Status.INCONCLUSIVE, f"{text}: straddles a limit after {s.budget.refinements} "
+                   "grid refinements", lower=lo, upper=hi, evidence=ev,
+                   engine="interval value iteration (expected reward)")

@@ -20,10 +20,12 @@ def check_misclassification_bound(s: Subject, prop, siblings=None) -> Verdict:
         part = ab.partition
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         y = m.declares[part.action]
-        bl, bh = part.b_lo, part.b_hi
-        # P(wrong | declare class y at b): b for class 0, 1 - b for class 1 (linear in b)
-        wl = np.where(y == 1, 1 - bh, bl)
-        wh = np.where(y == 1, 1 - bl, bh)
+        # P(wrong | declare class y at b): b for class 0, 1 − b for class 1 (linear in b), its
+        # range over the cell rounded outward (1 − b computed directly, never as 1 − float b)
+        bmin, bmax = part.belief_range()
+        nmin, nmax = part.nonbelief_range()
+        wl = np.where(y == 1, nmin, bmin)
+        wh = np.where(y == 1, nmax, bmax)
         can = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(dec)) if dec.any() else dec
         cut = np.zeros(part.n_cells, dtype=bool)
         cut[part.prior_cell] = True

@@ -8,7 +8,8 @@ import numpy as np
 
 from verify.properties.common import need_two_classes
 from verify.properties.region_check import region_check
-from verify.properties.search import bad_cells_finder, search
+from verify.properties.risk import check_event, plain_event
+from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
 from verify.subject import Scope, Subject
 from verify.verdict import Status, Verdict
@@ -58,13 +59,18 @@ def check_threshold_structure(s: Subject, prop, siblings=None) -> Verdict:
                 return True
         return False
 
-    v = search(s, prop.scope, bad_cells_finder(s, prop.scope, bad), final,
-                "reachable belief in a declaration island or out-of-order declaration region")
-    if v.status == Status.VIOLATED and v.trace is not None:
-        x = v.trace.steps[-1].volume
-        return Verdict(v.status, v.reason, exact=True, trace=v.trace,
-                       evidence={**v.evidence, "region_witness": wit[x].as_dict()}, engine=v.engine)
-    return v
+    def post(v: Verdict) -> Verdict:
+        if v.status == Status.VIOLATED and v.trace is not None:
+            x = v.trace.steps[-1].volume
+            return Verdict(v.status, v.reason, exact=True, trace=v.trace,
+                           evidence={**v.evidence, "region_witness": wit[x].as_dict()}, engine=v.engine)
+        return v
+
+    # the cells are cut at every exact breakpoint (the defect's limits), so a cell is wholly
+    # inside or outside a defect region: surely and possibly bad coincide
+    return check_event(s, prop, "reachable belief in a declaration island or out-of-order "
+                       "declaration region", plain_event(m, bad), bad_cells_finder(s, prop.scope, bad),
+                       final, post)
 
 def _smt_threshold(s: Subject, x: int, A, act):
     from verify.regions import smt

@@ -12,10 +12,14 @@ from lifedet.policy import AlphaVectorPolicy
 
 @pytest.mark.slow
 def test_demo_solves_verifies_and_reports(tmp_path, capsys):
-    out = tmp_path / "demo"
+    out = tmp_path / "reports" / "demo"
     assert main(["demo", "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "PROVED" in text and "feasible-actions" in text
+    lines = text.strip().split("\n")
+    assert len(lines) == 5 and lines[-1].startswith("report") and str(out) + ".html" in lines[-1]
+    assert "FAIL" in lines[-1] and "seeded defects caught" in lines[3]
+    page = (tmp_path / "reports" / "demo.html").read_text()
+    assert 'id="banner"' in page and "FAIL" in page and 'id="property-table"' in page
     policy = AlphaVectorPolicy.load(out / "policy.npz")
     assert policy.solver["root_gap"] <= 1e-6
     report = json.loads((out / "verdicts.json").read_text())
@@ -23,8 +27,9 @@ def test_demo_solves_verifies_and_reports(tmp_path, capsys):
     assert {"feasible-actions", "declares-eventually"} <= ids
     cases = ET.parse(out / "junit.xml").getroot().iter("testcase")
     assert {c.get("name").split(" ")[0] for c in cases} == ids
+    assert json.loads((out / "simulation.json").read_text())["policy"]["episodes"] == 10_000
     # the default λ = 0.72 policy declares at the prior at high volumes: a real finding that
     # `--gate` turns into the verifier's exit code
     statuses = {v["id"]: v["status"] for v in report["verdicts"]}
-    assert statuses["evidence-before-declaration"] == "VIOLATED"
+    assert statuses["evidence-before-declaration-resets"] == "VIOLATED"
     assert main(["demo", "--out", str(out), "--gate"]) == 1

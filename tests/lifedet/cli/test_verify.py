@@ -136,9 +136,18 @@ def test_default_specs_when_no_folder_is_given(files, capsys):
     assert code == 1  # the λ = 0.72 policy declares at the prior from volume 25 up
     st = {v["id"]: v["status"] for v in doc["verdicts"]}
     assert st["feasible-actions"] == "PROVED" and st["declares-eventually"] == "PROVED"
-    assert st["evidence-before-declaration"] == "VIOLATED"
+    assert st["evidence-before-declaration-resets"] == "VIOLATED"
+    assert st["confidence-95"] == "VIOLATED" and st["confidence-95-budget"] == "PROVED"
+    assert set(doc["summary"]["warnings"]) == {"confidence-95"}
     quant = [v for v in doc["verdicts"] if v["bounds"] is not None]
     assert quant and all(v["bounds"]["lower"] <= v["bounds"]["upper"] for v in quant)
+    assert all(v["bounds"]["rounding"] for v in quant)
+    events = [v for v in doc["verdicts"] if v["probability"] is not None]
+    for v in events:  # every event property carries its probability, the budget and the horizon
+        pr = v["probability"]
+        assert pr["lower"] <= pr["upper"] and pr["horizon"] == 200 and "rounding" in pr
+        assert pr["max_probability"] == v["params"].get("max_probability")
+    assert {v["id"] for v in events} >= {"confidence-95", "confidence-95-budget", "feasible-actions-reachable"}
     assert doc["timing"]["total_s"] < 60
 
 

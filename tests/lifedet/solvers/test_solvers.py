@@ -2,12 +2,10 @@
 from __future__ import annotations
 
 import json
-import re
 
 import numpy as np
 import pytest
 
-from lifedet import mission as M
 from lifedet import solvers
 from lifedet.belief import group_outcomes
 from lifedet.model import ActionKind, build_model
@@ -32,35 +30,6 @@ def test_tiger_value(tiger_model, name):
 
 
 # -- a tiny Orbilander variant where the optimum is computed exactly ---------------------------
-
-
-def _tiny_mission(default_mission) -> M.Mission:
-    """Capacity 3, three cheap instruments: every belief reachable under any action is a
-    finite set (instruments consume volume, accumulation returns to the prior)."""
-    text = default_mission.text
-    head, rest = text.split("[[instruments]]", 1)
-    tail = rest[rest.index("# ----------------------------------------------------------------------------------------------\n# Bayesian network"):]
-    insts = """[[instruments]]
-name = "ESA"
-observes = ["o7", "o8"]
-use = 2
-
-[[instruments]]
-name = "Microscope"
-observes = ["o2", "o3"]
-use = 1
-
-[[instruments]]
-name = "Nanopore"
-observes = ["o1"]
-use = 1
-
-"""
-    text = head + insts + tail
-    text = re.sub(r"capacity = 100", "capacity = 3", text)
-    text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
-    text = re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)  # cheap measurement: worth it
-    return M.loads(text, source="<tiny>")
 
 
 def _exact_values(model) -> np.ndarray:
@@ -114,10 +83,9 @@ def _exact_values(model) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def tiny(default_mission, default_model):
-    mission = _tiny_mission(default_mission)
-    model = build_model(mission)
-    return mission, model, _exact_values(model)
+def tiny(tiny_mission):
+    model = build_model(tiny_mission)
+    return tiny_mission, model, _exact_values(model)
 
 
 @pytest.mark.parametrize("name", ["sarsop", "grid"])

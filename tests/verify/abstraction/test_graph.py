@@ -178,8 +178,10 @@ def test_tiger_closed_loop(tiger_mission, tiger_model):
     active = s.active(ab, Scope.REACHABLE)
     dec = active & (tiger_model.kind[part.action] == ActionKind.DECLARE)
     y = tiger_model.declares[part.action]
-    wl = np.where(y == 1, 1 - part.b_hi, part.b_lo)
-    wh = np.where(y == 1, 1 - part.b_lo, part.b_hi)
+    bmin, bmax = part.belief_range()
+    nmin, nmax = part.nonbelief_range()
+    wl = np.where(y == 1, nmin, bmin)
+    wh = np.where(y == 1, nmax, bmax)
     bd = IV.bounded(ab, active, dec, wl, wh, 12)
     c = part.prior_cell[0]
-    assert bd.lower[c] - 1e-12 <= en.wrong.sum() <= bd.upper[c] + 1e-12
+    assert bd.lower[c] <= en.wrong.sum() <= bd.upper[c]  # sound without slack: rounded outward

@@ -262,7 +262,9 @@ def test_solver_policy_findings_at_lambda_072(base):
     assert v.status == Status.VIOLATED and len(v.trace.steps) == 1
     assert v.trace.steps[0].volume == 25 and v.trace.steps[0].action == ABIO
     v = _check(s, "misclassification_bound", "resets", epsilon=0.05)
-    assert v.status == Status.VIOLATED and v.lower == pytest.approx(0.1) and v.exact
+    # the truth is the prior 0.1 (declare abiotic at the prior): rounded outward, the bounds
+    # contain it exactly, and their width is a few ulps
+    assert v.status == Status.VIOLATED and v.lower <= 0.1 <= v.upper and v.upper - v.lower < 1e-15
     assert _check(s, "misclassification_bound", "reachable", epsilon=0.05).status == Status.PROVED
     assert _check(s, "declares_eventually", "resets").status == Status.PROVED
     v = _check(s, "declaration_confidence", "reachable", min_posterior={"biotic": 0.95, "abiotic": 0.95})

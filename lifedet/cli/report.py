@@ -1,0 +1,83 @@
+"""`lifedet report POLICY [SPECS]`: the pre-launch validation report, one self-contained HTML
+page (verification, tool self-check, optionally simulation and a baseline comparison).
+
+Exit codes as `lifedet verify` (0 pass, 1 a blocking violation, 2 unusable input), and 3 when
+the tool's own check on seeded defects failed (the tool, not the policy, is then at fault).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+NAME = "report"
+ORDER = 65
+
+
+def register(sub) -> None:
+    p = sub.add_parser(NAME, help="write the pre-launch validation report (one HTML page)",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("policy", metavar="POLICY", help="policy.npz to report on")
+    p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
+                   help="folder of property spec files or one file (default: the shipped set)")
+    p.add_argument("-o", "--output", metavar="FILE", default=None,
+                   help="the HTML file (default reports/<policy stem>.html; the folder is created)")
+    p.add_argument("--simulate", action="store_true",
+                   help="also roll out the policy and the mission's ConOps (10,000 × 200, seed 0)")
+    p.add_argument("--simulation", metavar="FILE.json", default=None,
+                   help="show a saved `lifedet simulate --json` result instead of simulating")
+    p.add_argument("--baseline", metavar="OLD.npz", default=None,
+                   help="compare with the previously signed policy: changed verdicts, mission keys, "
+                        "where the actions differ")
+    p.add_argument("--mission", metavar="FILE", default=None,
+                   help="rebuild the model from this mission instead of the one embedded in the policy")
+    p.add_argument("--allow-mismatch", action="store_true",
+                   help="proceed although the model's fingerprint differs from the policy's")
+    p.add_argument("--strict", action="store_true", help="inconclusive verdicts block (exit 1)")
+    p.add_argument("--no-selfcheck", action="store_true",
+                   help="skip the tool-confidence check on seeded defects (the page says so)")
+    p.set_defaults(func=run)
+
+
+def default_output(policy: str) -> Path:
+    return Path("reports") / f"{Path(policy).stem}.html"
+
+
+def load_simulation(path: str) -> dict:
+    """A saved `lifedet simulate --json` as the report's simulation section."""
+    import json
+
+    from lifedet.errors import InputError
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"--simulation {path}: not a readable JSON file ({e})") from None
+    if not isinstance(data, dict) or "fnr" not in data or "fpr" not in data:
+        raise InputError(f"--simulation {path}: expected the JSON of `lifedet simulate --json`")
+    label = data.get("policy") or data.get("controller", "simulated controller")
+    return {"settings": {k: data.get(k) for k in ("episodes", "steps", "seed", "truth")},
+            "policy_label": str(label), "policy": data}
+
+
+def run(args: argparse.Namespace) -> int:
+    from lifedet.errors import InputError
+    from lifedet.fileio import write_text
+    from verify import html as H
+    from verify.run import report_policy
+
+    if not os.path.isfile(args.policy):
+        raise InputError(f"{args.policy}: file not found (expected a policy .npz)")
+    if args.simulate and args.simulation:
+        raise InputError("--simulate and --simulation: give one of them")
+    sim = load_simulation(args.simulation) if args.simulation else None
+    out = Path(args.output) if args.output else default_output(args.policy)
+    inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
+                              allow_mismatch=args.allow_mismatch, strict=args.strict,
+                              simulate=args.simulate, simulation=sim, baseline=args.baseline,
+                              command=H.command_line(), selfcheck=not args.no_selfcheck)
+    write_text(out, html)
+    b = H.banner(inp)
+    print(f"{b['word']}: {out} (exit {b['exit_code']})", file=sys.stderr)
+    return b["exit_code"]

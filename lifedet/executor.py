@@ -1,0 +1,756 @@
+"""The onboard executor as generated C99: the policy that flies is the policy that was proved.
+
+`export_executor` writes a self-contained module `<prefix>executor.h` + `<prefix>executor.c`
+for a two-class policy and its model: the action lookup (the exact regions of
+`lifedet.policy`) and the belief update (`lifedet.belief`), as constant tables and two small
+functions, with no dynamic memory, no recursion and no library call at all (`<math.h>` is
+included for the constant `INFINITY` only, so nothing needs libm). `verify.executor` compiles
+it and proves it equal to the verified regions and to the Python update.
+
+Design, and why:
+
+* **Log-odds, not probability.** The executor carries the belief as log-odds l, as the solvers
+  and the simulator do: a Bayes update is one addition of a tabled log-likelihood ratio, and
+  the lookup compares l with tabled thresholds, so the flight code needs neither `exp` nor
+  `log` and every operation is one IEEE-754 addition or comparison, identical on any C99
+  platform with double evaluated as double (`FLT_EVAL_METHOD == 0`, checked at compile time).
+  Probability breakpoints would need b = 1/(1 + e^−l) onboard, an `exp` whose last bit varies
+  between libms and would make the lookup unprovable bit for bit.
+* **Exact thresholds.** The regions are recomputed here in rational arithmetic
+  (`exact_envelope`: the sweep and tie rule of `lifedet.policy.envelope`, in
+  `fractions.Fraction`; alpha entries are floats, so exact dyadic rationals, and so is every
+  crossing). The float breakpoints of `lifedet.policy.Regions` are not used: they are certified
+  only to 1e-9 in b, and b as a double cannot resolve a region within 1e-16 of b = 1 that a
+  log-odds double can. Each breakpoint p's log-odds L = log(p / (1 − p)) is rounded *up* to a
+  double, t = the least double above L (decided with correctly rounded `decimal` logarithms
+  at growing precision), so a double l lies below the breakpoint iff l < t, exactly. L is
+  irrational unless p = 1/2 (e^q is irrational for rational q ≠ 0, Lindemann), so no double
+  lies *on* an interior breakpoint except l = 0 at p = 1/2: the point regions a double can
+  hit are b = 0 (l = −∞), b = 1/2 (l = ±0) and b = 1 (l = +∞), where the row is the exact
+  point row (the lowest row among those tied there).
+* **Table layout.** Per volume x the entries region_start[x] .. region_start[x+1]−1 hold
+  thresholds t_0 = −∞ < t_1 ≤ … < t_n = +∞ with `at_action[k]` (the action when l == t_k, the
+  exact point row where a double lies on the breakpoint, else the region to the right) and
+  `above_action[k]` (the action on t_k < l < t_{k+1}: the region's open row). The lookup is a
+  binary search for the last t_k ≤ l. Neighbouring regions with the same action (different
+  rows) are merged, so every threshold in the table separates two actions and an altered one
+  changes behaviour; the comments keep the rows and the exact breakpoint of every entry.
+* **Outcome groups, bit-exact.** Per instrument, outcome k maps to a group whose LLR is the
+  double `lifedet.belief.log_likelihood_ratio` gives for k; outcomes are grouped only when
+  their LLRs are the *same double* (not the 1e-10 rounding of `belief.group_outcomes`), so
+  the update l + llr is bit-identical to `lifedet.belief.update` for every outcome: HRMS has
+  5750 outcomes but ~1,100 distinct LLRs, so a 2-byte outcome → group table plus the LLRs is
+  under half the size of a full table of doubles. ±∞ for outcomes impossible under one
+  class; a reserved group for outcomes impossible under both.
+* **Zero likelihood** (l + llr = ∞ − ∞, or an outcome impossible under both classes) follows
+  the mission's rule, compiled in: `keep_belief` leaves l, `reset_prior` sets the prior.
+  Accumulation and declarations set the prior log-odds `lifedet.belief.prior_logodds`.
+* **Provenance.** A header comment and the `<prefix>identity` string (readable in the binary
+  with `strings`) carry the policy file's sha256, the model fingerprint, the lifedet version
+  and the (normalised) command. The output is deterministic: the same policy file gives
+  byte-identical files wherever they are written (paths are recorded by base name only).
+
+Every float in the tables is a C hexadecimal literal (`float.hex`): no decimal rounding.
+"""
+from __future__ import annotations
+
+import decimal
+import hashlib
+import importlib.metadata
+import math
+import re
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from lifedet import belief as B
+from lifedet.errors import InputError
+from lifedet.fileio import write_text
+from lifedet.model import ActionKind, Model
+from lifedet.policy import AlphaVectorPolicy
+
+FORMAT_VERSION = 1
+DEFAULT_PREFIX = "lifedet_"
+MARKER = "lifedet-executor"  # first word of the generated files (how the checker finds them)
+
+# status codes of <prefix>update (the header defines them as macros)
+UPDATED = 0  # an informative outcome: l += llr
+UNINFORMATIVE = 1  # an instrument used where it is not informative: belief unchanged
+RESET = 2  # accumulation or a declaration: the prior (a new sample)
+ZERO_LIKELIHOOD = 3  # the outcome has probability 0 under the belief: the mission's rule applied
+BAD_INPUT = -1  # action, volume or outcome out of range, NaN or null belief: nothing changed
+STATUS_NAMES = {UPDATED: "UPDATED", UNINFORMATIVE: "UNINFORMATIVE", RESET: "RESET",
+                ZERO_LIKELIHOOD: "ZERO_LIKELIHOOD", BAD_INPUT: "BAD_INPUT"}
+
+_PREFIX_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,30}")
+_COMMENT_WIDTH = 100
+
+
+# ---------------------------------------------------------------------------------------------
+# exact thresholds
+
+
+def _ln_bounds(n: int, prec: int) -> tuple[Fraction, Fraction]:
+    """An interval holding ln(n) for a positive integer n (decimal's ln is correctly rounded,
+    so one unit in the last place on each side is a safe margin)."""
+    if n == 1:
+        return Fraction(0), Fraction(0)
+    ctx = decimal.Context(prec=prec, Emax=decimal.MAX_EMAX, Emin=decimal.MIN_EMIN)
+    v = ctx.ln(decimal.Decimal(n))
+    ulp = Fraction(10) ** (v.adjusted() - prec + 1)
+    return Fraction(v) - ulp, Fraction(v) + ulp
+
+
+def logodds_above(c: float, p: Fraction) -> bool:
+    """Is the double c strictly above log(p / (1 − p)), for a rational 0 < p < 1? Exact: the
+    logarithm is bracketed with growing precision until the bracket excludes c (it always does
+    unless p = 1/2, handled exactly)."""
+    n, m = p.numerator, p.denominator - p.numerator
+    if n == m:
+        return c > 0.0
+    cf = Fraction(c)
+    prec = 40
+    while prec <= 5120:
+        lo_n, hi_n = _ln_bounds(n, prec)
+        lo_m, hi_m = _ln_bounds(m, prec)
+        if cf > hi_n - lo_m:
+            return True
+        if cf < lo_n - hi_m:
+            return False
+        prec *= 2
+    raise ArithmeticError(f"cannot separate {c!r} from logit({p}) at {prec // 2} digits")
+
+
+def ceil_logodds(p: Fraction) -> float:
+    """The least double t with t ≥ log(p / (1 − p)) (= 0.0 at p = 1/2; ±inf at 1 and 0): a
+    double l lies below the breakpoint p iff l < t."""
+    if p <= 0:
+        return -math.inf
+    if p >= 1:
+        return math.inf
+    if 2 * p == 1:
+        return 0.0
+    n, m = p.numerator, p.denominator - p.numerator
+    ctx = decimal.Context(prec=60, Emax=decimal.MAX_EMAX, Emin=decimal.MIN_EMIN)
+    c = float(ctx.ln(ctx.divide(decimal.Decimal(n), decimal.Decimal(m))))  # an ulp or so off
+    for _ in range(1000):  # the estimate is within an ulp or two; the bound only stops a bug
+        if not logodds_above(c, p):
+            c = math.nextafter(c, math.inf)
+        elif logodds_above(math.nextafter(c, -math.inf), p):
+            c = math.nextafter(c, -math.inf)
+        else:
+            return c
+    raise ArithmeticError(f"no double found next to logit({p})")
+
+
+# ---------------------------------------------------------------------------------------------
+# tables
+
+
+@dataclass(frozen=True)
+class Tables:
+    """Everything the C module holds, as arrays (the generator's single source)."""
+
+    region_start: np.ndarray  # (X+1,) entries of volume x: region_start[x]:region_start[x+1]
+    threshold: np.ndarray  # (P,) log-odds, −inf first and +inf last per volume
+    at_action: np.ndarray  # (P,) action when l == threshold
+    above_action: np.ndarray  # (P,) action on (threshold[k], threshold[k+1])
+    at_row: np.ndarray  # (P,) policy rows behind the actions (for comments)
+    above_rows: tuple[tuple[int, ...], ...]  # (P,) rows of the merged regions above each entry
+    breakpoint: tuple[Fraction, ...]  # (P,) the exact breakpoint b of each entry
+    prior_logodds: float
+    kind: np.ndarray  # (A,) ActionKind
+    informative: np.ndarray  # (A, X) bool (false for non-instruments)
+    outcome_start: np.ndarray  # (A+1,) outcomes of action a: outcome_start[a]:outcome_start[a+1]
+    outcome_group: np.ndarray  # (K,) global group index, -1: impossible under both classes
+    group_llr: np.ndarray  # (G,) grouped LLRs, per instrument ascending, ±inf included
+    group_start: np.ndarray  # (A+1,) groups of action a
+    zero_likelihood: str
+    action_names: tuple[str, ...]
+
+    @property
+    def n_volumes(self) -> int:
+        return len(self.region_start) - 1
+
+
+def exact_envelope(alpha: np.ndarray, rows: range) -> tuple[list[Fraction], list[int], list[int]]:
+    """The regions of one volume in rational arithmetic: (points, point_row, open_row) as in
+    `lifedet.policy.Regions`, with its tie rule (at a point the lowest row among those tied
+    there; on an open interval the line maximal just right of its left end: the steepest of
+    those tied there, then the lowest row). A sweep from b = 0 to the nearest crossing with a
+    steeper line, every crossing exact (rows are floats, hence dyadic rationals)."""
+    rr = list(rows)
+    a0 = [Fraction(float(alpha[r, 0])) for r in rr]
+    sl = [Fraction(float(alpha[r, 1])) - a for r, a in zip(rr, a0)]
+    idx = range(len(rr))
+
+    def lowest(ii: list[int]) -> int:
+        return min(ii, key=lambda i: rr[i])
+
+    def steepest(ii: list[int]) -> int:
+        top = max(sl[i] for i in ii)
+        return lowest([i for i in ii if sl[i] == top])
+
+    top0 = max(a0)
+    tied = [i for i in idx if a0[i] == top0]
+    points, point_row, open_row = [Fraction(0)], [rr[lowest(tied)]], []
+    cur, b = steepest(tied), Fraction(0)
+    while True:
+        best: Fraction | None = None
+        crossing: list[int] = []
+        for i in idx:
+            if sl[i] > sl[cur]:
+                c = (a0[cur] - a0[i]) / (sl[i] - sl[cur])
+                if c > b and (best is None or c <= best):
+                    crossing = [i] if best is None or c < best else crossing + [i]
+                    best = c
+        open_row.append(rr[cur])
+        if best is None or best >= 1:
+            v1 = [a0[i] + sl[i] for i in idx]
+            top1 = max(v1)
+            points.append(Fraction(1))
+            point_row.append(rr[lowest([i for i in idx if v1[i] == top1])])
+            return points, point_row, open_row
+        points.append(best)
+        point_row.append(rr[lowest(crossing + [cur])])
+        cur, b = steepest(crossing), best
+
+
+def build_tables(policy: AlphaVectorPolicy, model: Model, source: str = "<policy>") -> Tables:
+    """The executor's tables for `policy` on `model` (an InputError naming `source` unless the
+    policy is a two-class policy of this model). The regions are computed here, exactly, not
+    taken from the float regions of `lifedet.policy` (certified only to 1e-9 in b, and blind
+    to regions within 1e-16 of b = 1, which log-odds doubles resolve)."""
+    if model.n_hidden != 2 or policy.n_hidden != 2:
+        raise InputError(f"{source}: the C executor needs two hidden classes (a log-odds belief); "
+                         f"the model has {model.n_hidden}")
+    policy.check_model(model, source)
+    alpha = policy.alpha
+    act = np.asarray(policy.action, dtype=np.int64)
+    starts: list[int] = [0]
+    thr: list[float] = []
+    at_r: list[int] = []
+    bps: list[Fraction] = []
+    ab_r: list[tuple[int, ...]] = []
+    for x in range(policy.n_volumes):
+        pts, prow, orow = exact_envelope(alpha, range(int(policy.start[x]), int(policy.start[x + 1])))
+        # one entry per breakpoint, merged where the action does not change: every threshold
+        # left in the table separates two actions (so each one matters)
+        n0 = len(thr)
+        for k, p in enumerate(pts):
+            last = k == len(pts) - 1
+            # l == t_k: on the breakpoint if a double lies there (b = 0, 1/2, 1), else right of it
+            at = prow[k] if (p == 0 or p == 1 or 2 * p == 1) else orow[k]
+            above = orow[k] if not last else at
+            if (len(thr) > n0 and not last and act[at] == act[ab_r[-1][-1]]
+                    and act[above] == act[ab_r[-1][-1]]):
+                ab_r[-1] = ab_r[-1] + (above,)
+                continue
+            thr.append(ceil_logodds(p))
+            at_r.append(at)
+            ab_r.append((above,))
+            bps.append(p)
+        starts.append(len(thr))
+    at_r_a = np.array(at_r, dtype=np.int64)
+    ab_r_a = np.array([r[0] for r in ab_r], dtype=np.int64)
+
+    A, X = model.n_actions, model.n_volumes
+    o_start, g_start, groups, llrs = [0], [0], [], []
+    informative = np.zeros((A, X), dtype=bool)
+    for a in range(A):
+        if model.kind[a] != ActionKind.INSTRUMENT:
+            o_start.append(o_start[-1])
+            g_start.append(g_start[-1])
+            continue
+        informative[a] = model.informative[a]
+        llr = np.asarray(B.log_likelihood_ratio(model.obs[a]), dtype=np.float64)
+        ok = ~np.isnan(llr)
+        # distinct doubles, by bit pattern (−0.0 cannot occur: log(x) − log(y) of equal x, y is +0.0)
+        vals = np.unique(llr[ok])
+        gid = np.full(len(llr), -1, dtype=np.int64)
+        gid[ok] = g_start[-1] + np.searchsorted(vals, llr[ok])
+        groups.append(gid)
+        llrs.append(vals)
+        o_start.append(o_start[-1] + len(llr))
+        g_start.append(g_start[-1] + len(vals))
+    return Tables(region_start=np.array(starts, dtype=np.int64), threshold=np.array(thr, dtype=np.float64),
+                  at_action=act[at_r_a], above_action=act[ab_r_a], at_row=at_r_a, above_rows=tuple(ab_r),
+                  breakpoint=tuple(bps), prior_logodds=float(B.prior_logodds(model.prior)),
+                  kind=np.asarray(model.kind, dtype=np.int64), informative=informative,
+                  outcome_start=np.array(o_start, dtype=np.int64),
+                  outcome_group=np.concatenate(groups) if groups else np.zeros(0, dtype=np.int64),
+                  group_llr=np.concatenate(llrs) if llrs else np.zeros(0),
+                  group_start=np.array(g_start, dtype=np.int64), zero_likelihood=model.zero_likelihood,
+                  action_names=tuple(model.action_names))
+
+
+# ---------------------------------------------------------------------------------------------
+# C text
+
+
+def hexlit(v: float) -> str:
+    """A double as a C99 literal that reads back bit for bit: hexadecimal, or ±INFINITY."""
+    if math.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    if math.isnan(v):
+        raise ValueError("NaN has no place in the executor's tables")
+    h = float(v).hex()  # e.g. '-0x1.8000000000000p+1'
+    mant, exp = h.split("p")
+    if "." in mant:
+        mant = mant.rstrip("0").rstrip(".")
+    return f"{mant}p{exp}"
+
+
+def _ctype(max_value: int) -> str:
+    for bits in (8, 16, 32):
+        if max_value < 2 ** bits:
+            return f"uint{bits}_t"
+    raise InputError(f"the executor's tables need indices up to {max_value}, beyond 32 bits")
+
+
+def _c_string(text: str) -> str:
+    """A C string literal: printable ASCII as is, everything else as 3-digit octal escapes
+    (trigraph-safe: '?' is escaped)."""
+    out = []
+    for byte in text.encode("utf-8"):
+        ch = chr(byte)
+        if ch in '"\\?':
+            out.append("\\" + ch)
+        elif 32 <= byte < 127:
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def _comment_text(text: str) -> str:
+    """Text safe inside a C comment: ASCII only, no comment end, no trigraphs."""
+    t = text.encode("ascii", "backslashreplace").decode("ascii")
+    return t.replace("*/", "* /").replace("??", "? ?")
+
+
+def _macro_names(names: tuple[str, ...]) -> list[str]:
+    out, seen = [], set()
+    for i, n in enumerate(names):
+        m = re.sub(r"[^A-Za-z0-9]+", "_", n).strip("_").upper() or f"A{i}"
+        if m in seen:
+            m = f"{m}_{i}"
+        seen.add(m)
+        out.append(m)
+    return out
+
+
+def _rows_of(values, per_line: int, indent: str = "    ") -> list[str]:
+    vals = [str(v) for v in values]
+    return [indent + ", ".join(vals[i:i + per_line]) + "," for i in range(0, len(vals), per_line)]
+
+
+def _rows_text(rows: tuple[int, ...]) -> str:
+    """'row 4', 'rows 4-22', 'rows 3, 7-9': the policy rows of merged regions."""
+    if len(rows) == 1:
+        return f"row {rows[0]}"
+    runs: list[list[int]] = []
+    for r in rows:
+        if runs and r == runs[-1][1] + 1:
+            runs[-1][1] = r
+        else:
+            runs.append([r, r])
+    return "rows " + ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def _b_text(p: Fraction) -> str:
+    if p == 0 or p == 1 or 2 * p == 1:
+        return f"b = {p} exactly"
+    return f"b ~ {float(p):.17g}"
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """What the header comment and the identity string record."""
+
+    policy_name: str
+    policy_sha256: str
+    model_fingerprint: str
+    mission_name: str
+    solver: str
+    lifedet_version: str
+    command: str
+
+    def identity(self) -> str:
+        return (f"{MARKER} {FORMAT_VERSION}; policy {self.policy_name} sha256 {self.policy_sha256}; "
+                f"model fingerprint {self.model_fingerprint}; lifedet {self.lifedet_version}; "
+                f"command: {self.command}")
+
+
+def lifedet_version() -> str:
+    try:
+        return importlib.metadata.version("lifedet")
+    except importlib.metadata.PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "unknown"
+
+
+def _header_comment(prov: Provenance, prefix: str, t: Tables, model: Model) -> list[str]:
+    P = prefix.upper()
+    c = _comment_text
+    lines = [
+        f"/* {MARKER} {FORMAT_VERSION} prefix={prefix}",
+        " *",
+        " * Onboard executor of a lifedet policy. Generated C99: do not edit, regenerate with the",
+        " * command below and check with `lifedet check-executor DIR POLICY.npz`.",
+        " *",
+        f" *   policy             {c(prov.policy_name)}",
+        f" *   policy sha256      {prov.policy_sha256}",
+        f" *   model fingerprint  {prov.model_fingerprint}",
+        f" *   mission            {c(prov.mission_name)} (zero likelihood: {t.zero_likelihood}; "
+        f"declarations: {c(model.declaration)})",
+        f" *   solver             {c(prov.solver)}",
+        f" *   generator          lifedet {c(prov.lifedet_version)}",
+        f" *   command            {c(prov.command)}",
+        " *",
+        " * The belief is carried as log-odds l = log(P(class 1) / P(class 0)) (classes: "
+        f"{c(', '.join(model.hidden_states))}).",
+        f" *   {prefix}action(x, l)           the policy's action at volume x, belief l",
+        f" *   {prefix}update(a, x, k, &l)    the belief after action a at volume x with outcome k;",
+        f" *                                  returns {P}UPDATED, {P}UNINFORMATIVE, {P}RESET,",
+        f" *                                  {P}ZERO_LIKELIHOOD or {P}BAD_INPUT (l unchanged)",
+        f" *   {prefix}prior_logodds          the belief of a new sample",
+        " * No dynamic memory, no recursion, no library calls; double arithmetic must be IEEE-754",
+        " * in double precision with round-to-nearest (the default; never change the rounding mode).",
+        " */",
+    ]
+    return lines
+
+
+def render(t: Tables, prov: Provenance, model: Model, prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
+    """The two files, name -> text."""
+    P = prefix.upper()
+    hname, cname = f"{prefix}executor.h", f"{prefix}executor.c"
+    A, X = len(t.action_names), t.n_volumes
+    n_entries, n_outcomes, n_groups = len(t.threshold), int(t.outcome_start[-1]), len(t.group_llr)
+    max_k = int(np.max(np.diff(t.outcome_start))) if A else 0
+    action_t = _ctype(max(A - 1, 0))
+    start_t = _ctype(n_entries)
+    ostart_t = _ctype(n_outcomes)
+    group_t = _ctype(n_groups)  # the largest value of the type is the impossible marker
+    impossible = {"uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF}[group_t]  # > every index
+    macros = _macro_names(t.action_names)
+    head = _header_comment(prov, prefix, t, model)
+    guard = f"{P}EXECUTOR_H"
+
+    h = head + [
+        f"#ifndef {guard}",
+        f"#define {guard}",
+        "",
+        "#include <stdint.h>",
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
+        f"#define {P}FORMAT_VERSION {FORMAT_VERSION}",
+        f"#define {P}N_VOLUMES {X}  /* volume levels 0 .. {X - 1} */",
+        f"#define {P}N_ACTIONS {A}",
+        f"#define {P}N_REGION_ENTRIES {n_entries}",
+        f"#define {P}N_OUTCOMES {n_outcomes}  /* over all instruments */",
+        f"#define {P}N_GROUPS {n_groups}  /* distinct log-likelihood ratios over all instruments */",
+        f"#define {P}MAX_OUTCOMES {max_k}  /* of one instrument */",
+        f"#define {P}IMPOSSIBLE {impossible}u  /* group of an outcome impossible under both classes */",
+        f"#define {P}ZERO_LIKELIHOOD_RULE {_c_string(t.zero_likelihood)}",
+        "",
+        "/* action kinds */",
+        f"#define {P}KIND_INSTRUMENT {int(ActionKind.INSTRUMENT)}",
+        f"#define {P}KIND_ACCUMULATE {int(ActionKind.ACCUMULATE)}",
+        f"#define {P}KIND_DECLARE {int(ActionKind.DECLARE)}",
+        "",
+        "/* actions */",
+    ]
+    h += [f"#define {P}ACTION_{m} {i}  /* {_comment_text(n)} */" for i, (m, n) in enumerate(zip(macros, t.action_names))]
+    h += [
+        "",
+        f"/* status of {prefix}update */",
+        f"#define {P}UPDATED {UPDATED}  /* informative outcome: l += llr(outcome) */",
+        f"#define {P}UNINFORMATIVE {UNINFORMATIVE}  /* instrument not informative at this volume: l unchanged */",
+        f"#define {P}RESET {RESET}  /* accumulation or declaration: l = the prior (a new sample) */",
+        f"#define {P}ZERO_LIKELIHOOD {ZERO_LIKELIHOOD}  /* outcome of probability 0 under l: "
+        f"{t.zero_likelihood.replace('_', ' ')} */",
+        f"#define {P}BAD_INPUT ({BAD_INPUT})  /* out-of-range argument, NaN or null belief: l unchanged */",
+        "",
+        f"extern const char {prefix}identity[];  /* provenance, readable in the binary */",
+        f"extern const double {prefix}prior_logodds;",
+        f"extern const char *const {prefix}action_names[{P}N_ACTIONS];",
+        f"extern const uint8_t {prefix}action_kind[{P}N_ACTIONS];",
+        "",
+        "/* action regions: entries region_start[x] .. region_start[x+1]-1 of volume x */",
+        f"extern const {start_t} {prefix}region_start[{P}N_VOLUMES + 1];",
+        f"extern const double {prefix}threshold[{P}N_REGION_ENTRIES];",
+        f"extern const {action_t} {prefix}at_action[{P}N_REGION_ENTRIES];",
+        f"extern const {action_t} {prefix}above_action[{P}N_REGION_ENTRIES];",
+        "",
+        "/* belief update */",
+        f"extern const uint8_t {prefix}informative[{P}N_ACTIONS][{P}N_VOLUMES];",
+        f"extern const {ostart_t} {prefix}outcome_start[{P}N_ACTIONS + 1];",
+        f"extern const {group_t} {prefix}outcome_group[{P}N_OUTCOMES + 1];",
+        f"extern const double {prefix}group_llr[{P}N_GROUPS + 1];",
+        "",
+        f"int {prefix}action(int volume, double logodds);",
+        f"int {prefix}update(int action, int volume, int outcome, double *logodds);",
+        "",
+        "#ifdef __cplusplus",
+        "}",
+        "#endif",
+        "",
+        f"#endif /* {guard} */",
+        "",
+    ]
+
+    cl = head + [
+        f'#include "{hname}"',
+        "",
+        "#include <float.h>",
+        "#include <limits.h>",
+        "#include <math.h> /* the constant INFINITY only: no libm function is called */",
+        "",
+        "#if !defined(FLT_EVAL_METHOD) || FLT_EVAL_METHOD != 0",
+        f'#error "{prefix}executor: needs double arithmetic evaluated in double precision '
+        '(FLT_EVAL_METHOD == 0) for belief updates bit-identical to the verified reference"',
+        "#endif",
+        f"#if INT_MAX < {max(max_k, X, A)}",
+        f'#error "{prefix}executor: int is too narrow for the outcome, volume and action indices"',
+        "#endif",
+        "",
+        f"const char {prefix}identity[] = {_c_string(prov.identity())};",
+        "",
+        f"const double {prefix}prior_logodds = {hexlit(t.prior_logodds)};  /* {t.prior_logodds!r} */",
+        "",
+        f"const char *const {prefix}action_names[{P}N_ACTIONS] = {{",
+    ]
+    cl += [f"    {_c_string(n)}," for n in t.action_names]
+    cl += ["};", "", f"const uint8_t {prefix}action_kind[{P}N_ACTIONS] = {{"]
+    cl += _rows_of([int(k) for k in t.kind], 20)
+    cl += ["};", "",
+           "/* ---- action regions -------------------------------------------------------------------",
+           " * Volume x: entries k = region_start[x] .. region_start[x+1]-1 with thresholds t_k in",
+           " * log-odds, t_first = -INFINITY (b = 0) and t_last = INFINITY (b = 1). t_k is the least",
+           " * double at or above the log-odds of the exact breakpoint b_k, so l < t_k iff l lies below",
+           " * it. At l == t_k the action is at_action[k] (the exact tie rule where a double lies on the",
+           " * breakpoint: b = 0, 1/2, 1; otherwise the region to the right); on t_k < l < t_k+1 it is",
+           " * above_action[k]. */",
+           f"const {start_t} {prefix}region_start[{P}N_VOLUMES + 1] = {{"]
+    cl += _rows_of([int(v) for v in t.region_start], 16)
+    cl += ["};", "", f"const double {prefix}threshold[{P}N_REGION_ENTRIES] = {{"]
+    names = t.action_names
+    for x in range(X):
+        s, e = int(t.region_start[x]), int(t.region_start[x + 1])
+        cl.append(f"    /* volume {x}: {e - s} entries */")
+        for k in range(s, e):
+            lit = hexlit(float(t.threshold[k])) + ","
+            note = (f"[{k}] {_b_text(t.breakpoint[k])}; at: {_comment_text(names[t.at_action[k]])}"
+                    f" (row {t.at_row[k]})")
+            if k < e - 1:
+                rows_txt = _rows_text(t.above_rows[k])
+                note += f"; above: {_comment_text(names[t.above_action[k]])} ({rows_txt})"
+            cl.append(f"    {lit:<26} /* {note} */")
+    cl += ["};", ""]
+    for arr, name in ((t.at_action, "at_action"), (t.above_action, "above_action")):
+        cl.append(f"const {action_t} {prefix}{name}[{P}N_REGION_ENTRIES] = {{")
+        for x in range(X):
+            s, e = int(t.region_start[x]), int(t.region_start[x + 1])
+            cl.append(f"    /* x={x} */ " + ", ".join(str(int(v)) for v in arr[s:e]) + ",")
+        cl += ["};", ""]
+
+    cl += ["/* ---- belief update -------------------------------------------------------------------",
+           " * Instrument a used at volume x is informative iff informative[a][x]. Its outcome k has",
+           " * the log-likelihood ratio group_llr[outcome_group[outcome_start[a] + k]] = log P(k | 1)",
+           f" * - log P(k | 0) (+-INFINITY if impossible under one class); {P}IMPOSSIBLE marks an",
+           " * outcome impossible under both. The last entries of outcome_group and group_llr are",
+           " * padding (C99 has no empty arrays). */",
+           f"const uint8_t {prefix}informative[{P}N_ACTIONS][{P}N_VOLUMES] = {{"]
+    for a in range(A):
+        cl.append(f"    /* {_comment_text(names[a])} */ {{")
+        cl += _rows_of([int(v) for v in t.informative[a]], 40, "        ")
+        cl.append("    },")
+    cl += ["};", "", f"const {ostart_t} {prefix}outcome_start[{P}N_ACTIONS + 1] = {{"]
+    cl += _rows_of([int(v) for v in t.outcome_start], 16)
+    cl += ["};", "", f"const {group_t} {prefix}outcome_group[{P}N_OUTCOMES + 1] = {{"]
+    for a in range(A):
+        s, e = int(t.outcome_start[a]), int(t.outcome_start[a + 1])
+        if e > s:
+            cl.append(f"    /* {_comment_text(names[a])}: outcomes 0 .. {e - s - 1} */")
+            g = t.outcome_group[s:e]
+            cl += _rows_of([f"{impossible}u" if v < 0 else int(v) for v in g], 16)
+    cl += ["    0  /* padding */", "};", "", f"const double {prefix}group_llr[{P}N_GROUPS + 1] = {{"]
+    for a in range(A):
+        s, e = int(t.group_start[a]), int(t.group_start[a + 1])
+        if e > s:
+            cl.append(f"    /* {_comment_text(names[a])}: groups {s} .. {e - 1} */")
+            cl += _rows_of([hexlit(float(v)) for v in t.group_llr[s:e]], 4)
+    cl += ["    0x0p+0  /* padding */", "};", ""]
+
+    zero_rule = (f"    return {P}ZERO_LIKELIHOOD;  /* keep_belief: the outcome is ignored */"
+                 if t.zero_likelihood == "keep_belief" else
+                 f"    *logodds = {prefix}prior_logodds;  /* reset_prior: the sample's evidence is discarded */\n"
+                 f"    return {P}ZERO_LIKELIHOOD;")
+    if t.zero_likelihood not in B.ZERO_LIKELIHOOD_RULES:
+        raise InputError(f"model: unknown zero-likelihood rule '{t.zero_likelihood}'")
+    cl += [
+        "/* ---- the executor ---------------------------------------------------------------------- */",
+        "",
+        f"int {prefix}action(int volume, double logodds)",
+        "{",
+        "    unsigned long lo, hi, mid;",
+        f"    if (volume < 0 || volume >= {P}N_VOLUMES || logodds != logodds) /* NaN */",
+        f"        return {P}BAD_INPUT;",
+        f"    lo = {prefix}region_start[volume];      /* threshold[lo] = -INFINITY <= logodds */",
+        f"    hi = {prefix}region_start[volume + 1];  /* one past the volume's last entry */",
+        "    while (hi - lo > 1u) { /* threshold[lo] <= logodds < threshold[hi] (or hi is the end) */",
+        "        mid = lo + (hi - lo) / 2u;",
+        f"        if ({prefix}threshold[mid] <= logodds)",
+        "            lo = mid;",
+        "        else",
+        "            hi = mid;",
+        "    }",
+        f"    return logodds == {prefix}threshold[lo] ? (int){prefix}at_action[lo] : (int){prefix}above_action[lo];",
+        "}",
+        "",
+        f"int {prefix}update(int action, int volume, int outcome, double *logodds)",
+        "{",
+        "    double l, s;",
+        "    unsigned long n, g;",
+        f"    if (!logodds || action < 0 || action >= {P}N_ACTIONS || volume < 0 || volume >= {P}N_VOLUMES)",
+        f"        return {P}BAD_INPUT;",
+        "    l = *logodds;",
+        "    if (l != l) /* NaN */",
+        f"        return {P}BAD_INPUT;",
+        f"    if ({prefix}action_kind[action] != {P}KIND_INSTRUMENT) {{ /* accumulation, declaration */",
+        f"        *logodds = {prefix}prior_logodds;",
+        f"        return {P}RESET;",
+        "    }",
+        f"    if (!{prefix}informative[action][volume])",
+        f"        return {P}UNINFORMATIVE;",
+        f"    n = (unsigned long){prefix}outcome_start[action + 1] - (unsigned long){prefix}outcome_start[action];",
+        "    if (outcome < 0 || (unsigned long)outcome >= n)",
+        f"        return {P}BAD_INPUT;",
+        f"    g = {prefix}outcome_group[(unsigned long){prefix}outcome_start[action] + (unsigned long)outcome];",
+        f"    if (g != {P}IMPOSSIBLE) {{",
+        f"        s = {prefix}group_llr[g];",
+        "        if (!((s == INFINITY && l == -INFINITY) || (s == -INFINITY && l == INFINITY))) {",
+        "            *logodds = l + s;",
+        f"            return {P}UPDATED;",
+        "        }",
+        "    }",
+        "    /* probability 0 under the belief (impossible under both classes, or certainty refuted) */",
+        zero_rule,
+        "}",
+        "",
+    ]
+    return {hname: "\n".join(h), cname: "\n".join(cl)}
+
+
+# ---------------------------------------------------------------------------------------------
+# files
+
+
+def check_prefix(prefix: str) -> str:
+    if not _PREFIX_RE.fullmatch(prefix):
+        raise InputError(f"--prefix: expected a C identifier prefix (a letter, then letters, digits "
+                         f"or '_', at most 31 characters), got '{prefix}'")
+    return prefix
+
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def module_sha256(header: bytes, source: bytes) -> str:
+    """The executor's sha256: of the header's bytes followed by the source's
+    (`cat PREFIXexecutor.h PREFIXexecutor.c | sha256sum`)."""
+    return hashlib.sha256(header + source).hexdigest()
+
+
+@dataclass(frozen=True)
+class ExecutorFiles:
+    """A generated module on disk."""
+
+    directory: Path
+    prefix: str
+    header: Path
+    source: Path
+
+    @property
+    def sha256(self) -> str:
+        return module_sha256(self.header.read_bytes(), self.source.read_bytes())
+
+
+def find_module(directory: str | Path) -> ExecutorFiles:
+    """The module `export_executor` wrote into `directory` (found by the marker on the first line
+    of its header); an InputError naming the folder when there is none or more than one."""
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(f"{d}: not a directory (expected the folder written by lifedet export-executor)")
+    found = []
+    for h in sorted(d.glob("*executor.h")):
+        first = h.read_text(encoding="utf-8", errors="replace").split("\n", 1)[0]
+        m = re.match(rf"/\* {MARKER} (\d+) prefix=(\S+)", first)
+        if m and h.name == f"{m.group(2)}executor.h":
+            found.append((m.group(2), h))
+    if len(found) != 1:
+        what = "no" if not found else f"{len(found)}"
+        raise InputError(f"{d}: {what} lifedet executor modules (expected one PREFIXexecutor.h + "
+                         "PREFIXexecutor.c written by lifedet export-executor)")
+    prefix, h = found[0]
+    c = d / f"{prefix}executor.c"
+    if not c.is_file():
+        raise InputError(f"{c}: file not found (the module's source beside {h.name})")
+    return ExecutorFiles(d, prefix, h, c)
+
+
+def normalised_command(policy_path: str | Path, mission: str | None, prefix: str) -> str:
+    """The command as recorded: base names only, so the text does not depend on where it ran."""
+    parts = ["lifedet", "export-executor", Path(policy_path).name]
+    if mission is not None:
+        parts += ["--mission", Path(mission).name]
+    parts += ["-o", "DIR"]
+    if prefix != DEFAULT_PREFIX:
+        parts += ["--prefix", prefix]
+    return " ".join(parts)
+
+
+def _solver_text(policy: AlphaVectorPolicy) -> str:
+    s = policy.solver or {}
+    out = [str(s.get("name", "unknown"))]
+    if "version" in s:
+        out.append(f"version {s['version']}")
+    if s.get("lambda") is not None:
+        out.append(f"lambda {s['lambda']!r}")
+    if s.get("root_gap") is not None:
+        out.append(f"root gap {s['root_gap']!r}")
+    return ", ".join(out)
+
+
+def export_executor(policy_path: str | Path, out_dir: str | Path, mission_path: str | None = None,
+                    prefix: str = DEFAULT_PREFIX) -> ExecutorFiles:
+    """Generate the module for the policy file and write both files atomically into `out_dir`."""
+    from lifedet.policy import rebuild_model
+
+    check_prefix(prefix)
+    p = str(policy_path)
+    policy = AlphaVectorPolicy.load(p)
+    mission, model = rebuild_model(policy, p, mission_path)
+    tables = build_tables(policy, model, p)
+    prov = Provenance(policy_name=Path(p).name, policy_sha256=sha256_file(p),
+                      model_fingerprint=model.fingerprint, mission_name=str(mission.name),
+                      solver=_solver_text(policy), lifedet_version=lifedet_version(),
+                      command=normalised_command(p, mission_path, prefix))
+    files = render(tables, prov, model, prefix)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"-o {out}: exists and is not a directory")
+    for name, text in files.items():
+        write_text(out / name, text)
+    return ExecutorFiles(out, prefix, out / f"{prefix}executor.h", out / f"{prefix}executor.c")

@@ -1,0 +1,405 @@
+"""The compiled-model cache: what `build_model` costs, computed once per mission and kept on disk.
+
+Building a bayesnet model is cheap except for one step: the exact pgmpy inference of the
+instrument likelihoods (`lifedet.bayesnet.instrument_likelihoods`, ~2 s with pgmpy's import).
+An entry therefore holds those tables and the fingerprint of the whole model built with them;
+every other array (feasibility, kernel, rewards) is recomputed from the mission in
+milliseconds, so the entry is small, its format does not follow `Model`'s fields, and a hit is
+checked end to end: the model assembled from the entry must have the recorded fingerprint.
+
+* **Key**: sha256 over the canonical parsed mission (JSON of `tomllib.loads(mission.text)`:
+  the effective mission with every override written in, comments and layout ignored), the
+  compiled network the likelihoods are a function of (nodes, parents, CPD arrays, prior,
+  instruments: so a `Mission` edited in memory never meets a stale entry), the versions of
+  lifedet, numpy, scipy, pgmpy and networkx (`importlib.metadata`, nothing imported), and a
+  digest of the lifedet sources that compute the entry (an editable install changes code
+  without changing its version).
+* **Folder**: `$LIFEDET_CACHE_DIR/models`, else `platformdirs.user_cache_dir("lifedet")/models`.
+  `lifedet cache info|clear`.
+* **Entries** are `.npz` files read with `allow_pickle=False` and written atomically
+  (`lifedet.fileio.atomic_path`), so concurrent commands never see half an entry.
+* **Trust**: an entry that cannot be read, is not ours, has another key, tables of the wrong
+  shape or values, or yields a model whose fingerprint differs from the recorded one is never
+  used: a `ModelCacheWarning` says so, the model is rebuilt and the entry replaced.
+* **Off switch**: `--no-cache` on every command, `LIFEDET_NO_CACHE=1`, `build_model(...,
+  cache=False)`, or the `disabled()` context (a context variable: scoped, thread- and
+  task-local, no global flag to restore).
+
+Tabular missions compile without inference and are never cached; a call that passes
+`likelihoods=` (λ sweeps, experiment workers) does not touch the cache either.
+"""
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import functools
+import hashlib
+import io
+import json
+import os
+import re
+import time
+import tomllib
+import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from lifedet.fileio import InputFileError, atomic_path, read_input_bytes
+
+if TYPE_CHECKING:  # pragma: no cover
+    from lifedet.mission import Mission
+    from lifedet.model import Model
+
+ENV_DIR = "LIFEDET_CACHE_DIR"
+ENV_OFF = "LIFEDET_NO_CACHE"
+FORMAT = "lifedet-model-cache-1"
+SUBDIR = "models"
+VERSIONED = ("lifedet", "numpy", "scipy", "pgmpy", "networkx")
+# the sources whose code decides what an entry holds (likelihoods) or what it is checked
+# against (the model and its fingerprint)
+SOURCES = ("tomlsource.py", "distributions.py", "cpds.py", "mission.py", "bayesnet.py", "model.py",
+           "modelcache.py")
+MAX_ENTRY_BYTES = 1 << 30
+MAX_ENTRIES = 256  # least recently used entries beyond this are deleted when one is written
+_ENTRY = re.compile(r"^[a-z0-9_-]{0,40}-[0-9a-f]{24}\.npz$")
+_TEMP = re.compile(r"^\.[a-z0-9_-]{0,40}-[0-9a-f]{24}\.npz\..+\.npz$")  # atomic_path leftovers
+
+_disabled: contextvars.ContextVar[bool] = contextvars.ContextVar("lifedet_model_cache_disabled",
+                                                                 default=False)
+
+
+class ModelCacheWarning(UserWarning):
+    """A cache entry was unusable (and rebuilt), or the cache could not be written."""
+
+
+# ---------------------------------------------------------------------------------------------
+# switch and folder
+
+
+@contextlib.contextmanager
+def disabled() -> Iterator[None]:
+    """Inside this block `build_model` neither reads nor writes the cache (`--no-cache`)."""
+    token = _disabled.set(True)
+    try:
+        yield
+    finally:
+        _disabled.reset(token)
+
+
+def enabled() -> bool:
+    """False inside `disabled()` or with LIFEDET_NO_CACHE set (to anything but '' or '0')."""
+    return not _disabled.get() and os.environ.get(ENV_OFF, "") in ("", "0")
+
+
+def cache_dir() -> Path:
+    """lifedet's cache folder: LIFEDET_CACHE_DIR if set, else the platform's user cache folder."""
+    env = os.environ.get(ENV_DIR, "")
+    if env:
+        return Path(env).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("lifedet", appauthor=False))
+
+
+def entries_dir() -> Path:
+    return cache_dir() / SUBDIR
+
+
+# ---------------------------------------------------------------------------------------------
+# key
+
+
+@functools.lru_cache(maxsize=1)
+def versions() -> dict[str, str]:
+    """Installed versions of lifedet and of the libraries the compiled numbers depend on."""
+    from importlib import metadata
+
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """sha256 over the lifedet sources that compute an entry or check it."""
+    h = hashlib.sha256()
+    here = Path(__file__).resolve().parent
+    for name in SOURCES:
+        try:
+            h.update(name.encode() + b"\0" + (here / name).read_bytes() + b"\0")
+        except OSError:  # pragma: no cover - sources not on disk (zipped install): versions decide
+            h.update(name.encode() + b"\0?\0")
+    return h.hexdigest()
+
+
+def _toml_default(v: Any) -> Any:
+    """TOML's date and time values, which JSON lacks, as tagged ISO strings."""
+    iso = getattr(v, "isoformat", None)
+    if iso is None:  # pragma: no cover - tomllib yields nothing else
+        raise TypeError(f"unexpected TOML value {v!r}")
+    return {"$toml": type(v).__name__, "value": iso()}
+
+
+def canonical_mission(mission: "Mission") -> str:
+    """The parsed mission as canonical JSON: equal for files that differ only in comments,
+    layout, key order or quoting; floats written exactly (repr round-trips)."""
+    data = tomllib.loads(mission.text)
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=True, default=_toml_default)
+
+
+def _network_digest(mission: "Mission") -> str:
+    """sha256 over what `instrument_likelihoods` reads from the Mission object itself."""
+    h = hashlib.sha256()
+
+    def put(*parts: Any) -> None:
+        for p in parts:
+            if isinstance(p, np.ndarray):
+                a = np.ascontiguousarray(p, dtype=np.float64)
+                h.update(f"a{a.shape}".encode() + a.tobytes())
+            else:
+                h.update(json.dumps(p).encode())
+            h.update(b";")
+
+    put(mission.kind, mission.hidden_node, list(mission.hidden_states), mission.prior)
+    for name, n in mission.nodes.items():
+        put(name, list(n.parents), int(n.card), n.cpd)
+    for i in mission.instruments:
+        put(i.name, list(i.observes))
+    return h.hexdigest()
+
+
+def key(mission: "Mission") -> str:
+    """The entry key of a mission (hex sha256)."""
+    blob = json.dumps({"format": FORMAT, "mission": canonical_mission(mission),
+                       "network": _network_digest(mission), "versions": versions(),
+                       "code": code_digest()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9_-]+", "-", name.lower()).strip("-")[:40]
+
+
+def entry_path(mission: "Mission", k: str | None = None) -> Path:
+    """Where the mission's entry lives (whether or not it exists)."""
+    k = key(mission) if k is None else k
+    return entries_dir() / f"{_slug(mission.name)}-{k[:24]}.npz"
+
+
+# ---------------------------------------------------------------------------------------------
+# read, write, build
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, ModelCacheWarning, stacklevel=3)
+
+
+class _Unusable(Exception):
+    """Why an entry cannot be used (becomes the warning's text)."""
+
+
+def _read_entry(path: Path, k: str, mission: "Mission") -> tuple[tuple[np.ndarray, ...], str]:
+    from lifedet.bayesnet import outcome_cards
+
+    data = read_input_bytes(path, "model cache entry", MAX_ENTRY_BYTES)
+    if not data.startswith(b"PK"):  # np.load would call anything else a pickle
+        raise _Unusable("not an .npz archive (empty, truncated or foreign)" if data[:6] != b"\x93NUMPY"
+                        else "a single .npy array, not a lifedet cache entry")
+    z = np.load(io.BytesIO(data), allow_pickle=False)
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise _Unusable("a single .npy array, not a lifedet cache entry")
+    with z:
+        names = set(z.files)
+        for req in ("format", "key", "fingerprint", "n_tables"):
+            if req not in names:
+                raise _Unusable(f"not a lifedet cache entry (no '{req}' array)")
+        fmt, stored_key, fp, n = (z[req] for req in ("format", "key", "fingerprint", "n_tables"))
+        if fmt.shape != () or str(fmt) != FORMAT:
+            raise _Unusable(f"format {fmt!r}, expected '{FORMAT}'")
+        if stored_key.shape != () or str(stored_key) != k:
+            raise _Unusable("an entry of another mission or library version (key differs)")
+        if fp.shape != () or fp.dtype.kind != "U" or not re.fullmatch(r"[0-9a-f]{64}", str(fp)):
+            raise _Unusable("no valid model fingerprint")
+        ni = len(mission.instruments)
+        if n.shape != () or n.dtype.kind not in "iu" or int(n) != ni:
+            raise _Unusable(f"{n!r} likelihood tables, the mission has {ni} instruments")
+        tables = []
+        for i in range(ni):
+            name = f"likelihood_{i}"
+            if name not in names:
+                raise _Unusable(f"no '{name}' array")
+            t = z[name]
+            want = (int(np.prod(outcome_cards(mission, i))), len(mission.hidden_states))
+            if t.dtype != np.float64 or t.shape != want:
+                raise _Unusable(f"'{name}' is {t.dtype} {t.shape}, expected float64 {want}")
+            if not (np.all(np.isfinite(t)) and np.all(t >= 0)):
+                raise _Unusable(f"'{name}' holds values that are not probabilities")
+            tables.append(np.ascontiguousarray(t))
+    return tuple(tables), str(fp)
+
+
+def load(mission: "Mission", k: str | None = None) -> tuple[tuple[np.ndarray, ...], str] | None:
+    """(likelihood tables, recorded model fingerprint) of the mission's entry; None if there is
+    none, or (with a ModelCacheWarning) if it is unusable."""
+    k = key(mission) if k is None else k
+    path = entry_path(mission, k)
+    if not os.path.lexists(path):
+        return None
+    try:
+        hit = _read_entry(path, k, mission)
+    except InputFileError as e:
+        if e.reason == "file not found":  # deleted meanwhile (`cache clear`, pruning): a miss
+            return None
+        _warn(f"model cache entry {path} is unusable ({e.reason}); rebuilding it")
+        return None
+    except Exception as e:  # anything wrong with an entry means: rebuild it, never use it
+        reason = str(e) if isinstance(e, _Unusable) else f"{type(e).__name__}: {e}"
+        _warn(f"model cache entry {path} is unusable ({reason}); rebuilding it")
+        return None
+    with contextlib.suppress(OSError):
+        os.utime(path)  # recently used: kept by the pruning in `store`
+    return hit
+
+
+def store(mission: "Mission", likelihoods: tuple[np.ndarray, ...], fingerprint: str,
+          k: str | None = None) -> Path | None:
+    """Write (or replace) the mission's entry atomically; a ModelCacheWarning if impossible."""
+    k = key(mission) if k is None else k
+    path = entry_path(mission, k)
+    arrays: dict[str, Any] = {
+        "format": np.array(FORMAT), "key": np.array(k), "fingerprint": np.array(fingerprint),
+        "n_tables": np.array(len(likelihoods), dtype=np.int64),
+        "mission": np.array(mission.name), "versions": np.array(json.dumps(versions())),
+        "created": np.array(time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+    }
+    for i, t in enumerate(likelihoods):
+        arrays[f"likelihood_{i}"] = np.ascontiguousarray(t, dtype=np.float64)
+    try:
+        if os.path.lexists(path) and not path.is_file():
+            raise OSError(f"{path} exists and is not a regular file")
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **arrays)
+    except OSError as e:
+        _warn(f"cannot write model cache entry {path} ({e}); continuing without it "
+              f"(set {ENV_DIR} to a writable folder, or use --no-cache)")
+        return None
+    _prune(path.parent, keep=path)
+    return path
+
+
+def _prune(folder: Path, keep: Path) -> None:
+    """Delete the least recently used entries beyond MAX_ENTRIES (each λ or rate given on a
+    command line is an entry of its own; a library upgrade orphans the old ones)."""
+    entries, _ = _files(folder)
+    limit = MAX_ENTRIES
+    if len(entries) <= limit:
+        return
+
+    def age(p: Path) -> float:
+        try:
+            return p.stat().st_mtime
+        except OSError:
+            return float("inf")
+    for p in sorted((e for e in entries if e != keep), key=age)[: len(entries) - limit]:
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+def cached_model(mission: "Mission", assemble: Callable[["Mission", tuple[np.ndarray, ...]], "Model"]) -> "Model":
+    """The mission's model through the cache: `assemble(mission, likelihoods)` with the tables
+    of a valid entry, else with freshly inferred ones (then stored)."""
+    try:
+        k = key(mission)
+    except (tomllib.TOMLDecodeError, TypeError, ValueError):  # text not TOML: build, do not cache
+        k = None
+    if k is not None:
+        hit = load(mission, k)
+        if hit is not None:
+            tables, fp = hit
+            model = assemble(mission, tables)
+            if model.fingerprint == fp:
+                return model
+            _warn(f"model cache entry {entry_path(mission, k)} gives a model with fingerprint "
+                  f"{model.fingerprint[:16]}…, the entry records {fp[:16]}…; rebuilding it")
+    from lifedet.bayesnet import instrument_likelihoods
+
+    tables = instrument_likelihoods(mission)
+    model = assemble(mission, tables)
+    if k is not None:
+        store(mission, tables, model.fingerprint, k)
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# inspection (lifedet cache info|clear)
+
+
+def _files(folder: Path) -> tuple[list[Path], list[Path]]:
+    if not folder.is_dir():
+        return [], []
+    names = sorted(os.listdir(folder))
+    return ([folder / n for n in names if _ENTRY.match(n)],
+            [folder / n for n in names if _TEMP.match(n)])
+
+
+def _describe(path: Path) -> dict[str, Any]:
+    out: dict[str, Any] = {"file": path.name}
+    try:
+        st = path.stat()
+        out["bytes"] = st.st_size
+        out["modified"] = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(st.st_mtime))
+        with np.load(io.BytesIO(read_input_bytes(path, "model cache entry", MAX_ENTRY_BYTES)),
+                     allow_pickle=False) as z:
+            if str(z["format"]) != FORMAT:
+                raise ValueError(f"format {str(z['format'])!r}")
+            out["mission"] = str(z["mission"])
+            out["fingerprint"] = str(z["fingerprint"])
+            out["versions"] = json.loads(str(z["versions"]))
+            out["tables"] = int(z["n_tables"])
+            out["readable"] = True
+    except Exception as e:  # report, never fail: `info` is how a user finds a bad entry
+        out["readable"] = False
+        out["problem"] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def info() -> dict[str, Any]:
+    """The cache folder, whether the cache is on, and every entry (for `lifedet cache info`)."""
+    folder = entries_dir()
+    entries, temps = _files(folder)
+    described = [_describe(p) for p in entries]
+    return {
+        "folder": str(folder),
+        "from": ENV_DIR if os.environ.get(ENV_DIR, "") else "platformdirs.user_cache_dir",
+        "enabled": enabled(),
+        "versions": versions(),
+        "entries": described,
+        "count": len(described),
+        "bytes": sum(d.get("bytes", 0) for d in described),
+        "temporary_files": len(temps),
+    }
+
+
+def clear() -> tuple[int, int]:
+    """Delete every entry (and leftover temporary file) of the cache folder, nothing else in
+    it; returns (files removed, bytes freed)."""
+    entries, temps = _files(entries_dir())
+    n = freed = 0
+    for p in entries + temps:
+        try:
+            size = p.lstat().st_size
+            p.unlink()
+        except FileNotFoundError:  # removed concurrently
+            continue
+        n, freed = n + 1, freed + size
+    with contextlib.suppress(OSError):
+        entries_dir().rmdir()  # only if now empty
+    return n, freed

@@ -1,0 +1,80 @@
+"""Regenerate the committed validation reports of the default mission (`reports/`).
+
+    python scripts/make_reports.py [--resolve]
+
+For λ = 0.72 and λ = 0.935: the policy in `reports/policies/` (solved with SARSOP to root gap
+1e-6, seed 0, when missing or with --resolve), its validation report with simulation
+(`reports/orbilander-lambda-<λ>.html`); the λ = 0.935 report is compared with the λ = 0.72
+policy as its baseline, to show what re-certification after a mission change reviews.
+`tests/test_reports.py` fails when these files are stale (they differ apart from the run line).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORTS = ROOT / "reports"
+LAMBDAS = (0.72, 0.935)
+
+
+def policy_path(lam: float) -> Path:
+    return REPORTS / "policies" / f"orbilander-lambda-{lam:g}.npz"
+
+
+def report_path(lam: float) -> Path:
+    return REPORTS / f"orbilander-lambda-{lam:g}.html"
+
+
+def command(lam: float) -> str:
+    base = f" --baseline {policy_path(LAMBDAS[0]).relative_to(ROOT)}" if lam != LAMBDAS[0] else ""
+    return f"lifedet report {policy_path(lam).relative_to(ROOT)} --simulate{base}"
+
+
+def solve(lam: float) -> None:
+    from lifedet import mission as M
+    from lifedet import solvers
+    from lifedet.model import build_model
+
+    mission = M.load().with_overrides(lam=lam)
+    model = build_model(mission)
+    sol = solvers.run(model, "sarsop", precision=1e-6, seed=0)
+    sol.to_policy(model, mission.text, lam).save(policy_path(lam))
+
+
+def render(lam: float) -> str:
+    """The report exactly as `command(lam)` would write it (paths relative to the repository)."""
+    import os
+
+    from verify.run import report_policy
+
+    old = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        base = policy_path(LAMBDAS[0]).relative_to(ROOT) if lam != LAMBDAS[0] else None
+        _, html = report_policy(policy_path(lam).relative_to(ROOT), simulate=True, baseline=base,
+                                command=command(lam))
+    finally:
+        os.chdir(old)
+    return html
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--resolve", action="store_true", help="solve the policies again")
+    args = ap.parse_args()
+    from lifedet.fileio import write_text
+
+    for lam in LAMBDAS:
+        if args.resolve or not policy_path(lam).exists():
+            solve(lam)
+            print(f"solved λ = {lam:g} -> {policy_path(lam).relative_to(ROOT)}")
+    for lam in LAMBDAS:
+        write_text(report_path(lam), render(lam))
+        print(f"wrote {report_path(lam).relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,405 @@
+"""The pre-launch validation report: one self-contained HTML page a review board signs off.
+
+`build` gathers what the page shows, in the order a reviewer reads it — the verdict banner, the
+property table, every failure with its counterexample (a step table and a path on the action
+map), what the policy does, the model, the abstraction, the simulation beside the ConOps, the
+tool-confidence check, the baseline comparison, provenance — and `render` fills the jinja2
+template `verify/templates/report.html.j2` (autoescape on: every value from a mission, spec or
+policy file is escaped; figures are our own SVG, inlined). CSS is inline, nothing is fetched,
+no JavaScript is needed (long traces fold with <details>), and `@media print` keeps one
+property per block, so `chromium --headless --print-to-pdf` gives the PDF a board files.
+
+Reproducible: the same inputs give byte-identical HTML apart from one line (`run-line`) that
+holds the date, the timings and the git commit of the checkout that produced it.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import platform
+import subprocess
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lifedet.errors import ExitCode
+from lifedet.model import ActionKind
+from verify.report import Report, Row, limit_text
+from verify.selfcheck import SelfCheck
+from verify.specs import Severity
+from verify.verdict import Status
+
+RUN_LINE = "run-line"  # the one line that differs between two renders of the same inputs
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """The previously signed policy and its verification, for re-certification."""
+
+    path: str
+    report: Report
+    policy: Any
+    mission: Any
+    model: Any
+
+
+@dataclass(frozen=True)
+class Inputs:
+    report: Report
+    policy_path: str
+    policy: Any
+    mission: Any
+    model: Any
+    spec_files: tuple[Path, ...]
+    selfcheck: SelfCheck | None = None
+    simulation: dict | None = None  # {"policy": metrics, "conops": metrics, "settings": {...}}
+    baseline: Baseline | None = None
+    command: str = ""
+    executor: dict | None = None
+    alpha_volume: int | None = None
+    extra_timings: dict[str, float] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# what the page says
+
+
+def exit_code(inp: Inputs) -> int:
+    """What CI sees: the verifier's code, or 3 when the tool's own check failed."""
+    if inp.selfcheck is not None and not inp.selfcheck.passed:
+        return ExitCode.INTERNAL
+    return int(inp.report.exit_code)
+
+
+def banner(inp: Inputs) -> dict:
+    rows = inp.report.rows
+    if inp.selfcheck is not None and not inp.selfcheck.passed:
+        word, cls = "TOOL CHECK FAILED", "tool"
+    elif any(r.blocking for r in rows) or inp.report.exit_code:
+        word, cls = "FAIL", "fail"
+    elif any(r.verdict.status == Status.INCONCLUSIVE for r in rows):
+        word, cls = "INCONCLUSIVE", "inconclusive"
+    else:
+        word, cls = "PASS", "pass"
+    counts = []
+    for sev in sorted(Severity, reverse=True):
+        mine = [r for r in rows if r.prop.severity == sev]
+        if mine:
+            counts.append({"severity": sev.name.lower(), "total": len(mine),
+                           **{st.name.lower(): sum(r.verdict.status == st for r in mine) for st in Status}})
+    return {"word": word, "cls": cls, "counts": counts, "exit_code": exit_code(inp),
+            "blocking": [r.prop.id for r in rows if r.blocking],
+            "warnings": [r.prop.id for r in rows if r.warning],
+            "inconclusive": [r.prop.id for r in rows if r.verdict.status == Status.INCONCLUSIVE]}
+
+
+def _fmt(v: float | None) -> str:
+    if v is None:
+        return ""
+    if v == 0 or 1e-3 <= abs(v) < 1e4:
+        return f"{v:.4g}"
+    return f"{v:.3e}"
+
+
+def property_rows(inp: Inputs) -> list[dict]:
+    out = []
+    for r in inp.report.rows:
+        v = r.verdict
+        out.append({"id": r.prop.id, "kind": r.prop.kind, "scope": r.prop.scope.value,
+                    "severity": r.prop.severity.name.lower(), "status": v.status.name,
+                    "warning": r.warning, "blocking": r.blocking,
+                    "bounds": "" if v.lower is None else f"[{_fmt(v.lower)}, {_fmt(v.upper)}]",
+                    "limit": limit_text(r), "description": r.prop.description, "reason": v.reason,
+                    "source": f"{Path(r.prop.source).name}:{r.prop.line}" if r.prop.line else Path(r.prop.source).name})
+    return out
+
+
+def _explain(r: Row, inp: Inputs) -> str:
+    """One sentence a board reads: what the counterexample shows."""
+    v, m = r.verdict, inp.model
+    tr = v.trace
+    if tr is None:
+        ws = v.evidence.get("worst_start") if isinstance(v.evidence, dict) else None
+        if r.prop.kind == "misclassification_bound" and ws:
+            x = int(ws["volume"])
+            blind = {n: vols for n, vols in prior_declarations(inp.policy, m).items() if x in vols}
+            if blind:
+                name = next(iter(blind))
+                return (f"From volume {x} a new sample is declared “{name}” at the prior, without any "
+                        f"measurement, so its first declaration is wrong with the prior's probability "
+                        f"(bounds [{_fmt(v.lower)}, {_fmt(v.upper)}] against ε = {r.prop.params['epsilon']:g}); "
+                        f"the policy declares blind at volumes {_spans(blind[name])}.")
+        return v.reason
+    last = tr.steps[-1]
+    at_prior = abs(last.belief - float(m.prior[1])) < 1e-12 and len(tr.steps) == 1
+    if at_prior and m.kind[last.action] == ActionKind.DECLARE:
+        vols = prior_declarations(inp.policy, m).get(last.action_name, [])
+        span = _spans(vols)
+        return (f"A new sample starting at volume {last.volume} is declared “{last.action_name}” at the "
+                f"prior P(biotic) = {last.belief:g}, without any measurement; the policy does this at "
+                f"volumes {span}. With λ = {inp.policy.solver.get('lambda')}, the running cost of measuring "
+                "there exceeds the expected cost of a wrong declaration, so the optimum of the paper's "
+                "reward declares blind — a finding about the reward, to be fixed in the mission, not in "
+                "the solver.")
+    p = tr.probability
+    return (f"A path of {len(tr.steps)} steps from the start, of probability {p:.3g}, ends with "
+            f"“{last.action_name}” at volume {last.volume}, P(biotic) = {last.belief:.6g}. "
+            + (f"The probability of this event within the horizon is proved to lie in "
+               f"[{_fmt(v.probability['lower'])}, {_fmt(v.probability['upper'])}]."
+               if v.probability else ""))
+
+
+def _spans(vols: list[int]) -> str:
+    if not vols:
+        return "none"
+    out, a, b = [], vols[0], vols[0]
+    for x in vols[1:]:
+        if x == b + 1:
+            b = x
+        else:
+            out.append(f"{a}–{b}" if b > a else f"{a}")
+            a = b = x
+    out.append(f"{a}–{b}" if b > a else f"{a}")
+    return ", ".join(out)
+
+
+def prior_declarations(policy, model) -> dict[str, list[int]]:
+    """Volumes at which the policy declares at the prior belief (a sample's first action)."""
+    X = policy.n_volumes
+    acts = policy.regions.actions(np.arange(X), np.full(X, float(model.prior[1])))
+    out: dict[str, list[int]] = {}
+    for x, a in enumerate(acts):
+        if model.kind[a] == ActionKind.DECLARE:
+            out.setdefault(model.action_names[a], []).append(int(x))
+    return out
+
+
+def failures(inp: Inputs, figures) -> list[dict]:
+    out = []
+    for r in inp.report.rows:
+        v = r.verdict
+        if v.status != Status.VIOLATED:
+            continue
+        steps = [] if v.trace is None else [
+            {"i": i, "volume": s.volume, "belief": f"{s.belief:.6g}", "exact": s.belief_exact,
+             "action": s.action_name, "outcome": s.outcome_label, "p": _fmt(s.probability)}
+            for i, s in enumerate(v.trace.steps)]
+        fig = ""
+        if v.trace is not None and inp.model.n_hidden == 2:
+            fig = figures.action_map_svg(inp.policy, inp.model,
+                                         traces=[(r.prop.id, [(s.volume, s.belief) for s in v.trace.steps])],
+                                         title=f"counterexample of {r.prop.id} on the action map")
+        out.append({"id": r.prop.id, "severity": r.prop.severity.name.lower(), "warning": r.warning,
+                    "reason": v.reason, "explain": _explain(r, inp), "steps": steps,
+                    "loop_start": None if v.trace is None else v.trace.loop_start,
+                    "probability": None if v.trace is None else _fmt(v.trace.probability),
+                    "log10": None if v.trace is None else f"{v.trace.log10_probability:.2f}",
+                    "long": len(steps) > 12, "figure": fig})
+    return out
+
+
+def findings(inp: Inputs) -> list[str]:
+    """What the policy does and what was proved, in words."""
+    out = []
+    decl = prior_declarations(inp.policy, inp.model)
+    for name, vols in decl.items():
+        out.append(f"At the prior belief (a fresh sample) the policy declares “{name}” at volumes "
+                   f"{_spans(vols)}.")
+    for r in inp.report.rows:
+        v = r.verdict
+        if "max_probability" in r.prop.params and v.status == Status.PROVED:
+            p = "impossible (proved P = 0)" if v.upper == 0 else f"proved P ≤ {_fmt(v.upper)}"
+            out.append(f"{r.prop.id}: {p} within {r.prop.params.get('horizon', 200)} steps from the "
+                       f"start (budget {r.prop.params['max_probability']:g}).")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# provenance and comparison
+
+
+def _sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _git_commit() -> str | None:
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True,
+                               timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (r.stdout.strip() + (" (with uncommitted changes)" if dirty else "")) if r.returncode == 0 else None
+
+
+def _versions() -> list[tuple[str, str]]:
+    out = [("python", platform.python_version())]
+    for pkg in ("lifedet", "numpy", "scipy", "pgmpy", "networkx", "z3-solver", "jinja2", "matplotlib", "tomlkit"):
+        try:
+            out.append((pkg, metadata.version(pkg)))
+        except metadata.PackageNotFoundError:
+            out.append((pkg, "not installed"))
+    return out
+
+
+def provenance(inp: Inputs) -> dict:
+    solver = {k: v for k, v in inp.policy.solver.items() if k not in ("timing", "root_lower", "root_upper")}
+    rl, ru = inp.policy.solver.get("root_lower"), inp.policy.solver.get("root_upper")
+    return {"policy": Path(inp.policy_path).name, "policy_sha256": _sha256(inp.policy_path),
+            "specs": [{"file": str(p.name), "sha256": _sha256(p)} for p in inp.spec_files],
+            "model_fingerprint": inp.report.meta.get("model_fingerprint"),
+            "policy_fingerprint": inp.report.meta.get("policy_fingerprint"),
+            "mission": inp.mission.name, "mission_source": inp.report.meta.get("mission_source"),
+            "mission_text": inp.mission.text, "solver": solver,
+            "start_bounds": None if not rl else f"[{rl[0]:.8f}, {ru[0]:.8f}]",
+            "command": inp.command}
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(d, list) and d and all(isinstance(x, dict) for x in d):
+        out = {}
+        for i, v in enumerate(d):
+            out.update(_flat(v, f"{prefix}[{i}]"))
+        return out
+    return {prefix: d}
+
+
+def baseline_section(inp: Inputs, figures) -> dict | None:
+    b = inp.baseline
+    if b is None:
+        return None
+    old = {r.prop.id: r for r in b.report.rows}
+    changed = []
+    for r in inp.report.rows:
+        o = old.get(r.prop.id)
+        now = f"{r.verdict.status.name} {'' if r.verdict.lower is None else f'[{_fmt(r.verdict.lower)}, {_fmt(r.verdict.upper)}]'}"
+        was = "(not checked)" if o is None else \
+            f"{o.verdict.status.name} {'' if o.verdict.lower is None else f'[{_fmt(o.verdict.lower)}, {_fmt(o.verdict.upper)}]'}"
+        if o is None or o.verdict.status != r.verdict.status or o.verdict.lower != r.verdict.lower \
+                or o.verdict.upper != r.verdict.upper:
+            changed.append({"id": r.prop.id, "was": was.strip(), "now": now.strip(),
+                            "status_changed": o is None or o.verdict.status != r.verdict.status})
+    fa, fb = _flat(tomllib.loads(b.mission.text)), _flat(tomllib.loads(inp.mission.text))
+    keys = [{"key": k, "was": repr(fa.get(k, "(absent)")), "now": repr(fb.get(k, "(absent)"))}
+            for k in sorted(set(fa) | set(fb)) if fa.get(k) != fb.get(k)]
+    diff = ""
+    if b.policy.n_volumes == inp.policy.n_volumes and inp.model.n_hidden == 2:
+        diff = figures.action_diff_svg(b.policy, inp.policy, inp.model,
+                                       title="where the baseline's and this policy's actions differ")
+    return {"path": Path(b.path).name, "sha256": _sha256(b.path), "changed": changed, "mission_keys": keys,
+            "fingerprint_was": b.model.fingerprint, "fingerprint_now": inp.model.fingerprint,
+            "same_model": b.model.fingerprint == inp.model.fingerprint, "diff": diff}
+
+
+def simulation_section(inp: Inputs) -> dict | None:
+    s = inp.simulation
+    if not s:
+        return None
+
+    def row(name: str, m: dict) -> dict:
+        def rate(k):
+            r = m[k]
+            v = "undefined" if r["value"] is None else f"{100 * r['value']:.3g} %"
+            return {"value": v, "ci": f"[{100 * r['ci95'][0]:.3g}, {100 * r['ci95'][1]:.3g}] %",
+                    "count": f"{r['k']}/{r['n']}"}
+        return {"name": name, "fnr": rate("fnr"), "fpr": rate("fpr"),
+                "dpe": f"{m['declarations_per_episode']:.2f}",
+                "spd": "–" if m["steps_per_declaration"] is None else f"{m['steps_per_declaration']:.2f}",
+                "vpd": "–" if m["volume_per_declaration"] is None else f"{m['volume_per_declaration']:.2f}",
+                "zero": m["zero_likelihood"]}
+
+    return {"settings": s.get("settings", {}),
+            "rows": [row(s.get("policy_label", "this policy"), s["policy"])]
+            + ([row(s.get("conops_label", "ConOps"), s["conops"])] if s.get("conops") else [])}
+
+
+# ---------------------------------------------------------------------------------------------
+# rendering
+
+
+def build(inp: Inputs) -> dict:
+    """Everything the template shows, as plain data."""
+    from lifedet import figures
+
+    m, pol = inp.model, inp.policy
+    two = m.n_hidden == 2
+    alpha_x = inp.alpha_volume if inp.alpha_volume is not None else int(round(0.6 * (pol.n_volumes - 1)))
+    figs = {
+        "action_map": figures.action_map_svg(pol, m, title="the policy's action at every volume and belief")
+        if two else "",
+        "alpha": figures.alpha_vectors_svg(pol, alpha_x, title=f"alpha vectors at volume {alpha_x}") if two else "",
+        "network": figures.network_svg(inp.mission) if inp.mission.kind == "bayesnet" else "",
+        "llr": figures.likelihood_ratio_svg(m) if two else "",
+        "cells": figures.abstraction_svg(list(inp.report.meta.get("cells_per_volume", [])),
+                                         title="abstraction cells per volume level")
+        if inp.report.meta.get("cells_per_volume") else "",
+    }
+    stats = []
+    for r in inp.report.rows:
+        ev = r.verdict.evidence
+        if "cells" in ev:
+            stats.append({"id": r.prop.id, "cells": ev.get("cells"), "reachable": ev.get("reachable_cells"),
+                          "hyperedges": ev.get("hyperedges"), "edges": ev.get("edges"),
+                          "refinements": ev.get("refinements")})
+    sc = None if inp.selfcheck is None else {
+        "passed": inp.selfcheck.passed,
+        "cases": [{"name": c.name, "expected": c.expected, "observed": c.observed, "caught": c.caught}
+                  for c in inp.selfcheck.cases]}
+    meta = inp.report.meta
+    return {"title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
+            "banner": banner(inp), "properties": property_rows(inp), "failures": failures(inp, figures),
+            "findings": findings(inp), "figures": figs, "alpha_volume": alpha_x, "stats": stats,
+            "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
+            "selfcheck": sc, "baseline": baseline_section(inp, figures), "provenance": provenance(inp),
+            "executor": inp.executor, "lam": pol.solver.get("lambda"),
+            "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "actions": list(m.action_names),
+                                                   "hidden": list(m.hidden_states), "discount": m.discount}}
+
+
+def render(inp: Inputs, now: dt.datetime | None = None) -> str:
+    import jinja2
+    from markupsafe import Markup
+
+    data = build(inp)
+    for k, v in data["figures"].items():
+        data["figures"][k] = Markup(v)
+    for f in data["failures"]:
+        f["figure"] = Markup(f["figure"])
+    if data["baseline"]:
+        data["baseline"]["diff"] = Markup(data["baseline"]["diff"])
+    now = now or dt.datetime.now(dt.UTC)
+    timing = inp.report.meta.get("timing", {})
+    per = ", ".join(f"{r.prop.id} {r.seconds:.2f} s" for r in inp.report.rows)
+    extra = "; ".join(f"{k} {v:.2f} s" for k, v in inp.extra_timings.items())
+    commit = _git_commit()
+    versions = ", ".join(f"{n} {v}" for n, v in _versions())
+    run_line = (f"Generated {now.strftime('%Y-%m-%d %H:%M:%S %Z')} on {platform.node() or 'this machine'}"
+                f" with {versions} · verification {timing.get('total_s', 0):.2f} s ({per})"
+                + (f"; {extra}" if extra else "") + f" · lifedet checkout {commit or '(not a git checkout)'}")
+    env = jinja2.Environment(loader=jinja2.PackageLoader("verify", "templates"), autoescape=True,
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    html = env.get_template("report.html.j2").render(**data, run_line=run_line, run_line_class=RUN_LINE)
+    return html
+
+
+def strip_run_line(html: str) -> str:
+    """The page without its one varying line (for reproducibility and staleness checks)."""
+    return "\n".join(line for line in html.split("\n") if RUN_LINE not in line)
+
+
+def command_line() -> str:
+    return " ".join(["lifedet"] + sys.argv[1:]) if sys.argv and sys.argv[0].endswith("lifedet") else \
+        " ".join(sys.argv)
