@@ -44,7 +44,7 @@ def plain_sweep_seconds(model, points: int = 4001, h: float = 1 / 64) -> float:
                 cont = np.interp(post, l, V[model.next_volume[a, x]])
                 q = R + model.discount * (p * cont).sum(axis=1)
             elif model.kind[a] == ActionKind.ACCUMULATE:
-                q = R + model.discount * model.acc_kernel[x] @ V[:, points // 2]
+                q = R + model.discount * model.acc_kernel.dot(x, V[:, points // 2])
             else:
                 q = R
             new[x] = np.maximum(new[x], q)

@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy.special import expit as _expit
 
 ZERO_LIKELIHOOD_RULES = ("keep_belief", "reset_prior")
 LLR_DECIMALS = 10
@@ -52,7 +51,10 @@ def logit(b):
 
 
 def expit(l):
-    """1 / (1 + e^−l): exactly 0 and 1 at ∓inf, no overflow (scipy's ufunc)."""
+    """1 / (1 + e^−l): exactly 0 and 1 at ∓inf, no overflow (scipy's ufunc, imported on first
+    use: `import scipy.special` costs ~0.5 s, which commands that never update a belief skip)."""
+    from scipy.special import expit as _expit
+
     return _expit(l)
 
 

@@ -85,7 +85,6 @@ STATUS_NAMES = {UPDATED: "UPDATED", UNINFORMATIVE: "UNINFORMATIVE", RESET: "RESE
                 ZERO_LIKELIHOOD: "ZERO_LIKELIHOOD", BAD_INPUT: "BAD_INPUT"}
 
 _PREFIX_RE = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,30}")
-_COMMENT_WIDTH = 100
 
 
 # ---------------------------------------------------------------------------------------------

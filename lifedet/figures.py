@@ -671,7 +671,6 @@ def _llr_figure(model: "Model") -> "Figure":
         ax.text(0.02, 0.97, _plain(_short_lines(note)), transform=ax.transAxes, va="top", ha="left",
                 fontsize=6.5, linespacing=1.15,
                 bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.8", "alpha": 0.85})
-        ax.grid(alpha=0.25, lw=0.5)
         if k % ncol == 0:
             ax.set_ylabel("P(LLR | class)")
         if k + ncol >= len(insts):  # the lowest panel of its column
@@ -759,3 +758,34 @@ def abstraction_svg(cells_per_volume: list[int], title: str = "") -> str:
     counts span more than two decades): where the abstraction had to be fine."""
     with figure_style():
         return svg_text(_abstraction_figure(cells_per_volume, title))
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. a robustness study (`lifedet study robustness`, drawn with lifedet.plots' axis drawers)
+
+
+def study_rates_svg(panels: list[dict], title: str = "") -> str:
+    """Histograms of the fixed policy's pooled FNR and FPR over a study's draws, the nominal
+    model's value as a vertical line (`lifedet.experiments.study.rate_panels`)."""
+    from lifedet import plots
+
+    with figure_style():
+        fig = _figure(WIDTH, 3.2)
+        for i, panel in enumerate(panels):
+            plots.draw_histogram(fig.add_subplot(1, len(panels), i + 1),
+                                 {**panel, "title": _plain(panel["title"])})
+        if title:
+            fig.suptitle(_plain(title))
+        return svg_text(fig)
+
+
+def study_failures_svg(bars: list[dict], title: str = "") -> str:
+    """How often each property is violated over a study's draws, with 95 % intervals
+    (`lifedet.experiments.study.failure_bars`)."""
+    from lifedet import plots
+
+    with figure_style():
+        fig = _figure(WIDTH, plots.failure_rates_height(len(bars)))
+        plots.draw_failure_rates(fig.add_subplot(), [{**b, "label": _plain(b["label"])} for b in bars],
+                                 _plain(title))
+        return svg_text(fig)

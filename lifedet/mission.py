@@ -18,6 +18,7 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -115,6 +116,7 @@ class Mission:
     reward: Reward | None
     discount: float
     choices: Choices
+    uncertainty: Any = field(default=None, repr=False)  # lifedet.uncertainty.Uncertainty, or None
 
     @property
     def n_volumes(self) -> int:
@@ -218,7 +220,8 @@ def _common(r: Reader, data: dict) -> tuple[str, str, float, Choices]:
 
 def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     r.keys(data, (), {"format_version", "kind", "name", "discount", "chamber", "hidden", "nodes",
-                      "instruments", "accumulation", "reward"}, {"description", "choices"})
+                      "instruments", "accumulation", "reward"}, {"description", "choices",
+                                                                   "uncertainty"})
     name, desc, discount, choices = _common(r, data)
 
     ch = r.get(data, (), "chamber", "table")
@@ -308,6 +311,12 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                                           "current_volume"),
                     infeasible_penalty=pen)
 
+    uncertainty = None
+    if "uncertainty" in data:  # how far each CPD may be off (not part of the model)
+        from lifedet.uncertainty import parse
+
+        uncertainty = parse(r, data["uncertainty"], nodes)
+
     hidden_states = hn.states
     decls = tuple(Declaration(name=f"declare-{s}", declares=k) for k, s in enumerate(hidden_states))
     return Mission(name=name, description=desc, kind="bayesnet", source=source, text=text,
@@ -316,7 +325,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                    instruments=tuple(instruments), declarations=decls,
                    accumulation=Accumulation(rate=rate, sd_fraction=sdf, kernel=kernel,
                                              support_sd=support),
-                   reward=reward, discount=discount, choices=choices)
+                   reward=reward, discount=discount, choices=choices, uncertainty=uncertainty)
 
 
 def _check_ancestry(r: Reader, nodes: dict[str, Node], hidden: str) -> None:

@@ -7,15 +7,16 @@ Conventions (every other module relies on them):
 * actions: the instruments in mission order, then `accumulate`, then one declaration per hidden
   class (BN missions: 0–5 instruments, 6 accumulate, 7 declare abiotic, 8 declare biotic).
   Tabular missions: their observe actions, then their declarations, no accumulation.
-* arrays are indexed `[a, x]` or `[a, x, y]`; `acc_kernel[x, x']`; `obs[a]` is (K_a, n_y) with
-  `obs[a][k, y] = P(outcome k | y)`.
+* arrays are indexed `[a, x]` or `[a, x, y]`; `obs[a]` is (K_a, n_y) with
+  `obs[a][k, y] = P(outcome k | y)`; `acc_kernel` is a `lifedet.kernel.AccumulationKernel`
+  (P(x' | x) in memory linear in V: `row(x)`, `dot`, `matvec`, `sample`, `edges`, `dense()`).
 
 Dynamics per action at volume x:
 
 * instrument a: x' = max(x − use_a, 0), y unchanged; if `informative[a, x]` the outcome is
   drawn from `obs[a]`, otherwise the single uninformative outcome. Infeasible uses
   (x < use_a) are penalised and still consume the chamber (the authors' model).
-* accumulate: x' ~ acc_kernel[x], and y is redrawn from the prior (a new sample), so the
+* accumulate: x' ~ acc_kernel.row(x), and y is redrawn from the prior (a new sample), so the
   belief becomes the prior whatever it was.
 * declaration: ends the episode (`terminal`) or resets to the prior at the same volume
   (`reset`, for continuing test problems such as Tiger).
@@ -23,6 +24,8 @@ Dynamics per action at volume x:
 from __future__ import annotations
 
 import hashlib
+import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
 from functools import cached_property
@@ -30,6 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from lifedet.errors import MissionError
+from lifedet.kernel import DEFAULT_SUPPORT_SD as DEFAULT_SUPPORT_SD  # re-exported: its old home
+from lifedet.kernel import AccumulationKernel, accumulation_kernel, deterministic_kernel
 from lifedet.mission import Mission
 
 FINGERPRINT_DIGITS = 12
@@ -53,7 +59,7 @@ class Model:
     informative: np.ndarray = field(repr=False)  # (A, X) bool
     feasible: np.ndarray = field(repr=False)  # (A, X) bool
     next_volume: np.ndarray = field(repr=False)  # (A, X) deterministic successor, -1 for accumulate
-    acc_kernel: np.ndarray = field(repr=False)  # (X, X) P(x' | x, accumulate)
+    acc_kernel: AccumulationKernel = field(repr=False)  # P(x' | x, accumulate), O(X) memory
     prior: np.ndarray = field(repr=False)  # (n_y,)
     reward: np.ndarray = field(repr=False)  # (A, X, n_y) R(x, y, a), pre-transition state
     discount: float
@@ -117,7 +123,10 @@ def build_model(mission: Mission, likelihoods: tuple[np.ndarray, ...] | None = N
     e.g. when only λ or the accumulation rate changes. Without them, a bayesnet mission's
     likelihoods come from the compiled-model cache (`lifedet.modelcache`) when it holds a valid
     entry, else from pgmpy (and are stored); `cache=False`, `--no-cache`, LIFEDET_NO_CACHE=1
-    or `lifedet.modelcache.disabled()` bypass it."""
+    or `lifedet.modelcache.disabled()` bypass it. A mission whose model cannot fit in this
+    machine's available memory is refused first (`check_fits`: MissionError on
+    `chamber.capacity`), before anything is allocated or inferred."""
+    check_fits(mission)
     if likelihoods is None and cache and mission.kind == "bayesnet":
         from lifedet import modelcache
 
@@ -198,7 +207,7 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  declares=np.array([-1] * ni + [d.declares for d in m.declarations], dtype=np.int64),
                  obs=tuple(liks) + (None,) * nd, informative=np.array([[True]] * ni + [[False]] * nd),
                  feasible=np.ones((A, 1), dtype=bool), next_volume=np.zeros((A, 1), dtype=np.int64),
-                 acc_kernel=np.ones((1, 1)), prior=m.prior.copy(), reward=reward[:, None, :],
+                 acc_kernel=deterministic_kernel(0, 0), prior=m.prior.copy(), reward=reward[:, None, :],
                  discount=m.discount, declaration=m.choices.declaration, capacity=0,
                  zero_likelihood=m.choices.zero_likelihood,
                  obs_nodes=tuple(("outcome",) for _ in range(ni)) + ((),) * nd,
@@ -206,65 +215,171 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  likelihoods=tuple(liks))
 
 
-DEFAULT_SUPPORT_SD = 12.0
+# ---------------------------------------------------------------------------------------------
+# size before building
+
+# What building and solving a model adds to its arrays (measured with `/usr/bin/time -v` on
+# `lifedet solve --precision 1e-3` of the default mission at capacities 10,000 and 40,000: peak
+# RSS grows by 1.69 KB per volume level, against the estimate's 1.85 KB): the solvers' initial
+# bound tables (blind policies, the fast informed bound and its iterates: float64 tables of
+# A × X × n_y, up to 7 alive at once) and SARSOP's per-level bounds (envelope and hull objects).
+WORKING_TABLES = 7
+WORKING_BYTES_PER_LEVEL = 600
+# A model may take at most this share of the memory available: the rest is for the operating
+# system and the other jobs of a shared machine, and for the estimate's own error.
+MEMORY_SHARE = 0.5
 
 
-def accumulation_kernel(V: int, rate: float, sd_fraction: float, kernel: str,
-                        support_sd: float = DEFAULT_SUPPORT_SD) -> np.ndarray:
-    """P(x' | x, accumulate), shape (V+1, V+1).
+def available_memory() -> int | None:
+    """Bytes a new allocation can get without swapping: /proc/meminfo `MemAvailable`, else the
+    free physical pages (`os.sysconf`); None where neither is known."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
 
-    `truncated_normal`: integer increments d with |d − μ| ≤ support_sd·σ and 0 ≤ d ≤ V − x,
-    P(d) ∝ N(d; μ, σ²) renormalised over that set (overflowing increments are removed, not
-    clipped onto the capacity), μ = rate·V, σ = sd_fraction·μ. When the set is empty (the free
-    volume lies below μ − support_sd·σ) the chamber fills: d = V − x with probability 1.
-    The support is explicit so that which volumes are reachable is a property of the model,
-    not of where floats underflow: at 12 σ the weights kept are ≥ 5e-32 of the mode's (far
-    from subnormal) and the mass dropped is below 1e-32 (docs/model.md §6).
-    `deterministic`: x' = min(x + round(μ), V).
-    """
-    X = V + 1
-    K = np.zeros((X, X))
-    mu = rate * V
-    if kernel == "deterministic":
-        step = int(round(mu))
-        K[np.arange(X), np.minimum(np.arange(X) + step, V)] = 1.0
-        return K
-    sigma = sd_fraction * mu
-    d = np.arange(X)
-    z = (d - mu) / sigma
-    logw = -0.5 * z ** 2
-    inside = np.abs(z) <= support_sd
-    for x in range(X):
-        ok = inside[: X - x]
-        if not ok.any():
-            K[x, V] = 1.0
-            continue
-        lw = np.where(ok, logw[: X - x], -np.inf)
-        w = np.exp(lw - lw.max())
-        K[x, x:] = w / w.sum()
-    return K
+
+def estimate_model_bytes(mission: Mission) -> dict[str, int]:
+    """Bytes the model of `mission` needs, from the mission alone (nothing is allocated):
+    `arrays` — the per-volume arrays (informative, feasible, next volume: A × X; rewards:
+    A × X × n_y), the likelihood tables (outcomes × n_y per instrument) and the kernel
+    (a normaliser per level, the base weights of its support); `working` — what building and
+    using it adds per level (build temporaries, the solvers' initial bound tables and
+    per-level bounds), measured; `total` — their sum."""
+    X = mission.n_volumes
+    A = len(mission.instruments) + len(mission.declarations) + int(mission.accumulation is not None)
+    ny = len(mission.hidden_states)
+    per_volume = A * X * (1 + 1 + 8 + 8 * ny)  # informative, feasible, next_volume, reward
+    tables = 0
+    for inst in mission.instruments:
+        outcomes = 1
+        for name in inst.observes:
+            node = mission.nodes.get(name) if mission.nodes else None
+            outcomes *= int(node.card) if node is not None else 1
+        tables += 8 * ny * outcomes
+    kernel = 8 * X
+    acc = mission.accumulation
+    if acc is not None:
+        sd = acc.sd_fraction * acc.rate * mission.capacity
+        kernel += 16 * int(min(X, 2 * acc.support_sd * sd + 2))
+    arrays = per_volume + tables + kernel
+    working = X * (WORKING_TABLES * 8 * A * ny + WORKING_BYTES_PER_LEVEL)
+    return {"arrays": arrays, "working": working, "total": arrays + working}
+
+
+def _size(n: float) -> str:
+    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} B"
+
+
+def check_fits(mission: Mission, available: int | None = None) -> None:
+    """Refuse (MissionError on `chamber.capacity`, exit 2) a mission whose model, built and
+    solved, would take more than `MEMORY_SHARE` of the memory available here — before anything
+    is allocated or inferred. `available` overrides the machine's number (tests)."""
+    if mission.kind != "bayesnet":
+        return
+    need = estimate_model_bytes(mission)
+    have = available_memory() if available is None else available
+    if have is None or need["total"] <= MEMORY_SHARE * have:
+        return
+    from lifedet.tomlsource import line_of
+
+    X, A = mission.n_volumes, len(mission.instruments) + len(mission.declarations) + 1
+    raise MissionError(
+        mission.source, "chamber.capacity",
+        f"a model of capacity {mission.capacity} does not fit in memory: it needs an estimated "
+        f"{_size(need['total'])} ({X} volume levels × {A} actions × {len(mission.hidden_states)} "
+        f"hidden classes: {_size(need['arrays'])} of model arrays, {_size(need['working'])} to "
+        f"build and solve it); this machine has {_size(have)} available and a model may use "
+        f"at most {MEMORY_SHARE:.0%} of it. Use a coarser volume unit (a smaller capacity, "
+        f"every instrument's use scaled with it)",
+        line_of(mission.text, ("chamber", "capacity")))
 
 
 # ---------------------------------------------------------------------------------------------
 # fingerprint
 
 
-def _canon(a: np.ndarray) -> bytes:
+_CANON_CHUNK = 1 << 16  # entries formatted at a time: the hash streams, memory stays bounded
+_ZERO = f"{0.0:.{FINGERPRINT_DIGITS - 1}e}"
+
+
+def _canon_chunks(a: np.ndarray) -> Iterator[bytes]:
+    """The canonical text of an array in pieces: the shape, then every entry (floats to 12
+    significant digits) separated by commas. Hashing the pieces in order equals hashing their
+    concatenation, `_canon(a)`."""
     a = np.asarray(a)
-    head = f"{a.dtype.kind}{a.shape}".encode()
-    if a.dtype.kind == "f":
-        # subnormals (e.g. far Normal tails in the kernel) cannot carry 12 digits and may be
-        # flushed to zero on another machine: count them as 0; + 0.0 maps -0.0 to 0.0
-        flat = (np.where(np.abs(a) < 1e-300, 0.0, a).ravel() + 0.0).tolist()
-        return head + ",".join(f"{v:.{FINGERPRINT_DIGITS - 1}e}" for v in flat).encode()
-    return head + ",".join(str(int(v)) for v in a.ravel().tolist()).encode()
+    yield f"{a.dtype.kind}{a.shape}".encode()
+    flat = a.ravel()
+    for s in range(0, flat.size, _CANON_CHUNK):
+        part = flat[s: s + _CANON_CHUNK]
+        if a.dtype.kind == "f":
+            # subnormals (e.g. far Normal tails) cannot carry 12 digits and may be flushed to
+            # zero on another machine: count them as 0; + 0.0 maps -0.0 to 0.0
+            vals = (np.where(np.abs(part) < 1e-300, 0.0, part) + 0.0).tolist()
+            text = ",".join(f"{v:.{FINGERPRINT_DIGITS - 1}e}" for v in vals)
+        else:
+            text = ",".join(str(int(v)) for v in part.tolist())
+        yield (("," if s else "") + text).encode()
+
+
+def _canon(a: np.ndarray) -> bytes:
+    return b"".join(_canon_chunks(a))
+
+
+def _kernel_chunks(k: AccumulationKernel) -> Iterator[bytes]:
+    """The kernel's canonical text. Up to `lifedet.kernel.EXACT_LEVELS` volume levels: that of
+    the dense (V+1)² matrix, streamed row by row (runs of zeros written as repeated text, each
+    distinct probability formatted once), so every fingerprint of a model the dense matrix
+    served is unchanged. Beyond, the dense text would be ≥ 75 MB to hash on every command
+    (18 bytes per entry), so the parameters and base weights are hashed instead: they determine
+    every entry (the normalisers are sums of the base weights)."""
+    if not k.exact:
+        yield f"acc-kernel-band;{k.kind};V={k.capacity};lo={k.lo};".encode()
+        yield from _canon_chunks(k.base)
+        return
+    X = k.n_volumes
+    yield f"f{(X, X)}".encode()
+    zero_sep, sep_zero = _ZERO + ",", "," + _ZERO
+    lengths = k.lengths(np.arange(X))
+    own = k._own_scale(lengths)
+    texts: dict[float, list[str]] = {}  # base[j] / norm, formatted, per normaliser
+
+    def fmt(p: np.ndarray) -> list[str]:
+        vals = (np.where(np.abs(p) < 1e-300, 0.0, p) + 0.0).tolist()
+        return [f"{v:.{FINGERPRINT_DIGITS - 1}e}" for v in vals]
+
+    for x in range(X):
+        nxt, p = k.row(x)
+        n = len(p)
+        if lengths[x] <= 0 or own[x]:
+            tok = fmt(p)
+        else:
+            key = float(k.norm[x])
+            tok = texts.get(key, [])
+            if len(tok) < n:
+                tok = texts[key] = fmt(p)
+            tok = tok[:n]
+        text = zero_sep * int(nxt[0]) + ",".join(tok) + sep_zero * (X - 1 - int(nxt[-1]))
+        yield (("," if x else "") + text).encode()
 
 
 def fingerprint(model: Model) -> str:
     """sha256 over the model's arrays, floats rounded to 12 significant digits, so that a scipy
     or pgmpy upgrade (last-bit differences) almost never changes it. (Rounding cannot make that
     certain: a value sitting on a 12th-digit boundary can still flip.) Names are not hashed:
-    the fingerprint identifies the decision problem, not its labels."""
+    the fingerprint identifies the decision problem, not its labels. The kernel is hashed as
+    its dense matrix up to `lifedet.kernel.EXACT_LEVELS` volume levels, by its base weights
+    beyond (`_kernel_chunks`)."""
     h = hashlib.sha256()
     h.update(f"lifedet-model-v1;{model.n_hidden};{model.declaration};".encode())
     if model.zero_likelihood != "keep_belief":  # the default is not hashed (older fingerprints stay valid)
@@ -273,7 +388,9 @@ def fingerprint(model: Model) -> str:
     for arr in (model.kind, model.use, model.declares, model.informative.astype(np.int64),
                 model.feasible.astype(np.int64), model.next_volume, model.acc_kernel,
                 model.prior, model.reward):
-        h.update(_canon(arr))
+        chunks = _kernel_chunks(arr) if isinstance(arr, AccumulationKernel) else _canon_chunks(arr)
+        for c in chunks:
+            h.update(c)
     for o in model.obs:
         h.update(b"none" if o is None else _canon(o))
     return h.hexdigest()

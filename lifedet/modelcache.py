@@ -60,8 +60,8 @@ SUBDIR = "models"
 VERSIONED = ("lifedet", "numpy", "scipy", "pgmpy", "networkx")
 # the sources whose code decides what an entry holds (likelihoods) or what it is checked
 # against (the model and its fingerprint)
-SOURCES = ("tomlsource.py", "distributions.py", "cpds.py", "mission.py", "bayesnet.py", "model.py",
-           "modelcache.py")
+SOURCES = ("tomlsource.py", "distributions.py", "cpds.py", "mission.py", "bayesnet.py", "kernel.py",
+           "model.py", "modelcache.py")
 MAX_ENTRY_BYTES = 1 << 30
 MAX_ENTRIES = 256  # least recently used entries beyond this are deleted when one is written
 _ENTRY = re.compile(r"^[a-z0-9_-]{0,40}-[0-9a-f]{24}\.npz$")

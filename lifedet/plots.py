@@ -244,3 +244,129 @@ def plot_alpha_vectors(alpha: np.ndarray, actions: np.ndarray, action_names: tup
     fig.tight_layout()
     save(fig, path)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# robustness studies and throughput (lifedet.experiments.study, lifedet experiment pareto)
+
+
+def draw_histogram(ax, panel: dict) -> None:
+    """One histogram on `ax`: `title`, `xlabel`, `values` (NaN skipped), `nominal` (a vertical
+    line, or None), `percent` (format the x axis as a percentage). An empty panel says so."""
+    from matplotlib.ticker import MaxNLocator, PercentFormatter
+
+    v = np.asarray(panel["values"], dtype=float)
+    v = v[np.isfinite(v)]
+    nom = panel.get("nominal")
+    if len(v):
+        lo, hi = float(v.min()), float(v.max())
+        if nom is not None and np.isfinite(nom):
+            lo, hi = min(lo, float(nom)), max(hi, float(nom))
+        span = hi - lo
+        edges = np.linspace(lo - 0.02 * span, hi + 0.02 * span, 31) if span > 0 else \
+            np.linspace(lo - 0.5 * max(abs(lo), 1e-9), hi + 0.5 * max(abs(hi), 1e-9), 31)
+        ax.hist(v, bins=edges, color="#2471a3", alpha=0.85, label=f"{len(v)} draws")
+    else:
+        ax.text(0.5, 0.5, "no defined values", ha="center", va="center", transform=ax.transAxes)
+    if nom is not None and np.isfinite(nom):
+        ax.axvline(float(nom), color="#c0392b", lw=1.4, label="nominal model")
+    if panel.get("percent"):
+        ax.xaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+    ax.set_xlabel(panel["xlabel"])
+    ax.set_ylabel("draws")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_title(panel["title"], fontsize=10)
+    ax.grid(alpha=0.3, lw=0.5)
+    if len(v) or nom is not None:
+        ax.legend(fontsize=8, frameon=False)
+
+
+def plot_histograms(panels: list[dict], path: str | Path, title: str = "") -> None:
+    """One histogram per panel (`draw_histogram`), side by side."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.6 * len(panels), 4.0), squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        draw_histogram(ax, panel)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    save(fig, path)
+    plt.close(fig)
+
+
+def failure_rates_height(n_bars: int) -> float:
+    """Figure height (inches) that gives every bar of `draw_failure_rates` a readable row."""
+    return 0.8 + 0.32 * max(n_bars, 1)
+
+
+def draw_failure_rates(ax, bars: list[dict], title: str = "") -> None:
+    """Per property (one horizontal bar each, in the given order): `label`, `rate` (fraction
+    of draws where it is violated), `lo`/`hi` (its 95 % interval) and `nominal_violated`
+    (the nominal model already violates it: drawn hatched and grey)."""
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import PercentFormatter
+
+    y = np.arange(len(bars))[::-1]
+    for yi, b in zip(y, bars):
+        nominal = bool(b.get("nominal_violated"))
+        ax.barh(yi, b["rate"], color="#9e9e9e" if nominal else "#c0392b", hatch="//" if nominal else None,
+                edgecolor="white", height=0.7)
+        ax.errorbar([b["rate"]], [yi], xerr=[[max(b["rate"] - b["lo"], 0.0)], [max(b["hi"] - b["rate"], 0.0)]], fmt="none",
+                    ecolor="black", capsize=3, lw=0.9)
+    ax.set_yticks(y)
+    ax.set_yticklabels([b["label"] for b in bars], fontsize=8)
+    ax.set_xlim(0, 1.02)
+    ax.xaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+    ax.set_xlabel("draws in which the property is VIOLATED (95 % Wilson interval)")
+    ax.grid(axis="x", alpha=0.3, lw=0.5)
+    ax.legend(handles=[Patch(color="#c0392b", label="holds for the nominal model"),
+                       Patch(facecolor="#9e9e9e", hatch="//", edgecolor="white",
+                             label="violated by the nominal model already")],
+              fontsize=7, frameon=False, loc="lower right")
+    if title:
+        ax.set_title(title, fontsize=10)
+
+
+def plot_failure_rates(bars: list[dict], path: str | Path, title: str = "") -> None:
+    """`draw_failure_rates` as a figure file."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8.0, failure_rates_height(len(bars))))
+    draw_failure_rates(ax, bars, title)
+    fig.tight_layout()
+    save(fig, path)
+    plt.close(fig)
+
+
+def plot_throughput(panels: list[dict], path: str | Path, title: str = "") -> None:
+    """Error against throughput, one panel per throughput measure: `title`, `xlabel`,
+    `ylabel`, `series` (list of {label, x, y, color, marker}) and `front` = (x, y) of the
+    non-dominated points over every series (ringed and joined). Rates are fractions (the y axis
+    is a percentage); NaN points are skipped."""
+    plt = _pyplot()
+    from matplotlib.ticker import PercentFormatter
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 5.0), squeeze=False)
+    for ax, panel in zip(axes[0], panels):
+        for s in panel["series"]:
+            x, yv = np.asarray(s["x"], float), np.asarray(s["y"], float)
+            ok = np.isfinite(x) & np.isfinite(yv)
+            ax.scatter(x[ok], yv[ok], s=16, c=s["color"], marker=s.get("marker", "o"), label=s["label"],
+                       alpha=0.85, linewidths=0)
+        fx, fy = (np.asarray(v, float) for v in panel["front"])
+        if len(fx):
+            order = np.argsort(fx, kind="stable")
+            ax.plot(fx[order], fy[order], color="black", lw=0.8, alpha=0.7)
+            ax.scatter(fx, fy, s=70, facecolors="none", edgecolors="black", linewidths=1.0,
+                       label="non-dominated")
+        ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+        ax.set_xlabel(panel["xlabel"])
+        ax.set_ylabel(panel["ylabel"])
+        ax.set_title(panel["title"], fontsize=10)
+        ax.grid(alpha=0.3, lw=0.5)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    save(fig, path)
+    plt.close(fig)

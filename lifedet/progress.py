@@ -50,17 +50,19 @@ class ProgressBar:
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_decile = -1
 
-    def update(self, n: int = 1) -> None:
+    def update(self, n: int = 1, note: str = "") -> None:
+        """`n` more done; `note` (e.g. "3 failing") is shown after the counts."""
         self.done += n
         if self.quiet:
             return
         frac = self.done / self.total
         el = time.perf_counter() - self.t0
         eta = el / frac - el if frac > 0 else 0.0
+        extra = f", {note}\x1b[K" if note and self.tty else f", {eta:.0f}s left, {note}" if note else ""
         if self.tty:
             bar = "#" * int(30 * frac)
             self.stream.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} "
-                              f"{el:5.0f}s elapsed, {eta:5.0f}s left")
+                              f"{el:5.0f}s elapsed, {eta:5.0f}s left{extra}")
             if self.done >= self.total:
                 self.stream.write("\n")
             self.stream.flush()
@@ -69,4 +71,4 @@ class ProgressBar:
             if dec != self._last_decile or self.done >= self.total:
                 self._last_decile = dec
                 print(f"{self.label}: {self.done}/{self.total} ({100 * frac:.0f} %, "
-                      f"{el:.0f}s)", file=self.stream, flush=True)
+                      f"{el:.0f}s{extra})", file=self.stream, flush=True)

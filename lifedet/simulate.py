@@ -21,7 +21,7 @@ import numpy as np
 from lifedet import belief as B
 from lifedet.errors import InputError
 from lifedet.metrics import Metrics, metrics
-from lifedet.model import ActionKind, Model, accumulation_kernel
+from lifedet.model import AccumulationKernel, ActionKind, Model, accumulation_kernel
 from lifedet.testnet import cdf_rows, check_compatible, draw_rows, model_tables, network_sampler
 
 SIM_VERSION = "2"  # part of every cache key: bump when the random stream or a metric changes
@@ -36,12 +36,12 @@ SLOT_VOLUME, SLOT_LIFE, SLOT_NODES = 0, 1, 2  # rows of the per-step block of un
 class Environment:
     """What a rollout runs against. The planning `model` gives the dynamics (uses,
     informativeness, rewards) and the likelihoods of the belief update; the `sampler` gives the
-    outcomes (the truth); `acc_cdf` the accumulation, which may differ from the model's
-    (off-nominal fallout with the policy kept fixed)."""
+    outcomes (the truth); `acc_kernel` the accumulation, which may differ from the model's
+    (off-nominal fallout with the policy kept fixed), drawn by inverse CDF within a row."""
 
     model: Model
     sampler: Any  # OutcomeSampler
-    acc_cdf: np.ndarray = field(repr=False)  # (X, X) cumulative P(x' | x, accumulate)
+    acc_kernel: AccumulationKernel = field(repr=False)  # P(x' | x, accumulate)
     accumulation_rate: float | None
     llr: tuple[np.ndarray | None, ...] = field(repr=False)  # per action, planning model
     truth_cdf: np.ndarray = field(repr=False)  # cumulative P(hidden class), the truth's prior
@@ -89,10 +89,10 @@ def environment(model: Model, mission=None, *, truth=None, continuous: bool = Fa
                                      acc.support_sd)
     llr = tuple(None if o is None else B.log_likelihood_ratio(o) for o in model.obs)
     p = model.prior
-    return Environment(model=model, sampler=sampler, acc_cdf=cdf_rows(kernel),
+    return Environment(model=model, sampler=sampler, acc_kernel=kernel,
                        accumulation_rate=accumulation_rate, llr=llr,
                        truth_cdf=cdf_rows(np.asarray(sampler.prior, dtype=float)),
-                       prior_b=float(p[1]), prior_l=float(np.log(p[1]) - np.log(p[0])),
+                       prior_b=float(p[1]), prior_l=B.prior_logodds(p),  # as onboard
                        zero_likelihood=model.zero_likelihood)
 
 
@@ -222,7 +222,7 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
         acc = np.flatnonzero(kind == ActionKind.ACCUMULATE)
         if len(acc):
             discarded[acc, y[acc]] += 1
-            x[acc] = draw_rows(env.acc_cdf[x[acc]], u[SLOT_VOLUME, acc])
+            x[acc] = env.acc_kernel.sample(x[acc], u[SLOT_VOLUME, acc])
             y[acc] = draw_rows(np.broadcast_to(env.truth_cdf, (len(acc), ny)), u[SLOT_LIFE, acc])
             lo[acc], b[acc] = env.prior_l, env.prior_b
 
@@ -300,7 +300,7 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
                     info_uses[n] += 1
             elif kind == ActionKind.ACCUMULATE:
                 discarded[n, y] += 1
-                x = int(np.searchsorted(env.acc_cdf[x], u[SLOT_VOLUME], side="right"))
+                x = env.acc_kernel.sample_one(x, float(u[SLOT_VOLUME]))
                 y, lo, b = life(u[SLOT_LIFE]), env.prior_l, env.prior_b
             else:
                 d = int(m.declares[a])

@@ -5,18 +5,27 @@
 For λ = 0.72 and λ = 0.935: the policy in `reports/policies/` (solved with SARSOP to root gap
 1e-6, seed 0, when missing or with --resolve), its validation report with simulation
 (`reports/orbilander-lambda-<λ>.html`); the λ = 0.935 report is compared with the λ = 0.72
-policy as its baseline, to show what re-certification after a mission change reviews.
+policy as its baseline, to show what re-certification after a mission change reviews. The
+λ = 0.72 report also shows the robustness study in `reports/study/orbilander-lambda-0.72/`
+(200 draws of the shipped uncertainty model; `--study` runs it again, ~20 min here).
 `tests/test_reports.py` fails when these files are stale (they differ apart from the run line).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORTS = ROOT / "reports"
 LAMBDAS = (0.72, 0.935)
+STUDY_DRAWS = 200
+
+
+def study_path(lam: float) -> Path | None:
+    """The committed robustness study shown in the report of `lam` (λ = 0.72 only)."""
+    return REPORTS / "study" / f"orbilander-lambda-{lam:g}" if lam == LAMBDAS[0] else None
 
 
 def policy_path(lam: float) -> Path:
@@ -29,7 +38,24 @@ def report_path(lam: float) -> Path:
 
 def command(lam: float) -> str:
     base = f" --baseline {policy_path(LAMBDAS[0]).relative_to(ROOT)}" if lam != LAMBDAS[0] else ""
-    return f"lifedet report {policy_path(lam).relative_to(ROOT)} --simulate{base}"
+    st = study_path(lam)
+    study = f" --study {st.relative_to(ROOT)}" if st is not None else ""
+    return f"lifedet report {policy_path(lam).relative_to(ROOT)} --simulate{base}{study}"
+
+
+def run_study(lam: float) -> None:
+    """`lifedet study robustness` of the committed policy into `study_path(lam)`, afresh."""
+    import shutil
+
+    from lifedet.cli import main as cli
+
+    out = study_path(lam)
+    if out.exists():
+        shutil.rmtree(out)
+    rc = cli(["study", "robustness", str(policy_path(lam).relative_to(ROOT)), "--draws", str(STUDY_DRAWS),
+              "--out", str(out.relative_to(ROOT))])
+    if rc != 0:
+        raise SystemExit(f"the study exited {rc}")
 
 
 def solve(lam: float) -> None:
@@ -47,14 +73,19 @@ def render(lam: float) -> str:
     """The report exactly as `command(lam)` would write it (paths relative to the repository)."""
     import os
 
+    from lifedet.policy import AlphaVectorPolicy
+    from verify.html import load_study
     from verify.run import report_policy
 
     old = os.getcwd()
     os.chdir(ROOT)
     try:
         base = policy_path(LAMBDAS[0]).relative_to(ROOT) if lam != LAMBDAS[0] else None
+        st = study_path(lam)
+        study = None if st is None else load_study(st.relative_to(ROOT),
+                                                   AlphaVectorPolicy.load(policy_path(lam)))
         _, html = report_policy(policy_path(lam).relative_to(ROOT), simulate=True, baseline=base,
-                                command=command(lam))
+                                command=command(lam), study=study)
     finally:
         os.chdir(old)
     return html
@@ -63,6 +94,8 @@ def render(lam: float) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--resolve", action="store_true", help="solve the policies again")
+    ap.add_argument("--study", action="store_true",
+                    help=f"run the λ = {LAMBDAS[0]:g} robustness study again ({STUDY_DRAWS} draws)")
     args = ap.parse_args()
     from lifedet.fileio import write_text
 
@@ -70,6 +103,11 @@ def main() -> int:
         if args.resolve or not policy_path(lam).exists():
             solve(lam)
             print(f"solved λ = {lam:g} -> {policy_path(lam).relative_to(ROOT)}")
+    for lam in LAMBDAS:
+        st = study_path(lam)
+        if st is not None and (args.study or not st.exists()):
+            os.chdir(ROOT)
+            run_study(lam)
     for lam in LAMBDAS:
         write_text(report_path(lam), render(lam))
         print(f"wrote {report_path(lam).relative_to(ROOT)}")

@@ -21,7 +21,8 @@ LAYERS = {
     "lifedet.distributions": 0, "lifedet.belief": 0,
     "lifedet.tomlsource": 1,
     "lifedet.cpds": 2, "lifedet.mission": 2,
-    "lifedet.bayesnet": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
+    "lifedet.uncertainty": 2,
+    "lifedet.bayesnet": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
     "lifedet.policy": 4,
     "lifedet.solvers": 5, "lifedet.testnet": 5, "lifedet.metrics": 5, "lifedet.conops": 5,
     "lifedet.simulate": 5, "lifedet.plots": 5, "lifedet.formats": 5, "lifedet.executor": 5,
@@ -34,7 +35,7 @@ LAYERS = {
     "verify.subject": 9,
     "verify.properties": 10, "verify.specs": 10, "verify.executor": 10,
     "verify.report": 11, "verify.selfcheck": 11, "verify.html": 11,
-    "verify.run": 12,
+    "verify.run": 12, "verify.study": 12,
     "lifedet.cli": 13, "lifedet.__main__": 13,
 }
 # the verifier checks a policy; it never solves, runs experiments or parses a command line

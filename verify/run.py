@@ -77,9 +77,11 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
                   mission_path: str | None = None, allow_mismatch: bool = False, strict: bool = False,
                   simulate: bool = False, simulation: dict | None = None,
                   baseline: str | Path | None = None, command: str = "", selfcheck: bool = True,
-                  verified: Report | None = None, executor: dict | None = None):
+                  verified: Report | None = None, executor: dict | None = None,
+                  study=None):
     """Verify (unless `verified` is given), run the tool self-check, optionally simulate and
-    compare with a baseline policy; returns (`verify.html.Inputs`, rendered HTML)."""
+    compare with a baseline policy; `study` (`verify.html.StudyData`) adds the robustness
+    section; returns (`verify.html.Inputs`, rendered HTML)."""
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
     from verify import html as H
     from verify import selfcheck as SC
@@ -112,5 +114,5 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
     files = tuple(sorted(sp.glob("*.toml"))) if sp.is_dir() else (sp,)
     inp = H.Inputs(report=rep, policy_path=str(policy_path), policy=policy, mission=mission, model=model,
                    spec_files=files, selfcheck=sc, simulation=simulation, baseline=base, command=command,
-                   executor=executor, extra_timings={**timings, "report": time.perf_counter() - t0})
+                   executor=executor, study=study, extra_timings={**timings, "report": time.perf_counter() - t0})
     return inp, H.render(inp)

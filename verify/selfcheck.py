@@ -115,7 +115,7 @@ def _island(policy: AlphaVectorPolicy, model: Model, biotic: int) -> tuple[Alpha
 
 def _volume3_exact(model: Model, horizon: int) -> Fraction:
     """P(declare biotic at volume 3 within `horizon` steps) for the volume-3 policy, exactly."""
-    K = [[Fraction(float(p)) for p in row] for row in model.acc_kernel[:3]]
+    K = [[Fraction(model.acc_kernel.probability(x, xp)) for xp in range(4)] for x in range(3)]
     f = [Fraction(0)] * 3
     for _ in range(2, horizon + 1):
         f = [sum((K[x][xp] * f[xp] for xp in range(3)), Fraction(0)) + K[x][3] for x in range(3)]
@@ -192,7 +192,7 @@ def run(model: Model, policy: AlphaVectorPolicy, mission, policy_bytes: bytes | 
         return ", ".join(seen), all(s.endswith("refused") for s in seen), ""
 
     def known_probability():
-        if model.n_volumes < 5 or model.acc_kernel[0, 3] <= 0:
+        if model.n_volumes < 5 or model.acc_kernel.probability(0, 3) <= 0:
             return "volume 3 not reachable in one accumulation", False, ""
         abio = decl.get(0, decl[1])
         action = np.array([acc if x < 3 else decl[1] if x == 3 else abio for x in range(model.n_volumes)])

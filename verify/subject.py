@@ -132,5 +132,12 @@ class Subject:
         self._results = {k: v for k, v in self._results.items() if k[1] in kept}
 
     def with_model(self, model: Model, mission=None) -> "Subject":
-        """The same policy against another model (robustness checks)."""
-        return Subject(model, self.policy, mission, self.budget, self.thresholds)
+        """The same policy against another model (robustness checks). The cells depend only on
+        the policy, the prior and the thresholds, so the same prior shares this run's
+        partitions (and exact regions); abstractions are rebuilt for the new dynamics."""
+        other = Subject(model, self.policy, mission, self.budget, self.thresholds)
+        if np.array_equal(model.prior, self.model.prior):
+            other._partitions = self._partitions
+            if "regions" in self.__dict__:
+                other.__dict__["regions"] = self.regions
+        return other

@@ -6,7 +6,7 @@ import os
 import sys
 import time
 
-from lifedet.cli.common import positive_float, positive_int
+from lifedet.cli.common import flagged, positive_float, positive_int
 from lifedet.cli.simulate import add_rollout_size
 from lifedet.errors import ExitCode
 
@@ -29,8 +29,12 @@ def register(sub) -> None:
     add_rollout_size(p)
     p.add_argument("--precision", type=positive_float, default=None, metavar="P",
                    help="SARSOP root-gap target (default: the solver default)")
-    p.add_argument("--jobs", type=positive_int, default=None, metavar="J",
-                   help="worker processes (default: every core)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=positive_int, default=None, metavar="J",
+                       help="worker processes (default: every core)")
+    where.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run on a Dask distributed scheduler, e.g. tcp://127.0.0.1:8786 "
+                            "(needs pip install 'lifedet[cluster]')")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -42,10 +46,14 @@ def run(args: argparse.Namespace) -> int:
     if os.path.exists(args.out) and not os.path.isdir(args.out):
         raise InputError(f"--out {args.out}: exists and is not a folder")
     jobs = (os.cpu_count() or 1) if args.jobs is None else args.jobs
+    if args.scheduler is not None:
+        from lifedet.experiments.backends import check_scheduler
+
+        flagged("--scheduler", check_scheduler, args.scheduler)
     cfg = E.Config(episodes=args.episodes, steps=args.steps, seed=args.seed,
                    **({"precision": args.precision} if args.precision is not None else {}))
     t0 = time.perf_counter()
-    result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet)
+    result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet, scheduler=args.scheduler)
     print(E.format_summary(result))
     print(f"wrote {os.path.join(args.out, 'index.html')} ({result.computed} computed, "
           f"{result.cached} cached, {time.perf_counter() - t0:.0f} s)", file=sys.stderr)

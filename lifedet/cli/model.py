@@ -79,13 +79,15 @@ def model_summary(mission, model) -> dict:
                          "cardinality": n.card, "cpd_form": n.form}
                         for n in mission.nodes.values()]
         acc = mission.accumulation
-        row = model.acc_kernel[0]
+        nxt, p = model.acc_kernel.row(0)
+        row = np.zeros(int(nxt[-1]) + 1)
+        row[nxt] = p  # the dense row from the empty chamber, up to its last positive entry
         out["accumulation"] = {
             "rate": acc.rate, "sd_fraction": acc.sd_fraction, "kernel": acc.kernel,
             "mean_units": acc.rate * mission.capacity,
             "sd_units": acc.sd_fraction * acc.rate * mission.capacity,
             "increment_probabilities_from_empty": [float(v) for v in row[: int(np.max(np.nonzero(row > 1e-6)[0])) + 1]],
-            "expected_increment_from_empty": float(row @ np.arange(model.n_volumes)),
+            "expected_increment_from_empty": model.acc_kernel.dot(0, np.arange(model.n_volumes)),
         }
         rw = mission.reward
         out["reward"] = {"lambda": rw.lam, "tau": rw.tau, "running_cost": rw.running_cost,

@@ -35,6 +35,12 @@ def register(sub) -> None:
     p.add_argument("--allow-mismatch", action="store_true",
                    help="proceed although the model's fingerprint differs from the policy's")
     p.add_argument("--strict", action="store_true", help="inconclusive verdicts block (exit 1)")
+    p.add_argument("--executor", metavar="DIR", default=None,
+                   help="add the section 'Onboard executor': the generated C module in DIR "
+                        "(`lifedet export-executor`), compiled and checked equal to the regions")
+    p.add_argument("--study", metavar="DIR", default=None,
+                   help="add the section 'Robustness to expert uncertainty' from a "
+                        "`lifedet study robustness --out DIR` folder")
     p.add_argument("--no-selfcheck", action="store_true",
                    help="skip the tool-confidence check on seeded defects (the page says so)")
     p.set_defaults(func=run)
@@ -73,10 +79,28 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--simulate and --simulation: give one of them")
     sim = load_simulation(args.simulation) if args.simulation else None
     out = Path(args.output) if args.output else default_output(args.policy)
+    executor = None
+    if args.executor:
+        from verify.executor import check_executor
+
+        chk = check_executor(args.executor, args.policy, mission_path=args.mission)
+        executor = {"equal": "yes" if chk.ok else "NO", "module sha256": chk.sha256, "files": ", ".join(chk.files),
+                    "checker": "equal to the verified regions and update" if chk.ok else
+                    f"{chk.n_differences} differences — the module does NOT implement the policy",
+                    "action queries": chk.action_queries, "update queries": chk.update_queries,
+                    "compiler": f"{chk.compiler} {' '.join(chk.flags)}",
+                    "identity in the binary": chk.identity}
+    study = None
+    if args.study:
+        from lifedet.cli.common import flagged
+        from lifedet.policy import AlphaVectorPolicy
+
+        study = flagged("--study", H.load_study, args.study, AlphaVectorPolicy.load(args.policy))
     inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
                               allow_mismatch=args.allow_mismatch, strict=args.strict,
                               simulate=args.simulate, simulation=sim, baseline=args.baseline,
-                              command=H.command_line(), selfcheck=not args.no_selfcheck)
+                              command=H.command_line(), selfcheck=not args.no_selfcheck,
+                              executor=executor, study=study)
     write_text(out, html)
     b = H.banner(inp)
     print(f"{b['word']}: {out} (exit {b['exit_code']})", file=sys.stderr)

@@ -57,9 +57,11 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
 
-def run(which: str, cfg: Config, out: str | Path, *, jobs: int = 1, quiet: bool = False) -> ExperimentResult:
+def run(which: str, cfg: Config, out: str | Path, *, jobs: int = 1, quiet: bool = False,
+        scheduler: str | None = None) -> ExperimentResult:
     """Plan, solve (pool), roll out (pool), then write runs.csv, results.json, figures, index.html.
-    `jobs`: worker processes; `quiet`: no progress bar."""
+    `jobs`: worker processes; `scheduler`: a Dask scheduler address instead; `quiet`: no
+    progress bar."""
     from lifedet.experiments import plan as P
     from lifedet.experiments.jobs import execute, load_run
     from lifedet.experiments.outputs import write_outputs
@@ -86,7 +88,7 @@ def run(which: str, cfg: Config, out: str | Path, *, jobs: int = 1, quiet: bool 
         P.offnominal_policies(plan)
     todo = [j for j in plan.solves.values() if not Path(j.path).exists()]
     cached = len(plan.solves) - len(todo)
-    execute(todo, jobs, "solve", quiet)
+    execute(todo, jobs, "solve", quiet, scheduler)
     computed = len(todo)
 
     if do_pareto:
@@ -95,7 +97,7 @@ def run(which: str, cfg: Config, out: str | Path, *, jobs: int = 1, quiet: bool 
         P.offnominal_runs(plan)
     todo = [j for j in plan.runs.values() if load_run(j.path, j.key) is None]
     cached += len(plan.runs) - len(todo)
-    execute(todo, jobs, "rollouts", quiet)
+    execute(todo, jobs, "rollouts", quiet, scheduler)
     computed += len(todo)
 
     rows = []

@@ -106,14 +106,25 @@ def work(job: Job) -> None:
     write_run(job.path, job.key, met)
 
 
-def execute(jobs: Sequence[Job], workers: int, label: str, quiet: bool) -> None:
-    """Run `jobs` on `workers` spawned processes (in process for one worker or one job) with a
-    progress bar; the first failure cancels what has not started and is re-raised."""
+def execute(jobs: Sequence[Job], workers: int, label: str, quiet: bool,
+            scheduler: str | None = None) -> None:
+    """Run `jobs` on `workers` spawned processes (in process for one worker or one job), or on
+    the Dask scheduler at `scheduler` (`lifedet.experiments.backends`), with a progress bar;
+    the first failure cancels what has not started and is re-raised."""
     from lifedet.progress import ProgressBar
 
     if not jobs:
         return
     bar = ProgressBar(len(jobs), label, quiet=quiet)
+    if scheduler is not None:  # results come back as bytes: the workers may not share our disk
+        from lifedet.experiments.backends import remote_job, run_remote, run_unordered
+        from lifedet.fileio import write_bytes
+
+        for path, data in run_unordered(run_remote, None, [remote_job(j) for j in jobs],
+                                        scheduler=scheduler, tag=f"lifedet-{label}"):
+            write_bytes(path, data)
+            bar.update()
+        return
     if workers <= 1 or len(jobs) == 1:
         for j in jobs:
             work(j)

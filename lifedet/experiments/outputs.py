@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from lifedet.experiments.plan import Plan, ResultRow, Row
-from lifedet.experiments.summary import ERRORS, Brief, ExperimentResult, pct, rate_label
+from lifedet.experiments.summary import ERRORS, Brief, ExperimentResult, Throughput, pct, rate_label
 from lifedet.fileio import write_text
 from lifedet.metrics import Metrics, PaperRate, Rate
 
@@ -139,6 +139,16 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
                            "FNR against FPR for every λ of the sweep (blue) and every ConOps "
                            "threshold pair (red/orange); the inset zooms on the SARSOP "
                            "policies with λ ≤ 0.8."))
+        tp = res.summary.pairing(key).pareto
+        if tp is not None and tp.throughput is not None:
+            name = f"throughput-{key}.svg"
+            _throughput_figure(mine, prep.pairing.conops_variants, tp.throughput, out / name,
+                               f"Error against throughput: {prep.pairing.label}")
+            figs.append(Figure(name, key, f"Error against throughput — {prep.pairing.label}",
+                               "Pooled FNR + FPR against declarations per episode (left) and "
+                               "volume per declaration (right) for every λ of the sweep and every "
+                               "ConOps threshold pair; ringed: the non-dominated points (no other "
+                               "run has lower error and better throughput)."))
         pols = {lam: AlphaVectorPolicy.load(plan.policy_path(prep, lam, None)) for lam in cfg.highlight}
         maps = []
         beliefs = np.linspace(0.0, 1.0, 501)
@@ -164,6 +174,32 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
                            f"of capacity) for λ = {cfg.alpha_lambda:g}; black: the upper "
                            "envelope (the policy's value)."))
     return figs
+
+
+def _throughput_figure(rows: list[ResultRow], variants: tuple[str, ...], tp: Throughput,
+                       path: Path, title: str) -> None:
+    """Error (FNR + FPR) against declarations per episode and volume per declaration."""
+    from lifedet import plots
+
+    groups = [("sarsop", "SARSOP λ sweep", [r for r in rows if r.method == "sarsop"], "o")]
+    groups += [(v, _NAMES.get(v, v) + " (threshold grid)",
+                [r for r in rows if r.method == "conops" and r.variant == v], "s") for v in variants]
+    panels = []
+    for title_, xlabel, get, on_front, at in (
+            ("declarations per episode", "declarations per episode (higher is better)",
+             lambda m: m.declarations_per_episode, lambda p: p.front_declarations,
+             lambda p: p.declarations_per_episode),
+            ("volume per declaration", "volume per declaration, units (lower is better)",
+             lambda m: m.volume_per_declaration, lambda p: p.front_volume,
+             lambda p: p.volume_per_declaration)):
+        series = [{"label": label, "x": [get(r.metrics) for r in rs],
+                   "y": [r.metrics.fnr.value + r.metrics.fpr.value for r in rs],
+                   "color": _COLOURS.get(key, "#7f8c8d"), "marker": marker}
+                  for key, label, rs, marker in groups]
+        on = [p for p in tp.points if on_front(p)]
+        panels.append({"title": title_, "xlabel": xlabel, "ylabel": "pooled FNR + FPR",
+                       "series": series, "front": ([at(p) for p in on], [p.error for p in on])})
+    plots.plot_throughput(panels, path, title=title)
 
 
 def _inset(rows: list[ResultRow], pick) -> tuple[float, float, float, float] | None:
@@ -221,6 +257,17 @@ class _OffRow:
 
 
 @dataclass(frozen=True)
+class _ThroughputRow:
+    name: str
+    fnr: str
+    fpr: str
+    error: str
+    dpe: str
+    vpd: str
+    front: str  # which fronts the run is on
+
+
+@dataclass(frozen=True)
 class _PairingView:
     key: str
     label: str
@@ -230,6 +277,21 @@ class _PairingView:
     highlight: tuple[_HighlightRow, ...]
     figures: tuple[Figure, ...]
     offnominal: tuple[_OffRow, ...]
+    throughput: tuple[_ThroughputRow, ...] = ()
+    finding: str = ""
+
+
+def _throughput_rows(tp: Throughput | None) -> tuple[_ThroughputRow, ...]:
+    from lifedet.experiments.summary import point_label
+
+    if tp is None:
+        return ()
+    return tuple(_ThroughputRow(
+        name=point_label(p), fnr=pct(p.fnr), fpr=pct(p.fpr), error=pct(p.error),
+        dpe=f"{p.declarations_per_episode:.2f}", vpd=f"{p.volume_per_declaration:.2f}",
+        front=" and ".join(n for n, on in (("declarations", p.front_declarations),
+                                            ("volume", p.front_volume)) if on))
+        for p in tp.points)
 
 
 _MISSING = _OffCell("–", "–", "–", "–")
@@ -270,10 +332,12 @@ def render_html(res: ExperimentResult, figs: list[Figure]) -> str:
                                           paper=pct(e.paper), package=pct(e.package),
                                           reported=pct(e.reported, 1)))
                 off.append(_OffRow(method=ent.method, metric=kind.upper(), cells=tuple(cells)))
+        tp = s.pareto.throughput if s.pareto is not None else None
         pairings.append(_PairingView(key=s.key, label=s.label, planning=s.planning, truth=s.truth,
                                      continuous=s.continuous, highlight=tuple(hl),
                                      figures=tuple(f for f in figs if f.pairing == s.key),
-                                     offnominal=tuple(off)))
+                                     offnominal=tuple(off), throughput=_throughput_rows(tp),
+                                     finding=tp.finding if tp is not None else ""))
     return env.get_template(TEMPLATE).render(which=res.which, episodes=cfg.episodes, steps=cfg.steps,
                                              seed=cfg.seed, precision=f"{cfg.precision:g}",
                                              pairings=pairings, rates=rates)

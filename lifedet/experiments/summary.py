@@ -79,6 +79,42 @@ class Best:
 
 
 @dataclass(frozen=True)
+class ThroughputPoint:
+    """A run of the sweep or the grid on the error-against-throughput fronts."""
+
+    method: str  # "sarsop" | "conops"
+    variant: str
+    lam: float | None
+    t_biotic: float | None
+    t_abiotic: float | None
+    fnr: float
+    fpr: float
+    error: float  # pooled FNR + FPR
+    declarations_per_episode: float
+    volume_per_declaration: float
+    front_declarations: bool  # non-dominated: lower error or more declarations per episode
+    front_volume: bool  # non-dominated: lower error or less volume per declaration
+    run: str
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["lambda"] = d.pop("lam")
+        return d
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """Pooled error against throughput for the sweep and the ConOps grid together: the points
+    on either non-dominated front, and the finding in one sentence."""
+
+    points: tuple[ThroughputPoint, ...]  # on a front; by method, then λ / thresholds
+    finding: str
+
+    def to_dict(self) -> dict:
+        return {"front": [p.to_dict() for p in self.points], "finding": self.finding}
+
+
+@dataclass(frozen=True)
 class ParetoSummary:
     """The λ sweep and the ConOps grid of one pairing."""
 
@@ -86,12 +122,16 @@ class ParetoSummary:
     no_declarations: tuple[float, ...]  # λ whose policy never declares
     best_conops: tuple[Best, ...]  # per ConOps variant
     best_sarsop: Best
+    throughput: Throughput | None = None
 
     def to_dict(self) -> dict:
-        return {"highlight": {rate_label(b.lam): b.to_dict() for b in self.highlight},
-                "no_declarations": list(self.no_declarations),
-                "best_conops": {b.variant: b.to_dict() for b in self.best_conops},
-                "best_sarsop": self.best_sarsop.to_dict()}
+        d = {"highlight": {rate_label(b.lam): b.to_dict() for b in self.highlight},
+             "no_declarations": list(self.no_declarations),
+             "best_conops": {b.variant: b.to_dict() for b in self.best_conops},
+             "best_sarsop": self.best_sarsop.to_dict()}
+        if self.throughput is not None:
+            d["throughput"] = self.throughput.to_dict()
+        return d
 
 
 @dataclass(frozen=True)
@@ -219,15 +259,79 @@ def summarise(cfg: Config, rows: Iterable[ResultRow]) -> Summary:
                              and r.variant == variant]
                 if grid_rows:
                     best[variant] = _best(grid_rows)
+            grid_all = [r for r in mine if r.section == "pareto" and r.method == "conops"]
             pareto = ParetoSummary(
                 highlight=tuple(highlight.values()),
                 no_declarations=tuple(r.lam for r in sweep if r.metrics.declarations == 0),
-                best_conops=tuple(best.values()), best_sarsop=_best(sweep))
+                best_conops=tuple(best.values()), best_sarsop=_best(sweep),
+                throughput=throughput(sweep, grid_all, cfg.highlight))
         off = [r for r in mine if r.section == "offnominal"]
         out.append(PairingSummary(key=p.key, label=p.label, planning=p.planning,
                                   truth=p.truth or "(its own CPDs)", continuous=p.continuous,
                                   pareto=pareto, offnominal=_offnominal_table(off)))
     return Summary(pairings=tuple(out))
+
+
+def non_dominated(error: list[float], other: list[float], maximise: bool) -> list[bool]:
+    """Which points no other point beats: error no higher and `other` no worse (higher when
+    `maximise`), one of them strictly. Points with an undefined value are never on the front."""
+    e = [math.inf if math.isnan(v) else v for v in error]
+    o = [(-v if maximise else v) if not math.isnan(v) else math.inf for v in other]
+    out = []
+    for i in range(len(e)):
+        if not (math.isfinite(e[i]) and math.isfinite(o[i])):
+            out.append(False)
+            continue
+        out.append(not any(e[j] <= e[i] and o[j] <= o[i] and (e[j] < e[i] or o[j] < o[i])
+                           for j in range(len(e)) if j != i))
+    return out
+
+
+def _count(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
+def point_label(p: ThroughputPoint) -> str:
+    if p.method == "sarsop":
+        return f"SARSOP λ = {p.lam:g}"
+    name = {"algorithm1": "Algorithm 1", "authors": "authors' code"}.get(p.variant, p.variant)
+    return f"ConOps {name} (T_biotic {p.t_biotic:g}, T_abiotic {p.t_abiotic:g})"
+
+
+def throughput(sweep: list[ResultRow], grid_rows: list[ResultRow], highlight: tuple[float, ...]) -> Throughput | None:
+    """The error-against-throughput fronts of the sweep and the grid (None without ConOps)."""
+    rows = sweep + grid_rows
+    if not sweep or not grid_rows:
+        return None
+    err = [r.metrics.fnr.value + r.metrics.fpr.value for r in rows]
+    dpe = [r.metrics.declarations_per_episode for r in rows]
+    vpd = [r.metrics.volume_per_declaration for r in rows]
+    f_d, f_v = non_dominated(err, dpe, True), non_dominated(err, vpd, False)
+    pts = [ThroughputPoint(method=r.method, variant=r.variant, lam=r.lam, t_biotic=r.t_biotic,
+                           t_abiotic=r.t_abiotic, fnr=r.metrics.fnr.value, fpr=r.metrics.fpr.value,
+                           error=e, declarations_per_episode=d, volume_per_declaration=v,
+                           front_declarations=a, front_volume=b, run=r.run)
+           for r, e, d, v, a, b in zip(rows, err, dpe, vpd, f_d, f_v)]
+    conops = [p for p in pts if p.method == "conops" and not math.isnan(p.error)]
+    sarsop = [p for p in pts if p.method == "sarsop" and not math.isnan(p.error)]
+    front = [p for p in pts if p.front_declarations or p.front_volume]
+    if not conops or not sarsop:
+        return Throughput(points=tuple(front), finding="")
+    c = min(conops, key=lambda p: (p.error, -p.declarations_per_episode))
+    s = next((p for lam in highlight for p in sarsop if same(p.lam, lam)),
+             max(sarsop, key=lambda p: (p.front_declarations, p.declarations_per_episode)))
+    k = sum(p.method == "sarsop" for p in pts if p.front_declarations)
+    n = sum(p.front_declarations for p in pts)
+    ratio = s.declarations_per_episode / c.declarations_per_episode if c.declarations_per_episode > 0 else math.inf
+    lead = ("The policies' advantage is throughput" if s.declarations_per_episode > c.declarations_per_episode
+            else "The ConOps is not behind in throughput")
+    finding = (f"{lead}: the best ConOps by pooled error, {point_label(c)}, errs {pct(c.error)} "
+               f"(FNR + FPR) at {c.declarations_per_episode:.1f} declarations per episode, while "
+               f"{point_label(s)} errs {pct(s.error)} at {s.declarations_per_episode:.1f} "
+               f"({ratio:.1f}× as many); the non-dominated set (error against declarations per "
+               f"episode) holds {_count(k, 'SARSOP policy', 'SARSOP policies')} and "
+               f"{_count(n - k, 'ConOps setting', 'ConOps settings')}.")
+    return Throughput(points=tuple(front), finding=finding)
 
 
 def _method_label(r: ResultRow) -> str:
@@ -284,6 +388,8 @@ def format_summary(res: ExperimentResult) -> str:
                              f"{p.t_abiotic:g}) FNR {pct(p.fnr)}, FPR {pct(p.fpr)}; by "
                              f"paper metric (T_b {q.t_biotic:g}, T_a {q.t_abiotic:g}) FNR "
                              f"{pct(q.paper_fnr)}, FPR {pct(q.paper_fpr)}")
+            if s.pareto.throughput is not None and s.pareto.throughput.finding:
+                lines.append(f"  throughput: {s.pareto.throughput.finding}")
             if s.pareto.no_declarations:
                 lines.append(f"  no declarations at all (rates undefined) for λ = "
                              f"{', '.join(f'{v:g}' for v in s.pareto.no_declarations)}")

@@ -189,7 +189,7 @@ def flat_model(model: Model, initial: str = "start") -> FlatModel:
     X, ny, m, S = L.n_volumes, L.n_hidden, L.per_volume, L.n_states
     x = np.arange(X)
     prior = clean_distribution(model.prior)
-    kernel = clean_distribution(model.acc_kernel)
+    kernel = clean_distribution(model.acc_kernel.dense())  # interop files are dense per row anyway
     inf_end = informative_end(model)
     Ts, Os = [], []
     term = L.state(x, ny) if L.terminal else np.array([], dtype=np.int64)

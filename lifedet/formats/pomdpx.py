@@ -117,7 +117,7 @@ def write_pomdpx(model: Model, path: str | Path, *, initial: str = "start", desc
     K = max([0, *(model.obs[a].shape[0] for a in model.instruments)])
     outcomes = ["none"] + [f"o{k}" for k in range(K)]
     prior = clean_distribution(model.prior)
-    kernel = clean_distribution(model.acc_kernel)
+    kernel = clean_distribution(model.acc_kernel.dense())  # interop files are dense per row anyway
     inf_end = informative_end(model)
     init = initial_distribution(model, initial)
     stats = WriteStats(path=str(path))

@@ -14,7 +14,7 @@ from lifedet.model import ActionKind, Model
 def _fresh_sample(model: Model, a: int, fresh: np.ndarray) -> np.ndarray:
     """Continuation value (X,) after accumulate / reset when a fresh sample is worth `fresh[x']`."""
     if model.kind[a] == ActionKind.ACCUMULATE:
-        return model.acc_kernel @ fresh
+        return model.acc_kernel.matvec(fresh)
     return fresh  # reset declaration: same volume, prior belief
 
 

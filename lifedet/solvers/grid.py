@@ -189,8 +189,8 @@ def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
             vl[G + 1] = _best_at(Lvec[xp], bel[[G + 1]])[0]
             return np.einsum("py,py->p", bel, R + gamma * vu), R + gamma * vl
         if k == ActionKind.ACCUMULATE:  # a fresh sample (prior belief) at each new volume
-            cu = model.acc_kernel[x] @ U[:, prior_pt]
-            cl = model.acc_kernel[x] @ (Lvec[:, prior_pt] @ model.prior)
+            cu = model.acc_kernel.dot(x, U[:, prior_pt])
+            cl = model.acc_kernel.dot(x, Lvec[:, prior_pt] @ model.prior)
             return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
         if model.declaration == "terminal":
             return bel @ R, np.broadcast_to(R, (G + 2, 2))

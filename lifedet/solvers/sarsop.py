@@ -227,10 +227,10 @@ class Sarsop:
                 lvals = vecs[:, 0] * (1.0 - post) + vecs[:, 1] * post
                 kids[a] = ("obs", xp, post, p, uvals - lvals)
             elif kind == ActionKind.ACCUMULATE:
-                row = m.acc_kernel[x]
-                alpha = R + gamma * float(row @ self.cL)
-                qU[a] = R @ bv + gamma * float(row @ self.cU)
-                kids[a] = ("acc", row)
+                K = m.acc_kernel
+                alpha = R + gamma * K.dot(x, self.cL)
+                qU[a] = R @ bv + gamma * K.dot(x, self.cU)
+                kids[a] = ("acc",)
             elif m.declaration == "terminal":
                 alpha = R.copy()
                 qU[a] = R @ bv
@@ -291,13 +291,18 @@ class Sarsop:
             if score[k] <= 0:
                 return None
             return xp, float(post[k])
-        if kid[0] == "acc":
-            row = kid[1]
-            score = row * ((self.cU - self.cL) - thresh)
-            k = self._argmax(score)
-            if score[k] <= 0:
-                return None
-            return k, self.prior_b
+        if kid[0] == "acc":  # scored on the kernel's positive entries; the others score 0
+            nxt, p = self.m.acc_kernel.row(x)
+            score = p * ((self.cU[nxt] - self.cL[nxt]) - thresh)
+            if score.max() > 0 or len(p) == self.X:
+                k = self._argmax(score)
+                return (int(nxt[k]), self.prior_b) if score[k] > 0 else None
+            # no child: the entries of probability 0 tie at 0 with any score-0 entry, and that
+            # tie is drawn as on the whole row, so the seeded stream stays the same
+            ties = self.X - len(p) + int(np.count_nonzero(score == 0))
+            if ties > 1:
+                self.rng.choice(ties)
+            return None
         score = (self.cU[x] - self.cL[x]) - thresh  # reset: the prior at the same volume
         return (x, self.prior_b) if score > 0 else None
 

@@ -9,10 +9,10 @@ import pytest
 
 from lifedet import mission as M
 from lifedet import simulate as S
-from lifedet import testnet as TN
 from lifedet.belief import bayes_update, log_likelihood_ratio
 from lifedet.conops import AuthorsScalar, conops
 from lifedet.errors import InputError
+from lifedet.model import deterministic_kernel
 
 HRMS, SMS, UCE, ESA, MIC, NANO, ACC, DA, DB = range(9)
 
@@ -34,11 +34,8 @@ class ScriptedSampler:
         return self.queue[i].pop(0)
 
 
-def _deterministic(model, step: int) -> np.ndarray:
-    X = model.n_volumes
-    k = np.zeros((X, X))
-    k[np.arange(X), np.minimum(np.arange(X) + step, X - 1)] = 1.0
-    return TN.cdf_rows(k)
+def _deterministic(model, step: int):
+    return deterministic_kernel(model.capacity, step)
 
 
 def _neutral(model, a: int) -> int:
@@ -50,7 +47,7 @@ def _neutral(model, a: int) -> int:
 
 def _scripted_env(model, mission, outcomes, step):
     env = S.environment(model, mission, sampler=ScriptedSampler(outcomes))
-    return replace(env, acc_cdf=_deterministic(model, step), truth_cdf=np.array([0.0, 1.0]))
+    return replace(env, acc_kernel=_deterministic(model, step), truth_cdf=np.array([0.0, 1.0]))
 
 
 def _beliefs(model, seq) -> list[float]:

@@ -47,7 +47,7 @@ def models(default_model, authors_model):
 
 
 def test_kernel_mu3_far_from_capacity(default_model):
-    K = default_model.acc_kernel
+    K = default_model.acc_kernel.dense()
     assert K.shape == (101, 101)
     for v in (0, 1, 30, 60, 89):
         np.testing.assert_allclose(K[v, v:v + 11], MU3, rtol=0, atol=PRINTED, err_msg=f"v={v}")
@@ -57,13 +57,13 @@ def test_kernel_mu3_far_from_capacity(default_model):
 
 @pytest.mark.parametrize("v", [97, 98, 99, 100])
 def test_kernel_mu3_near_capacity(default_model, v):
-    row = default_model.acc_kernel[v]
+    row = default_model.acc_kernel.dense()[v]
     np.testing.assert_allclose(row[v:], MU3_NEAR[v], rtol=0, atol=PRINTED)
     assert row[:v].sum() == 0.0  # the volume never decreases by accumulating
 
 
 def test_kernel_mu10(fast_model):
-    K = fast_model.acc_kernel
+    K = fast_model.acc_kernel.dense()
     for v in (0, 25, 50):
         np.testing.assert_allclose(K[v, v:v + 26], MU10, rtol=0, atol=PRINTED, err_msg=f"v={v}")
     assert float(K[0] @ np.arange(101)) == pytest.approx(10.2226, abs=5e-5)
@@ -73,7 +73,7 @@ def test_kernel_mu10(fast_model):
 def test_kernel_mu10_near_capacity_is_truncated_not_clipped(fast_model):
     """Near a full chamber the Normal(10, 5) density at integers 0..V−v is renormalised; the
     overflowing mass is removed, not piled onto V (scipy density, independent of lifedet)."""
-    K = fast_model.acc_kernel
+    K = fast_model.acc_kernel.dense()
     for v in range(85, 101):
         w = stats.norm.pdf(np.arange(0, 101 - v), 10.0, 5.0)
         np.testing.assert_allclose(K[v, v:], w / w.sum(), rtol=1e-12, atol=1e-300)
@@ -81,14 +81,14 @@ def test_kernel_mu10_near_capacity_is_truncated_not_clipped(fast_model):
 
 @pytest.mark.parametrize("which", ["default", "fast"])
 def test_kernel_rows_are_distributions(which, default_model, fast_model):
-    K = (default_model if which == "default" else fast_model).acc_kernel
+    K = (default_model if which == "default" else fast_model).acc_kernel.dense()
     assert np.all(K >= 0)
     np.testing.assert_allclose(K.sum(axis=1), 1.0, rtol=0, atol=1e-12)
     assert np.all(np.tril(K, -1) == 0)
 
 
 def test_kernel_deterministic_rule():
-    K = accumulation_kernel(10, 0.3, 0.0, "deterministic")
+    K = accumulation_kernel(10, 0.3, 0.0, "deterministic").dense()
     want = np.zeros((11, 11))
     for x in range(11):
         want[x, min(x + 3, 10)] = 1.0
@@ -408,21 +408,27 @@ def test_fingerprint_ignores_last_bit_of_likelihoods_and_rewards(default_model, 
 
 @pytest.mark.parametrize("direction", [math.inf, -math.inf])
 def test_fingerprint_ignores_last_bit_of_kernel(default_model, direction):
-    """The μ = 3 kernel has entries far in the Normal tail (exp(-720) ≈ 1e-314, subnormal
-    doubles with only a few significant bits). A last-bit difference in `exp` between numpy
-    builds or CPUs must not change the fingerprint ("identical across runs and machines")."""
+    """A last-bit difference in `exp` or in a sum between numpy builds or CPUs (the kernel's
+    base weights and row normalisers) must not change the fingerprint ("identical across runs
+    and machines")."""
     m = default_model
-    perturbed = dataclasses.replace(m, acc_kernel=_ulp(m.acc_kernel, direction))
+    k = m.acc_kernel
+    kp = dataclasses.replace(k, base=_ulp(k.base, direction), norm=_ulp(k.norm, direction))
+    assert not np.array_equal(kp.dense(), k.dense())
+    perturbed = dataclasses.replace(m, acc_kernel=kp)
     assert perturbed.fingerprint == m.fingerprint
 
 
 def test_fingerprint_ignores_flush_to_zero_of_subnormals(default_model):
     """A process with flush-to-zero enabled (some BLAS / -ffast-math libraries set it) computes
-    the kernel's subnormal tail as exact zeros; the model is the same decision problem."""
-    m = default_model
-    K = m.acc_kernel.copy()
-    K[np.abs(K) < np.finfo(float).tiny] = 0.0
-    assert dataclasses.replace(m, acc_kernel=K).fingerprint == m.fingerprint
+    the kernel's subnormal tail as exact zeros; the model is the same decision problem. (The
+    explicit support keeps subnormals out of the kernel; the fingerprint's canonical text of
+    the kernel is that of its dense matrix with subnormals flushed.)"""
+    from lifedet.model import _canon, _kernel_chunks
+
+    K = default_model.acc_kernel.dense()
+    ftz = np.where(np.abs(K) < np.finfo(float).tiny, 0.0, K)
+    assert b"".join(_kernel_chunks(default_model.acc_kernel)) == _canon(ftz)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from lifedet import simulate as S
 from lifedet import testnet as TN
 from lifedet.cli import main
 from lifedet.errors import InputError
-from lifedet.model import ActionKind, build_model
+from lifedet.model import ActionKind, build_model, deterministic_kernel
 
 FIELDS = ("conf", "conf_last", "discarded", "zero_likelihood", "impossible", "informative_uses",
           "reward", "action_counts")
@@ -377,9 +377,7 @@ def test_steps_and_volume_per_declaration(default_mission, default_model):
     """Accumulate then HRMS, HRMS, declare: 4 steps and 2 volume units per declaration."""
     env = S.environment(default_model, default_mission)
     # a deterministic kernel: +10 units per accumulation
-    kern = np.zeros_like(default_model.acc_kernel)
-    kern[np.arange(101), np.minimum(np.arange(101) + 10, 100)] = 1
-    env = replace(env, acc_cdf=TN.cdf_rows(kern))
+    env = replace(env, acc_kernel=deterministic_kernel(100, 10))
     ctrl = _Script([6, 0, 0, 7] * 3)
     m = MT.metrics(S.rollout(env, ctrl, episodes=5, steps=12, seed=0))
     assert m.declarations == 15 and m.steps_per_declaration == 4

@@ -99,11 +99,11 @@ def test_inconclusive_and_tool_failure_banners(failing):
 
 
 def test_everything_from_input_files_is_escaped(setup, default_mission, tmp_path):
+    import json
+
     from lifedet import solvers
     from lifedet.mission import loads
     from lifedet.model import build_model
-
-    import json
 
     text = default_mission.text.replace('meaning = "polyelectrolyte presence"', f"meaning = {json.dumps(EVIL)}")
     text = text.replace('description = "Enceladus', 'description = "' + EVIL.replace('"', "'") + ' Enceladus')

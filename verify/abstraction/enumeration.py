@@ -55,11 +55,10 @@ def enumerate_beliefs(model: Model, policy: AlphaVectorPolicy, volume: np.ndarra
         nx, nl, npb = [], [], []
         acc = k == ActionKind.ACCUMULATE
         if np.any(acc):
-            K = model.acc_kernel[x[acc]]
-            i, xp = np.nonzero(K > 0)
+            i, xp, pk = model.acc_kernel.edges(x[acc])
             nx.append(xp)
             nl.append(np.full(len(xp), prior_l))
-            npb.append(p[acc][i] * K[i, xp])
+            npb.append(p[acc][i] * pk)
         for ai in np.unique(a[k == ActionKind.INSTRUMENT]):
             m = a == ai
             xs, ls, ps, bs = x[m], l[m], p[m], b[m]

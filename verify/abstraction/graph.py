@@ -7,7 +7,7 @@ Two hidden classes, beliefs in log-odds l. The closed loop at (x, l) with action
   nonzero probability (outcomes grouped by their LLR: an HRMS use has 5750 outcomes but about
   420 distinct shifts; ±∞ shifts lead to certainty);
 * uninformative instrument: x' = next_volume[a, x], l' = l;
-* accumulate: x' ~ acc_kernel[x], l' = prior (a new sample);
+* accumulate: x' ~ acc_kernel.row(x), l' = prior (a new sample);
 * declaration: back to the prior at the same volume (the closed loop of the rollouts; checkers
   that need the declaration to end the run treat declaring cells as absorbing).
 
@@ -200,9 +200,7 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
     # accumulation: prior at every new volume of nonzero kernel probability
     a = F[kinds == ActionKind.ACCUMULATE]
     if len(a):
-        K = model.acc_kernel[part.volume[a]]
-        i, xp = np.nonzero(K > 0)
-        p = K[i, xp]
+        i, xp, p = model.acc_kernel.edges(part.volume[a])
         t = part.prior_cell[xp]
         out.append(_pack(a[i], EdgeKind.ACCUMULATE, xp, p, p, t, t))
     # instruments

@@ -29,11 +29,13 @@ loop through accumulation needs only tens of sweeps).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
+from verify.abstraction import native
 from verify.abstraction.graph import _ranges
 from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
@@ -48,18 +50,23 @@ class Bounds:
 
 @dataclass(frozen=True)
 class _Block:
-    """Hyperedges of a block of source cells (scratch of one computation): each target run is
-    a contiguous range of cells, so its min (max) is a range query answered from a sparse
-    table of L (U) — two lookups at level ⌊log2 length⌋; the end probabilities as one sparse
-    (sources × hyperedges) matrix per end; the outward-rounding factors of the sums."""
+    """Hyperedges of a block of source cells (scratch of one computation). Each target run is
+    a contiguous range of cells, so its min (max) is a range query answered from a sparse table
+    of L (U) — two lookups at level ⌊log2 length⌋; the end probabilities are one sparse
+    (sources × hyperedges) matrix per end. When the compiled kernel is available
+    (`verify.abstraction.native`) the same application runs as one C loop over the flat runs."""
 
     n_cells: int
+    n_src: int
     levels: int  # sparse-table levels needed (the longest run < 2^levels)
     qa: np.ndarray  # (H,) flat index level·C + first
     qb: np.ndarray  # (H,) flat index level·C + last − 2^level + 1
-    p_lo: sp.csr_matrix
-    p_hi: sp.csr_matrix
-    pattern: sp.csr_matrix  # 1 where a hyperedge may have positive probability
+    plo: np.ndarray  # (H,) end probabilities, hyperedges grouped by source
+    phi: np.ndarray
+    src_pos: np.ndarray  # (H,) the source's position in the block
+    hptr: np.ndarray  # (n_src + 1,) hyperedges of source i: hptr[i]:hptr[i+1]
+    ts: np.ndarray  # (H + 1,) run of hyperedge h: flat[ts[h]:ts[h+1]]
+    flat: np.ndarray  # (E,) target cells, run after run
     rel_lo: float  # lower results × (1 − rel_lo)
     rel_hi: float  # upper results × (1 + rel_hi)
     absolute: float
@@ -78,20 +85,39 @@ class _Block:
         tl, tu = self._table(L, np.minimum), self._table(U, np.maximum)
         return np.minimum(tl[self.qa], tl[self.qb]), np.maximum(tu[self.qa], tu[self.qb])
 
+    @cached_property
+    def _sparse(self) -> tuple[sp.csr_matrix, sp.csr_matrix, sp.csr_matrix]:
+        cols = np.arange(len(self.plo))
+        shape = (self.n_src, len(self.plo))
+        return (sp.csr_matrix((self.plo, (self.src_pos, cols)), shape=shape),
+                sp.csr_matrix((self.phi, (self.src_pos, cols)), shape=shape),
+                sp.csr_matrix((np.ones(len(cols)), (self.src_pos, cols)), shape=shape))
+
     def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One application of the lower and upper operators to the block's sources, rounded
         outward (module docstring)."""
+        fn = native.kernel()
+        if fn is not None:
+            lo, hi = np.empty(self.n_src), np.empty(self.n_src)
+            fn(self.n_src, self.hptr, self.ts, self.flat, self.plo, self.phi,
+               np.ascontiguousarray(L, dtype=np.float64), np.ascontiguousarray(U, dtype=np.float64),
+               self.rel_lo, self.rel_hi, self.absolute, lo, hi)
+            return lo, hi
+        return self.apply_numpy(L, U)
+
+    def apply_numpy(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p_lo, p_hi, pattern = self._sparse
         mlo, mhi = self.run_min_max(L, U)
         m = np.empty((len(mlo), 2))
         m[:, 0], m[:, 1] = mlo, mhi
-        a, b = self.p_lo @ m, self.p_hi @ m  # both ends, both bounds: two sparse passes
+        a, b = p_lo @ m, p_hi @ m  # both ends, both bounds: two sparse passes
         lo = np.minimum(a[:, 0], b[:, 0])
         hi = np.maximum(a[:, 1], b[:, 1])
         lo = np.maximum(np.nextafter(lo * (1.0 - self.rel_lo) - self.absolute, -np.inf), 0.0)
         out = np.nextafter(hi * (1.0 + self.rel_hi) + self.absolute, np.inf)
         zero = hi == 0.0
         if zero.any():  # exactly 0 only if no term may be positive (a product may underflow)
-            some = self.pattern @ (mhi != 0.0).astype(np.float64)
+            some = pattern @ (mhi != 0.0).astype(np.float64)
             out[zero & (some == 0)] = 0.0
         return lo, out
 
@@ -104,15 +130,17 @@ def _block(ab, h: np.ndarray, src_pos: np.ndarray, n_src: int) -> _Block:
     levels = int(lev.max()) + 1 if len(h) else 1
     qa = lev * C + first
     qb = lev * C + first + length - (1 << lev)
-    cols = np.arange(len(h))
-    shape = (n_src, len(h))
-    p_lo = sp.csr_matrix((ab.p_lo[h], (src_pos, cols)), shape=shape)
-    p_hi = sp.csr_matrix((ab.p_hi[h], (src_pos, cols)), shape=shape)
-    pattern = sp.csr_matrix((np.ones(len(h)), (src_pos, cols)), shape=shape)
     n = int(np.max(np.bincount(src_pos, minlength=1))) if len(h) else 0
     rel = (n + 2) * ULP
     p_rel = float(getattr(ab, "p_rel", 0.0))
-    return _Block(n_cells=C, levels=levels, qa=qa, qb=qb, p_lo=p_lo, p_hi=p_hi, pattern=pattern,
+    flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] if len(h) else np.zeros(0, np.int64)
+    ts = np.concatenate([[0], np.cumsum(length)]).astype(np.int64)
+    hptr = np.searchsorted(src_pos, np.arange(n_src + 1), side="left").astype(np.int64)
+    return _Block(n_cells=C, n_src=n_src, levels=levels, qa=qa, qb=qb,
+                  plo=np.ascontiguousarray(ab.p_lo[h], dtype=np.float64),
+                  phi=np.ascontiguousarray(ab.p_hi[h], dtype=np.float64),
+                  src_pos=np.asarray(src_pos, dtype=np.int64), hptr=hptr, ts=ts,
+                  flat=np.ascontiguousarray(flat, dtype=np.int64),
                   rel_lo=1.0 - (1.0 - rel) * (1.0 - p_rel), rel_hi=(1.0 + rel) * (1.0 + p_rel) - 1.0 + 2 * ULP,
                   absolute=(n + 1) * TINY)
 
@@ -126,13 +154,14 @@ def _cell_hyperedges(ab, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
-            absorb_hi: np.ndarray, steps: int) -> Bounds:
+            absorb_hi: np.ndarray, steps: int, cap: float = np.inf) -> Bounds:
     """Value of the first `steps` steps: an absorbing cell gives its value when its action is
     taken at a step t ≤ steps (t = 1 at the start cell), nothing else counts. V_1 is the
     absorbing value itself, so steps − 1 applications of the operators remain. The values
     grow with the horizon (absorbing values ≥ 0), so stopping early keeps the lower bound
     sound; the upper iterate may stop only once it is a post-fixpoint (its next rounded value
-    is nowhere larger), from which no later step can rise."""
+    is nowhere larger), from which no later step can rise. `cap` is a sound ceiling of the
+    values (1 for probabilities), so a saturated upper bound is a post-fixpoint too."""
     cells = np.flatnonzero(active & ~absorbing)
     h, pos = _cell_hyperedges(ab, cells)
     blk = _block(ab, h, pos, len(cells))
@@ -143,6 +172,7 @@ def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray
         if not len(h):
             break
         lo, hi = blk.apply(L, U)
+        hi = np.minimum(hi, cap)
         if np.all(lo <= L[cells]) and np.all(hi <= U[cells]):
             break  # neither bound can move any more (see above)
         L[cells], U[cells] = np.maximum(L[cells], lo), hi

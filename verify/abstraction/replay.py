@@ -112,7 +112,7 @@ def _successors(model: Model, part: Partition, groups, nd: _Node, j: int, a: int
     if k == ActionKind.DECLARE:
         yield _Node(x, l_prior, j, -1)
     elif k == ActionKind.ACCUMULATE:
-        for xp in np.flatnonzero(model.acc_kernel[x] > 0):
+        for xp in model.acc_kernel.row(x)[0]:
             yield _Node(int(xp), l_prior, j, int(xp))
     else:
         xn = int(model.next_volume[a, x])
@@ -153,7 +153,7 @@ def exact_trace(model: Model, policy: AlphaVectorPolicy, part: Partition, groups
         elif k == ActionKind.ACCUMULATE:
             xp = nx.group
             steps.append(Step(nd.volume, float(b), a, model.action_names[a], xp, f"volume -> {xp}",
-                              float(model.acc_kernel[nd.volume, xp]), str(b)))
+                              model.acc_kernel.probability(nd.volume, xp), str(b)))
             b = part.prior_belief
         elif nx.group < 0:  # uninformative
             steps.append(Step(nd.volume, float(b), a, model.action_names[a], None,
@@ -189,9 +189,9 @@ def extend_lasso(model: Model, policy: AlphaVectorPolicy, trace: Trace, prior: F
         if k == ActionKind.DECLARE:
             break
         if k == ActionKind.ACCUMULATE:
-            xp = int(np.argmax(model.acc_kernel[x]))
+            xp = model.acc_kernel.most_likely(x)
             steps.append(Step(x, float(b), a, model.action_names[a], xp, f"volume -> {xp}",
-                              float(model.acc_kernel[x, xp]), str(b)))
+                              model.acc_kernel.probability(x, xp), str(b)))
             x, b = xp, prior
             continue
         xn = int(model.next_volume[a, x])

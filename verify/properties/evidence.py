@@ -68,8 +68,9 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
     def event(ab: Abstraction, active: np.ndarray, starts: np.ndarray) -> Event:
         prod = counter_product(ab, k)
         dec = m.kind[ab.partition.action] == ActionKind.DECLARE
-        bad = prod.lift(dec & active, range(k))  # a declaration at counter level < k
-        return Event(prod, prod.lift(active), bad, bad, prod.lift(dec), starts)
+        reach = reach_mask(prod.adjacency, starts)  # product nodes the scope's starts reach
+        bad = prod.lift(dec & active, range(k)) & reach  # a declaration at counter level < k
+        return Event(prod, reach, bad, bad, prod.lift(dec), starts)
 
     return check_event(s, prop, f"reachable declaration after fewer than {k} outcomes", event,
                        find, final, post)

@@ -12,6 +12,7 @@ from verify.abstraction import iteration as IV
 from verify.abstraction.cells import Partition
 from verify.abstraction.graph import Abstraction, reach_mask
 from verify.properties.common import need_two_classes, per_start, quantitative
+from verify.properties.risk import _digest
 from verify.properties.search import Candidates, likely_paths, scope_starts, search, summary
 from verify.regions import exact as RG
 from verify.subject import Subject
@@ -116,7 +117,8 @@ def check_declares_within(s: Subject, prop, siblings=None) -> Verdict:
         part = ab.partition
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         one = np.ones(part.n_cells)
-        return IV.bounded(ab, active, dec, one, one, N)
+        return s.cached(("declares-within", id(ab), _digest(active), _digest(dec), N),
+                        lambda: IV.bounded(ab, active, dec, one, one, N, cap=1.0))
 
     return quantitative(s, prop, compute, "min", p, f"P(a declaration within {N} steps)")
 
@@ -143,7 +145,8 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
         starts = starts[active[starts]]
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         one = np.ones(part.n_cells)
-        reach = IV.bounded(ab, active, dec, one, one, rounds_n)
+        reach = s.cached(("declares-within", id(ab), _digest(active), _digest(dec), rounds_n),
+                         lambda: IV.bounded(ab, active, dec, one, one, rounds_n, cap=1.0))
         rest = active & ~dec
         q = float(reach.lower[rest].min()) if rest.any() else 1.0
         cap = np.inf if q <= 0 else rounds_n / q * (1 + 1e-9)

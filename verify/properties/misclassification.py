@@ -8,7 +8,7 @@ from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.graph import reach_mask
 from verify.properties.common import quantitative
-from verify.subject import Subject
+from verify.subject import Scope, Subject
 from verify.verdict import Verdict
 
 
@@ -17,6 +17,14 @@ def check_misclassification_bound(s: Subject, prop, siblings=None) -> Verdict:
     m = s.model
 
     def compute(ab, active, starts):
+        # a cell's value does not depend on the scope (the closed loop is the same), and the
+        # resets scope's cells include the reachable scope's: compute once for both
+        if prop.scope in (Scope.REACHABLE, Scope.RESETS):
+            active = s.active(ab, Scope.RESETS)
+            return s.cached(("misclassification", id(ab)), lambda: _compute(ab, active))
+        return _compute(ab, active)
+
+    def _compute(ab, active):
         part = ab.partition
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         y = m.declares[part.action]

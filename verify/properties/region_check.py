@@ -31,8 +31,14 @@ def _smt_disagree(kind: str, x: int, regions_says: bool, smt_says: bool) -> Verd
 
 
 def volume_alpha(s: Subject, x: int) -> tuple[np.ndarray, np.ndarray]:
+    """The vectors of volume x that z3 needs: a row strictly below another row at both b = 0
+    and b = 1 (exact float comparisons) is below it everywhere on [0, 1], so it never wins and
+    never sets the max; dropping it keeps every answer (and the lowest-row tie order of the
+    others) and makes each query smaller. Independent of the region sweep."""
     a, e = int(s.policy.start[x]), int(s.policy.start[x + 1])
-    return s.policy.alpha[a:e], s.policy.action[a:e]
+    A, act = s.policy.alpha[a:e], s.policy.action[a:e]
+    dominated = ((A[None, :, 0] > A[:, None, 0]) & (A[None, :, 1] > A[:, None, 1])).any(axis=1)
+    return A[~dominated], act[~dominated]
 
 
 def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], list],
@@ -41,6 +47,15 @@ def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], l
     classes), z3 agrees or the verdict is INCONCLUSIVE; z3 decides for more classes."""
     X = s.model.n_volumes
     found, checked_smt = [], 0
+    answers: dict[bytes, Any] = {}  # identical volumes (same vectors, same feasibility) get one query
+
+    def smt(x: int):
+        A, act = volume_alpha(s, x)
+        key = A.tobytes() + act.tobytes() + s.model.feasible[:, x].tobytes()
+        if key not in answers:
+            answers[key] = smt_defect(x, A, act)
+        return answers[key]
+
     if s.two_class:
         for x in range(X):
             ws = regions_defects(x)
@@ -49,13 +64,13 @@ def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], l
                 return Verdict(Status.INCONCLUSIVE, f"a region witness at volume {x} failed the "
                                "exact re-check", engine="regions")
             if s.budget.smt:
-                A, act = volume_alpha(s, x)
-                z = smt_defect(x, A, act)
+                z = smt(x)
                 checked_smt += 1
                 if (z is not None) != bool(ws):
                     return _smt_disagree(prop.kind, x, bool(ws), z is not None)
             found.extend(ws)
         ev = {"volumes": X, "defects": len(found), "smt_checked_volumes": checked_smt,
+              "smt_queries": len(answers),
               "float_region_mismatches": list(s.regions.mismatches[:5]),
               "witnesses": [w.as_dict() for w in found[:10]]}
         if found:
@@ -67,8 +82,7 @@ def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], l
                        evidence=ev, engine="regions" + ("+z3" if s.budget.smt else ""))
     wit = []
     for x in range(X):
-        A, act = volume_alpha(s, x)
-        z = smt_defect(x, A, act)
+        z = smt(x)
         if z is not None:
             wit.append((x, z))
     ev = {"volumes": X, "defects": len(wit), "witnesses": [{"volume": x, **z.as_dict()} for x, z in wit[:10]]}

@@ -93,7 +93,7 @@ def event_bounds(ev: Event, horizon: int | str, max_sweeps: int) -> IV.Bounds:
         return IV.unbounded(ev.graph, ev.active, stop, ev.surely.astype(float),
                             ev.possibly.astype(float), can.astype(float), cut, max_sweeps=max_sweeps)
     return IV.bounded(ev.graph, ev.active, ev.possibly, ev.surely.astype(float),
-                      np.ones(len(ev.active)), int(horizon))
+                      np.ones(len(ev.active)), int(horizon), cap=1.0)
 
 
 def _digest(mask: np.ndarray) -> str:

@@ -68,6 +68,7 @@ def test_flat_model_is_the_model(small_models, which):
     X, ny, m = L.n_volumes, L.n_hidden, L.per_volume
     assert L.terminal == (model.declaration == "terminal")
     prior = model.prior
+    kernel = model.acc_kernel.dense()
     for a in range(model.n_actions):
         T = fm.T[a].toarray().reshape(X, m, X, m)
         O = fm.O[a].toarray().reshape(X, m, X, L.n_outcomes)
@@ -82,7 +83,7 @@ def test_flat_model_is_the_model(small_models, which):
                 if kind == ActionKind.INSTRUMENT:
                     exp[model.next_volume[a, x], y] = 1.0
                 elif kind == ActionKind.ACCUMULATE:
-                    exp[:, :ny] = model.acc_kernel[x][:, None] * prior[None, :]
+                    exp[:, :ny] = kernel[x][:, None] * prior[None, :]
                 elif model.declaration == "terminal":
                     exp[x, ny] = 1.0
                 else:

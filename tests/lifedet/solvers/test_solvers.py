@@ -64,8 +64,7 @@ def _exact_values(model) -> np.ndarray:
                 succ = [(node(xp, float(g.lik[k, 1] * b / p[k])), float(p[k]))
                         for k in range(len(p)) if p[k] > 0]
             elif model.kind[a] == ActionKind.ACCUMULATE:
-                succ = [(roots[xp], float(model.acc_kernel[x, xp])) for xp in range(model.n_volumes)
-                        if model.acc_kernel[x, xp] > 0]
+                succ = [(roots[int(xp)], float(p)) for xp, p in zip(*model.acc_kernel.row(x))]
             else:
                 succ = []
             opts.append((r, succ))
@@ -149,7 +148,7 @@ def _mc_discounted_return(model, policy, n: int, seed: int, horizon: int = 400):
     disc = np.ones(n)
     alive = np.ones(n, dtype=bool)
     cdfs = {int(a): np.cumsum(model.obs[a], axis=0) for a in model.instruments}
-    kcdf = np.cumsum(model.acc_kernel, axis=1)
+    kcdf = np.cumsum(model.acc_kernel.dense(), axis=1)
     for _ in range(horizon):
         if not alive.any():
             break

@@ -119,7 +119,7 @@ def _first_declaration_error(model, policy, n: int, x0: int, seed: int, max_step
         alive[idx[d]] = False
         ac = idx[k == ActionKind.ACCUMULATE]
         if len(ac):
-            c = np.cumsum(model.acc_kernel[x[ac]], axis=1)
+            c = np.cumsum(model.acc_kernel.dense()[x[ac]], axis=1)
             x[ac] = np.minimum((rng.random(len(ac))[:, None] > c).sum(axis=1), model.capacity)
             y[ac] = (rng.random(len(ac)) < model.prior[1]).astype(int)
             b[ac] = model.prior[1]

@@ -102,7 +102,7 @@ def _replay(s: Subject, trace, start_belief=None):
         if k == ActionKind.DECLARE:
             b = prior
         elif k == ActionKind.ACCUMULATE:
-            assert st.probability == pytest.approx(m.acc_kernel[x, st.outcome])
+            assert st.probability == pytest.approx(m.acc_kernel.probability(x, st.outcome))
             x, b = st.outcome, prior
         else:
             if m.informative[a, x]:
@@ -166,7 +166,7 @@ def test_accumulate_forever_at_a_full_chamber(base):
     steps = _replay(s, v.trace)
     loop = steps[v.trace.loop_start:]
     assert all(x == 100 and a == ACC for x, _, a in loop)
-    assert model.acc_kernel[100, 100] == 1.0  # the loop is certain: the increment is always 0
+    assert model.acc_kernel.probability(100, 100) == 1.0  # the loop is certain: the increment is always 0
     assert v.evidence["bottom_components_without_declaration"] >= 1
     # from the operational start the full chamber is never reached (the policy declares at
     # the prior from volume 25 up), so the same policy passes in the reachable scope

@@ -50,7 +50,7 @@ def exact_event_probability(model, policy, start_x: int, horizon: int, bad) -> F
     prior = Fraction(float(model.prior[1])) / (Fraction(float(model.prior[0])) + Fraction(float(model.prior[1])))
     lik = {int(a): [(Fraction(float(r[0])), Fraction(float(r[1]))) for r in model.obs[a]]
            for a in model.instruments}
-    kern = [[Fraction(float(p)) for p in row] for row in model.acc_kernel]
+    kern = [[Fraction(float(p)) for p in row] for row in model.acc_kernel.dense()]
     layer = {(start_x, prior, 0): Fraction(1)}
     hit = Fraction(0)
     for _ in range(horizon):
@@ -166,7 +166,7 @@ def _volume3_policy(mission, model):
 def _volume3_probability(model, horizon: int) -> Fraction:
     """First-step analysis on the volumes, in rationals: from volume 0 the chamber is filled
     by the kernel; reaching exactly 3 before overshooting makes the bad declaration."""
-    K = [[Fraction(float(p)) for p in row] for row in model.acc_kernel[:3]]
+    K = [[Fraction(float(p)) for p in row] for row in model.acc_kernel.dense()[:3]]
     f = [Fraction(0)] * 3  # P(bad within m steps) from volume x < 3, m = 1: accumulate only
     for _m in range(2, horizon + 1):
         f = [sum((K[x][xp] * f[xp] for xp in range(3)), Fraction(0)) + K[x][3] for x in range(3)]
@@ -186,7 +186,7 @@ def test_seeded_defect_is_violated_with_bounds_containing_exact_and_monte_carlo(
     assert v.status == Status.VIOLATED
     assert v.lower <= exact <= v.upper and v.upper - v.lower < 1e-12
     assert v.trace is not None and v.trace.steps[-1].volume == 3  # the most probable witness
-    assert v.trace.probability == pytest.approx(float(default_model.acc_kernel[0, 3]))
+    assert v.trace.probability == pytest.approx(default_model.acc_kernel.probability(0, 3))
     # Monte Carlo: episodes that make a biotic declaration at volume 3 within 200 steps
     env = S.environment(default_model, default_mission)
     r = S.rollout(env, S.PolicyController(volume3), episodes=20_000, steps=200, seed=11, trace=True)
@@ -270,14 +270,16 @@ def test_reachability_does_not_depend_on_subnormals(default_mission, default_mod
     import dataclasses
 
     tiny = np.finfo(float).tiny
-    arrays = [default_model.acc_kernel, default_model.reward] + [o for o in default_model.obs if o is not None]
+    def flush(k):  # the kernel as a flush-to-zero machine would store it
+        return dataclasses.replace(k, **{f: np.where(np.abs(getattr(k, f)) < tiny, 0.0, getattr(k, f))
+                                         for f in ("logw", "base", "norm")})
+
+    arrays = [default_model.acc_kernel.dense(), default_model.reward] + [o for o in default_model.obs if o is not None]
     assert all(not np.any((a != 0) & (np.abs(a) < tiny)) for a in arrays)
-    ftz = dataclasses.replace(default_model, acc_kernel=np.where(np.abs(default_model.acc_kernel) < tiny, 0.0,
-                                                                 default_model.acc_kernel))
+    ftz = dataclasses.replace(default_model, acc_kernel=flush(default_model.acc_kernel))
     assert ftz.fingerprint == default_model.fingerprint
     mission, model, _, policy = solved_072
-    for m in (model, dataclasses.replace(model, acc_kernel=np.where(np.abs(model.acc_kernel) < tiny, 0.0,
-                                                                    model.acc_kernel))):
+    for m in (model, dataclasses.replace(model, acc_kernel=flush(model.acc_kernel))):
         s = Subject(m, policy, mission, thresholds=(0.95, 0.05))
         v = _check(s, "declaration_confidence", "reachable", min_posterior=MIN_POST)
         assert v.status == Status.VIOLATED and v.trace.log10_probability < -25
@@ -337,7 +339,10 @@ def test_budget_keys_are_validated(tmp_path):
 def test_monte_carlo_lies_inside_every_checkable_interval(solved_072, tmp_path):
     """10^6 episodes of the λ = 0.72 policy from the operational start: P(first declaration
     wrong), P(a declaration within 200 steps), E[steps to the first declaration] and the two
-    budgeted events against their proved intervals (at volume 0)."""
+    budgeted events against their proved intervals (at volume 0). Episodes run 40 steps: the
+    first declaration comes after 3.1 steps on average and within 40 with probability
+    1 − O(1e-20), so the first-declaration quantities are the same, and the 40-step event
+    frequencies can only lie below the 200-step probabilities (checked against the upper bounds)."""
     mission, model, _, policy = solved_072
     path = tmp_path / "p.npz"
     policy.save(path)
@@ -347,7 +352,7 @@ def test_monte_carlo_lies_inside_every_checkable_interval(solved_072, tmp_path):
     env = S.environment(model, mission)
     n, wrong, declared, steps, steps2, conf_bad, no_evidence = 0, 0, 0, 0.0, 0.0, 0, 0
     for chunk in range(20):
-        r = S.rollout(env, S.PolicyController(policy), episodes=50_000, steps=200, seed=100 + chunk, trace=True)
+        r = S.rollout(env, S.PolicyController(policy), episodes=50_000, steps=40, seed=100 + chunk, trace=True)
         tr = r.trace
         dec = model.kind[tr["action"]] == ActionKind.DECLARE
         first = np.argmax(dec, axis=0)
@@ -358,7 +363,7 @@ def test_monte_carlo_lies_inside_every_checkable_interval(solved_072, tmp_path):
         n += dec.shape[1]
         declared += int(has.sum())
         wrong += int((has & (y != life)).sum())
-        st_ = np.where(has, first + 1, 200).astype(float)
+        st_ = np.where(has, first + 1, 40).astype(float)
         steps, steps2 = steps + st_.sum(), steps2 + (st_ ** 2).sum()
         b = tr["belief"]
         conf_bad += int((dec & (((model.declares[tr["action"]] == 1) & (b < 0.95))

@@ -1,0 +1,354 @@
+"""`lifedet study robustness` (lifedet/experiments/study.py, backends.py, verify/study.py):
+identical rows on one process, a local pool and a real local Dask cluster; a worker killed
+mid-study loses nothing; zero uncertainty reproduces the nominal model exactly; Ctrl-C leaves a
+valid partial study that --resume completes without recomputing finished draws.
+
+Small on purpose (a loaded 2-core machine): four quick properties, 200 episodes × 40 steps."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from lifedet import mission as M
+from lifedet.cli import main
+from lifedet.errors import InputError
+from lifedet.experiments import backends as BK
+from lifedet.experiments import study as ST
+from verify.study import draw_verifier
+
+SPECS = """
+[[property]]
+id = "feasible-actions-reachable"
+kind = "feasible_actions"
+scope = "reachable"
+severity = "critical"
+
+[[property]]
+id = "declares-eventually"
+kind = "declares_eventually"
+scope = "reachable"
+severity = "critical"
+
+[[property]]
+id = "misclassification-5pct"
+kind = "misclassification_bound"
+scope = "reachable"
+severity = "major"
+epsilon = 0.05
+
+[[property]]
+id = "evidence-before-declaration-resets"
+kind = "evidence_before_declaration"
+scope = "resets"
+severity = "major"
+min_outcomes = 1
+"""
+SIZE = ["--episodes", "200", "--steps", "40"]
+FILES = (ST.ROWS_JSONL, ST.ROWS_CSV, ST.NOMINAL_JSON, ST.MANIFEST, ST.SUMMARY_JSON, ST.SUMMARY_TXT,
+         ST.FIG_RATES, ST.FIG_FAILURES)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory, solved_072):
+    d = tmp_path_factory.mktemp("study")
+    mission, model, _, policy = solved_072
+    pol = d / "p072.npz"
+    policy.save(pol)
+    specs = d / "specs.toml"
+    specs.write_text(SPECS)
+    return d, pol, specs, mission, model, policy
+
+
+def _inputs(setup, draws: int = 4, mission=None, **kw) -> ST.StudyInputs:
+    _, _, specs, m, model, policy = setup
+    cfg = ST.StudyConfig(draws=draws, episodes=200, steps=40, **kw)
+    return ST.inputs(policy, m if mission is None else mission, model.likelihoods,
+                     draw_verifier(specs), cfg)
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    return {name: (out / name).read_bytes() for name in FILES}
+
+
+def _cli(setup, out: Path, *extra: str) -> list[str]:
+    _, pol, specs, *_ = setup
+    return [sys.executable, "-m", "lifedet", "study", "robustness", str(pol), str(specs), *SIZE,
+            "--out", str(out), "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def one_process(setup):
+    out = setup[0] / "jobs1"
+    res = ST.run(_inputs(setup), str(setup[1]), out, jobs=1, quiet=True)
+    return out, res
+
+
+def test_a_study_writes_rows_summary_and_figures(one_process, setup):
+    out, res = one_process
+    files = _files(out)
+    rows = [json.loads(x) for x in files[ST.ROWS_JSONL].decode().splitlines()]
+    assert [r["draw"] for r in rows] == [0, 1, 2, 3]
+    csv_lines = files[ST.ROWS_CSV].decode().splitlines()
+    assert len(csv_lines) == 5 and "misclassification-5pct" in csv_lines[0]
+    s = res.summary
+    assert s.complete and s.draws_done == 4 and res.computed == 4 and res.resumed == 0
+    by_id = {p.id: p for p in s.properties}
+    assert by_id["evidence-before-declaration-resets"].nominal == "VIOLATED"  # λ = 0.72 at volume ≥ 25
+    assert by_id["evidence-before-declaration-resets"].violated.k == 4
+    assert by_id["feasible-actions-reachable"].violated.k == 0
+    assert by_id["feasible-actions-reachable"].violated.hi < 0.5  # a Wilson interval, not [0, 1]
+    assert by_id["misclassification-5pct"].upper is not None
+    assert s.fnr.n == 4 and s.fnr.nominal is not None and s.divergence.minimum > 0
+    assert ST.load_summary(out) == s  # the summary as data, from the folder alone
+    assert json.loads(files[ST.SUMMARY_JSON]) == json.loads(json.dumps(s.to_dict()))
+    assert "evidence-before-declaration-resets" in files[ST.SUMMARY_TXT].decode()
+    assert files[ST.FIG_RATES].startswith(b"<?xml") and files[ST.FIG_FAILURES].startswith(b"<?xml")
+    nominal = ST.read_rows(out / ST.NOMINAL_JSON)[0]
+    assert nominal.draw == ST.NOMINAL and nominal.model_fingerprint == setup[4].fingerprint
+
+
+def test_a_local_pool_gives_the_same_bytes(one_process, setup):
+    out = setup[0] / "jobs2"
+    ST.run(_inputs(setup), str(setup[1]), out, jobs=2, quiet=True)
+    assert _files(out) == _files(one_process[0])
+
+
+def test_zero_uncertainty_reproduces_the_nominal_model(setup, tmp_path):
+    text = setup[3].text
+    zero = M.loads(text[:text.index("\n[uncertainty]")] + "\n[uncertainty]\n", source="<zero>")
+    res = ST.run(_inputs(setup, draws=2, mission=zero, resolve=True), str(setup[1]), tmp_path,
+                 jobs=1, quiet=True)
+    nominal = ST.read_rows(tmp_path / ST.NOMINAL_JSON)[0]
+    rows = ST.read_rows(tmp_path / ST.ROWS_JSONL)
+    assert len(rows) == 2
+    for r in rows:
+        assert r.fixed == nominal.fixed and r.properties == nominal.properties
+        assert r.model_fingerprint == nominal.model_fingerprint and r.divergence == 0.0
+        assert r.prior_biotic == nominal.prior_biotic
+        assert r.resolved == r.fixed  # re-solving the nominal model gives the fixed policy back
+    assert not res.summary.failing and res.summary.price_of_robustness.maximum == 0.0
+
+
+def test_resume_refuses_another_study_and_fresh_runs_refuse_a_full_folder(one_process, setup):
+    out = one_process[0]
+    with pytest.raises(InputError, match="already holds a study"):
+        ST.run(_inputs(setup), str(setup[1]), out, quiet=True)
+    with pytest.raises(InputError, match="differs in: config"):
+        ST.run(_inputs(setup, seed=1), str(setup[1]), out, resume=True, quiet=True)
+    with pytest.raises(InputError, match="below the study's 4"):
+        ST.run(_inputs(setup, draws=2), str(setup[1]), out, resume=True, quiet=True)
+    res = ST.run(_inputs(setup), str(setup[1]), out, resume=True, quiet=True)  # nothing left
+    assert res.computed == 0 and res.resumed == 4
+
+
+def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    t = time.monotonic()
+    while len(ST.read_rows(path)) < n:
+        if proc.poll() is not None:
+            raise AssertionError(f"the study ended early: {proc.communicate()}")
+        if time.monotonic() - t > timeout:
+            proc.kill()
+            raise AssertionError("no rows in time")
+        time.sleep(0.2)
+
+
+def test_ctrl_c_leaves_a_valid_partial_study_that_resume_completes(one_process, setup, tmp_path):
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(_cli(setup, out, "--draws", "4", "--jobs", "1"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _wait_rows(out / ST.ROWS_JSONL, 2, proc)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    kept = (out / ST.ROWS_JSONL).read_text().splitlines()
+    assert 2 <= len(kept) < 4 and "--resume completes the study" in err
+    assert all(json.loads(x) for x in kept)  # every line whole
+    assert "PARTIAL" in (out / ST.SUMMARY_TXT).read_text()
+    r = subprocess.run(_cli(setup, out, "--resume", "--jobs", "1"), capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"({4 - len(kept)} draws computed, {len(kept)} resumed" in r.stderr
+    done = (out / ST.ROWS_JSONL).read_text().splitlines()
+    assert done[:len(kept)] == kept  # the finished rows are untouched
+    assert (out / ST.ROWS_JSONL).read_bytes() == (one_process[0] / ST.ROWS_JSONL).read_bytes()
+    assert (out / ST.ROWS_CSV).read_bytes() == (one_process[0] / ST.ROWS_CSV).read_bytes()
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """The spawned pool workers among a process's children (not the resource tracker)."""
+    psutil = pytest.importorskip("psutil", reason="psutil (a dask dependency) finds the pool's workers")
+    return [p.pid for p in psutil.Process(pid).children(recursive=True)
+            if "spawn_main" in " ".join(p.cmdline())]
+
+
+def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_path):
+    out = tmp_path / "killed-local"
+    proc = subprocess.Popen(_cli(setup, out, "--draws", "3", "--jobs", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
+    workers = _pool_workers(proc.pid)
+    assert workers
+    os.kill(max(workers), signal.SIGKILL)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    three = (one_process[0] / ST.ROWS_JSONL).read_text().splitlines()[:3]
+    assert (out / ST.ROWS_JSONL).read_text().splitlines() == three
+
+
+# ---------------------------------------------------------------------------------------------
+# a real Dask cluster on 127.0.0.1: `dask scheduler` and two `dask worker` processes
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    if not BK.dask_available():
+        pytest.skip("Dask is not installed (pip install 'lifedet[cluster]')")
+    from distributed import Client
+
+    d = tmp_path_factory.mktemp("dask")
+    sched_file = d / "scheduler.json"
+    env = dict(os.environ)
+    procs = [subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+                              start_new_session=True)]
+    try:
+        t = time.monotonic()
+        while not sched_file.exists():
+            assert time.monotonic() - t < 60, "the scheduler did not start"
+            time.sleep(0.2)
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                ["dask", "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
+                 "--host", "127.0.0.1", "--no-dashboard", "--local-directory", str(d)],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True))
+        address = json.loads(sched_file.read_text())["address"]
+        with Client(address, timeout=30) as c:
+            c.wait_for_workers(2, timeout=90)
+        yield address
+    finally:
+        for p in reversed(procs):  # only the processes this fixture started
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(10)
+
+
+def test_dask_gives_the_same_bytes(one_process, setup, dask_cluster):
+    out = setup[0] / "dask"
+    ST.run(_inputs(setup), str(setup[1]), out, scheduler=dask_cluster, quiet=True)
+    assert _files(out) == _files(one_process[0])
+
+
+def test_a_dask_worker_killed_mid_study_loses_nothing(one_process, setup, dask_cluster, tmp_path):
+    from distributed import Client
+
+    out = tmp_path / "killed-dask"
+    proc = subprocess.Popen(_cli(setup, out, "--draws", "5", "--scheduler", dask_cluster),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
+    with Client(dask_cluster, timeout=30) as c:
+        pids = c.run(os.getpid)
+    os.kill(max(pids.values()), signal.SIGKILL)  # a worker process (its nanny restarts it)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    rows = ST.read_rows(out / ST.ROWS_JSONL)
+    assert [r.draw for r in rows] == list(range(5))
+    four = (one_process[0] / ST.ROWS_JSONL).read_text().splitlines()
+    assert (out / ST.ROWS_JSONL).read_text().splitlines()[:4] == four  # draw i ignores N
+
+
+def test_experiment_jobs_run_on_dask_as_on_the_local_pool(dask_cluster, tmp_path):
+    from lifedet import experiments as E
+
+    cfg = E.tiny_config(lambdas=(0.72, 0.935), t_biotic=(0.95,), t_abiotic=(0.05,), rates=(0.03,),
+                        episodes=100, steps=30, pairings=(E.Pairing("consistent", "default", "orbilander",
+                                                                    conops_variants=("algorithm1",)),))
+    a, b = tmp_path / "local", tmp_path / "dask"
+    E.run("pareto", cfg, a, jobs=1, quiet=True)
+    res = E.run("pareto", cfg, b, scheduler=dask_cluster, quiet=True)
+    assert res.computed == 2 + 3
+    for f in ("runs.csv", "results.json", "index.html", "pareto-consistent.svg", "throughput-consistent.svg"):
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+# ---------------------------------------------------------------------------------------------
+# input errors
+
+
+def test_a_scheduler_without_dask_exits_2_saying_how_to_install(setup, monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(BK, "dask_available", lambda: False)
+    _, pol, specs, *_ = setup
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--out", str(tmp_path / "s"),
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "pip install 'lifedet[cluster]'" in capsys.readouterr().err
+    assert main(["experiment", "pareto", "--out", str(tmp_path / "e"), "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "--scheduler: a Dask scheduler needs the optional extra" in capsys.readouterr().err
+
+
+def test_input_errors_exit_2(setup, tmp_path, capsys):
+    _, pol, specs, mission, *_ = setup
+    out = str(tmp_path / "x")
+    assert main(["study", "robustness", str(pol), str(specs), "--out", out]) == 2
+    assert "--draws: required" in capsys.readouterr().err
+    bare = tmp_path / "bare.toml"
+    bare.write_text(mission.text[:mission.text.index("\n[uncertainty]")] + "\n")
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--out", out,
+                 "--mission", str(bare)]) == 2
+    assert "no [uncertainty] table" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(mission.text.replace("o5 = { spread = 0.1, temper = 0.1 }", "o5 = { spread = 0.1, temper = -1 }"))
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--out", out,
+                 "--mission", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "key 'uncertainty.nodes.o5.temper'" in err and f"{bad}:" in err
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--jobs", "2",
+                 "--scheduler", "x:1"]) == 2  # argparse: not both
+    capsys.readouterr()
+
+
+def test_the_report_shows_the_study(one_process, setup, tmp_path):
+    """`lifedet report --study DIR`: the section's counts are the rows' own (counted here from
+    rows.jsonl), its text from the folder is escaped, and another policy's study is flagged."""
+    import shutil
+
+    from markupsafe import escape
+
+    from verify import html as H
+    from verify.run import report_policy
+
+    out = tmp_path / "study"
+    shutil.copytree(one_process[0], out)
+    man = json.loads((out / ST.MANIFEST).read_text())
+    evil = '<script>alert(1)</script>"><img src=x onerror=alert(2)>'
+    man["identity"]["uncertainty"]["description"] = evil
+    (out / ST.MANIFEST).write_text(json.dumps(man))
+    policy = setup[5]
+    study = H.load_study(out, policy)
+    assert study.same_policy and len(study.rows) == 4
+    _, page = report_policy(setup[1], setup[2], selfcheck=False, study=study)
+    section = page[page.index('<h2 id="study">'):page.index('<h2 id="tool">')]
+    rows = [json.loads(x) for x in (out / ST.ROWS_JSONL).read_text().splitlines()]
+    for pid in ("evidence-before-declaration-resets", "feasible-actions-reachable"):
+        k = sum(p["status"] == "VIOLATED" for r in rows for p in r["properties"] if p["id"] == pid)
+        assert f"<tr><td>{pid}</td>" in section and f"{k}/4 (" in section.split(f"<tr><td>{pid}</td>")[1].split("</tr>")[0]
+    assert evil not in page and str(escape(evil)) in section
+    assert section.count("<svg") == 2 and "different policy" not in section
+
+    other = dataclasses.replace(study, same_policy=False)
+    _, page = report_policy(setup[1], setup[2], selfcheck=False, study=other)
+    assert "run on a different policy" in page
+    with pytest.raises(InputError, match="no study here"):
+        H.load_study(tmp_path, policy)
