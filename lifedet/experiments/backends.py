@@ -28,6 +28,7 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -78,9 +79,22 @@ def run_unordered(fn: Callable[[Any, T], R], shared: Any, items: Sequence[T], *,
 _STATE: dict[str, Any] = {}  # in a pool worker: the function and the shared data
 
 
+PARENT_POLL_S = 0.5  # how often a pool worker checks that the process that started it lives
+
+
 def _init_worker(fn: Callable, shared: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     _STATE["fn"], _STATE["shared"] = fn, shared
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
+                     name="lifedet-parent-watch").start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this worker when its parent is gone (killed with SIGKILL or SIGTERM, it cannot stop
+    its pool): otherwise the worker finishes its item, blocks on the dead pipe and stays."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
 
 
 def _call(item: Any) -> Any:

@@ -154,16 +154,24 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
         mark[_ranges(hs["first"], hs["last"])] = True
         frontier = np.flatnonzero(mark & ~reached)
         reached[frontier] = True
-    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    # one array at a time, each layer's copy dropped as soon as it is joined (peak memory:
+    # the hyperedge arrays once, plus one being reordered)
+    cat = {k: np.concatenate([p.pop(k) for p in parts]) for k in list(parts[0])}
+    del parts
     order = np.argsort(cat["src"], kind="stable")
-    cat = {k: v[order] for k, v in cat.items()}
-    counts = cat["last"] - cat["first"] + 1
+    for k in cat:
+        cat[k] = cat[k][order]
+    del order
+    first, last = cat.pop("first"), cat.pop("last")
+    counts = last - first + 1
     tstart = np.concatenate([[0], np.cumsum(counts)])
+    del counts
+    tgt = _ranges(first, last)
+    del first, last
     hstart = np.searchsorted(cat["src"], np.arange(C + 1), side="left")
     return Abstraction(partition=part, starts=np.unique(np.asarray(starts, dtype=np.int64)),
                        reached=reached, src=cat["src"], kind=cat["kind"], label=cat["label"],
-                       p_lo=cat["p_lo"], p_hi=cat["p_hi"], tstart=tstart,
-                       tgt=_ranges(cat["first"], cat["last"]), hstart=hstart,
+                       p_lo=cat["p_lo"], p_hi=cat["p_hi"], tstart=tstart, tgt=tgt, hstart=hstart,
                        p_rel=probability_rounding(groups))
 
 
@@ -182,8 +190,12 @@ def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
     n = last - first + 1
     if len(n) == 0:
         return np.zeros(0, dtype=np.int64)
-    off = np.repeat(np.cumsum(n) - n, n)
-    return np.repeat(first, n) + (np.arange(n.sum()) - off)
+    out = np.repeat(first - (np.cumsum(n) - n), n)  # first[i] − (offset of range i), per entry
+    out += np.arange(len(out), dtype=out.dtype)
+    return out
+
+
+CELL_GROUP_BLOCK = 1 << 20  # cells × outcome groups evaluated at once when expanding
 
 
 def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps,
@@ -214,19 +226,25 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
             f, l = _image(part, keys_lo, keys_hi, c, xn[~info], 0.0, eps)
             out.append(_pack(c, EdgeKind.SILENT, -1, 1.0, 1.0, f, l))
         if np.any(info):
-            c, xi = cells[info], xn[info]
             g = groups[ai]
-            # P(group | b) = (1 − b)·S0 + b·S1 at both ends, (1 − b) and b each computed
-            # directly (accurate where b is within 1e-17 of 0 or 1); a group is kept exactly
-            # where it has positive probability somewhere in the cell, whatever floats say
-            w0l, w1l, w0h, w1h = (w[c][:, None] for w in weights)
             S0, S1 = g.lik[None, :, 0], g.lik[None, :, 1]
-            plo = w0l * S0 + w1l * S1
-            phi = w0h * S0 + w1h * S1
-            keep = (((w0l > 0) | (w0h > 0)) & (S0 > 0)) | (((w1l > 0) | (w1h > 0)) & (S1 > 0))
-            ci, gi = np.nonzero(keep)
-            f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
-            out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo[ci, gi], phi[ci, gi], f, l))
+            # cells × groups tables, a block of cells at a time (the largest instrument has
+            # thousands of groups): memory stays bounded, the hyperedges and their order are
+            # those of one block (np.nonzero is row-major)
+            step = max(1, CELL_GROUP_BLOCK // max(len(g.llr), 1))
+            for b0 in range(0, int(info.sum()), step):
+                c, xi = cells[info][b0:b0 + step], xn[info][b0:b0 + step]
+                # P(group | b) = (1 − b)·S0 + b·S1 at both ends, (1 − b) and b each computed
+                # directly (accurate where b is within 1e-17 of 0 or 1); a group is kept
+                # exactly where it has positive probability somewhere in the cell, whatever
+                # floats say
+                w0l, w1l, w0h, w1h = (w[c][:, None] for w in weights)
+                keep = (((w0l > 0) | (w0h > 0)) & (S0 > 0)) | (((w1l > 0) | (w1h > 0)) & (S1 > 0))
+                ci, gi = np.nonzero(keep)
+                plo = w0l[ci, 0] * S0[0, gi] + w1l[ci, 0] * S1[0, gi]
+                phi = w0h[ci, 0] * S0[0, gi] + w1h[ci, 0] * S1[0, gi]
+                f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
+                out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo, phi, f, l))
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
 
 

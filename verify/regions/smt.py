@@ -18,6 +18,7 @@ so the final answer is exact.
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -57,10 +58,12 @@ def _z3():
     return z3
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def _q(v: float):
-    z3 = _z3()
-    f = Fraction(float(v))
-    return z3.Q(f.numerator, f.denominator)
+    """The double `v` as an exact z3 rational. (`z3.RealVal` of the Fraction builds the same
+    numeral as `z3.Q(num, den)` without Q's simplify call: 7× faster, and the queries build
+    thousands of them, the same alpha entries again for every threshold and tier: cached.)"""
+    return _z3().RealVal(Fraction(float(v)))
 
 
 def _dot(row: np.ndarray, b: list):

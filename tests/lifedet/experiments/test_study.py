@@ -203,6 +203,26 @@ def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_p
     assert (out / ST.ROWS_JSONL).read_text().splitlines() == three
 
 
+
+def test_pool_workers_end_with_a_killed_parent(setup, tmp_path):
+    """SIGKILL on the study itself (no chance to stop its pool): its workers exit on their own
+    instead of finishing their draw and blocking on the dead pipe forever."""
+    out = tmp_path / "parent-killed"
+    proc = subprocess.Popen(_cli(setup, out, "--draws", "6", "--jobs", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
+    workers = _pool_workers(proc.pid)
+    assert workers
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
+        time.sleep(0.2)
+    left = [w for w in workers if os.path.exists(f"/proc/{w}")]
+    for w in left:  # do not leave them to the rest of the suite
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"pool workers {left} outlived their killed parent"
+
 # ---------------------------------------------------------------------------------------------
 # a real Dask cluster on 127.0.0.1: `dask scheduler` and two `dask worker` processes
 
@@ -338,7 +358,9 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path):
     policy = setup[5]
     study = H.load_study(out, policy)
     assert study.same_policy and len(study.rows) == 4
-    _, page = report_policy(setup[1], setup[2], selfcheck=False, study=study)
+    one = tmp_path / "one.toml"  # the page around the section: one quick property
+    one.write_text("[[property]]" + SPECS.split("[[property]]")[1])
+    _, page = report_policy(setup[1], one, selfcheck=False, study=study)
     section = page[page.index('<h2 id="study">'):page.index('<h2 id="tool">')]
     rows = [json.loads(x) for x in (out / ST.ROWS_JSONL).read_text().splitlines()]
     for pid in ("evidence-before-declaration-resets", "feasible-actions-reachable"):
@@ -348,7 +370,7 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path):
     assert section.count("<svg") == 2 and "different policy" not in section
 
     other = dataclasses.replace(study, same_policy=False)
-    _, page = report_policy(setup[1], setup[2], selfcheck=False, study=other)
+    _, page = report_policy(setup[1], one, selfcheck=False, study=other)
     assert "run on a different policy" in page
     with pytest.raises(InputError, match="no study here"):
         H.load_study(tmp_path, policy)
