@@ -73,8 +73,8 @@ def render(lam: float) -> str:
     """The report exactly as `command(lam)` would write it (paths relative to the repository)."""
     import os
 
+    from lifedet.experiments.study import report_section
     from lifedet.policy import AlphaVectorPolicy
-    from verify.html import load_study
     from verify.run import report_policy
 
     old = os.getcwd()
@@ -82,8 +82,8 @@ def render(lam: float) -> str:
     try:
         base = policy_path(LAMBDAS[0]).relative_to(ROOT) if lam != LAMBDAS[0] else None
         st = study_path(lam)
-        study = None if st is None else load_study(st.relative_to(ROOT),
-                                                   AlphaVectorPolicy.load(policy_path(lam)))
+        study = None if st is None else report_section(st.relative_to(ROOT),
+                                                       AlphaVectorPolicy.load(policy_path(lam)))
         _, html = report_policy(policy_path(lam).relative_to(ROOT), simulate=True, baseline=base,
                                 command=command(lam), study=study)
     finally:

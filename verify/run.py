@@ -80,8 +80,8 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
                   verified: Report | None = None, executor: dict | None = None,
                   study=None):
     """Verify (unless `verified` is given), run the tool self-check, optionally simulate and
-    compare with a baseline policy; `study` (`verify.html.StudyData`) adds the robustness
-    section; returns (`verify.html.Inputs`, rendered HTML)."""
+    compare with a baseline policy; `study` (`lifedet.experiments.study.report_section`) adds
+    the robustness section; returns (`verify.html.Inputs`, rendered HTML)."""
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
     from verify import html as H
     from verify import selfcheck as SC

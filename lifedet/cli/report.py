@@ -93,9 +93,10 @@ def run(args: argparse.Namespace) -> int:
     study = None
     if args.study:
         from lifedet.cli.common import flagged
+        from lifedet.experiments.study import report_section
         from lifedet.policy import AlphaVectorPolicy
 
-        study = flagged("--study", H.load_study, args.study, AlphaVectorPolicy.load(args.policy))
+        study = flagged("--study", report_section, args.study, AlphaVectorPolicy.load(args.policy))
     inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
                               allow_mismatch=args.allow_mismatch, strict=args.strict,
                               simulate=args.simulate, simulation=sim, baseline=args.baseline,

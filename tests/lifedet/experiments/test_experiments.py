@@ -12,6 +12,8 @@ from dataclasses import replace
 from importlib import resources
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from lifedet import experiments as E
 from lifedet.cli import main
@@ -165,3 +167,28 @@ def test_default_grids_are_the_papers():
     assert cfg.t_abiotic == tuple(round(0.01 * i, 2) for i in range(11))
     assert (cfg.episodes, cfg.steps) == (10_000, 200) and cfg.rates == (0.03, 0.1)
     assert cfg.conops_thresholds == (0.999, 0.001) and cfg.precision == 1e-6
+
+
+@given(st.lists(st.tuples(st.integers(0, 6), st.integers(0, 6)), min_size=1, max_size=25),
+       st.booleans())
+def test_non_dominated_is_the_skyline(points, maximise):
+    """The throughput front against a second formulation: a point is on it iff its `other` is
+    strictly better than every point of strictly lower error, and best among equal errors."""
+    from lifedet.experiments.summary import non_dominated
+
+    err = [float(e) for e, _ in points]
+    oth = [float(o) for _, o in points]
+    cost = [-o if maximise else o for o in oth]  # lower is better
+    expected = []
+    for e, c in zip(err, cost):
+        lower = [cj for ej, cj in zip(err, cost) if ej < e]
+        same = [cj for ej, cj in zip(err, cost) if ej == e]
+        expected.append((not lower or c < min(lower)) and c == min(same))
+    assert non_dominated(err, oth, maximise) == expected
+
+
+def test_non_dominated_leaves_undefined_points_off_the_front():
+    from lifedet.experiments.summary import non_dominated
+
+    nan = float("nan")
+    assert non_dominated([0.1, nan, 0.2], [5.0, 9.0, nan], True) == [True, False, False]

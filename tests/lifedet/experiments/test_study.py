@@ -6,7 +6,6 @@ valid partial study that --resume completes without recomputing finished draws.
 Small on purpose (a loaded 2-core machine): four quick properties, 200 episodes × 40 steps."""
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -339,14 +338,13 @@ def test_input_errors_exit_2(setup, tmp_path, capsys):
     capsys.readouterr()
 
 
-def test_the_report_shows_the_study(one_process, setup, tmp_path):
+def test_the_report_shows_the_study(one_process, setup, tmp_path, capsys):
     """`lifedet report --study DIR`: the section's counts are the rows' own (counted here from
     rows.jsonl), its text from the folder is escaped, and another policy's study is flagged."""
     import shutil
 
     from markupsafe import escape
 
-    from verify import html as H
     from verify.run import report_policy
 
     out = tmp_path / "study"
@@ -356,8 +354,8 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path):
     man["identity"]["uncertainty"]["description"] = evil
     (out / ST.MANIFEST).write_text(json.dumps(man))
     policy = setup[5]
-    study = H.load_study(out, policy)
-    assert study.same_policy and len(study.rows) == 4
+    study = ST.report_section(out, policy)
+    assert study["same_policy"] and study["draws"] == 4
     one = tmp_path / "one.toml"  # the page around the section: one quick property
     one.write_text("[[property]]" + SPECS.split("[[property]]")[1])
     _, page = report_policy(setup[1], one, selfcheck=False, study=study)
@@ -369,8 +367,15 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path):
     assert evil not in page and str(escape(evil)) in section
     assert section.count("<svg") == 2 and "different policy" not in section
 
-    other = dataclasses.replace(study, same_policy=False)
+    other = {**study, "same_policy": False}
     _, page = report_policy(setup[1], one, selfcheck=False, study=other)
     assert "run on a different policy" in page
     with pytest.raises(InputError, match="no study here"):
-        H.load_study(tmp_path, policy)
+        ST.report_section(tmp_path, policy)
+    # the command: the section in the page it writes; a folder without a study exits 2
+    page_file = tmp_path / "r.html"
+    rc = main(["report", str(setup[1]), str(one), "--study", str(out), "--no-selfcheck", "-o", str(page_file)])
+    assert rc == 0 and '<h2 id="study">' in page_file.read_text()
+    assert main(["report", str(setup[1]), str(one), "--study", str(tmp_path / "none"), "--no-selfcheck",
+                 "-o", str(tmp_path / "x.html")]) == 2
+    assert "--study" in capsys.readouterr().err
