@@ -343,7 +343,7 @@ def plot_throughput(panels: list[dict], path: str | Path, title: str = "") -> No
     non-dominated points over every series (ringed and joined). Rates are fractions (the y axis
     is a percentage); NaN points are skipped."""
     plt = _pyplot()
-    from matplotlib.ticker import PercentFormatter
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
     fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 5.0), squeeze=False)
     for ax, panel in zip(axes[0], panels):
@@ -358,9 +358,15 @@ def plot_throughput(panels: list[dict], path: str | Path, title: str = "") -> No
             ax.plot(fx[order], fy[order], color="black", lw=0.8, alpha=0.7)
             ax.scatter(fx, fy, s=70, facecolors="none", edgecolors="black", linewidths=1.0,
                        label="non-dominated")
-        ax.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=None))
+        # errors span 0 to 100 % and the interesting ones are below 1 %: linear below 0.1 %,
+        # logarithmic above, so zero-error settings and the policies' 0.5 % both stay visible
+        ax.set_yscale("symlog", linthresh=1e-3, linscale=0.6)
+        ax.set_ylim(-2e-4, None)
+        ax.yaxis.set_major_locator(FixedLocator([0.0, 1e-3, 1e-2, 1e-1, 1.0, 2.0]))
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: "0" if v == 0 else f"{100 * v:g} %"))
         ax.set_xlabel(panel["xlabel"])
-        ax.set_ylabel(panel["ylabel"])
+        ax.set_ylabel(panel["ylabel"] + " (log scale above 0.1 %)")
         ax.set_title(panel["title"], fontsize=10)
         ax.grid(alpha=0.3, lw=0.5)
     handles, labels = axes[0][0].get_legend_handles_labels()
