@@ -17,7 +17,7 @@ import numpy as np
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction.cells import Partition, Resolution, build_partition
-from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, reach_mask
+from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, reach_forward
 from verify.regions.exact import ExactRegions, certify
 
 
@@ -114,7 +114,7 @@ class Subject:
         """Cells reachable in the scope's closed loop (declarations reset to the prior)."""
         if scope == Scope.ALL:
             return ab.reached.copy()
-        return reach_mask(ab.adjacency, self.starts(ab.partition, scope))
+        return reach_forward(ab, self.starts(ab.partition, scope))
 
     def cached(self, key, compute):
         """A result shared by the checkers of this run (e.g. the probability of one event,

@@ -124,13 +124,38 @@ def reach_mask(adj: sp.csr_matrix, starts: np.ndarray) -> np.ndarray:
     """Nodes reachable from any of `starts` (bool mask), by one BFS from a virtual root."""
     n = adj.shape[0]
     starts = np.unique(np.asarray(starts, dtype=np.int64))
-    root = sp.csr_matrix((np.ones(len(starts), dtype=np.int8), (np.zeros(len(starts), dtype=np.int64), starts)),
-                         shape=(1, n + 1))
-    big = sp.vstack([sp.hstack([adj, sp.csr_matrix((n, 1), dtype=np.int8)]), root]).tocsr()
+    adj = adj.tocsr()
+    # the graph plus a root row n → starts, assembled from adj's own index arrays (one copy of
+    # the indices; stacking sparse blocks would convert the whole graph to COO and back)
+    idx = np.result_type(adj.indices.dtype, np.int32 if n + 1 < 2 ** 31 else np.int64)
+    indptr = np.concatenate([adj.indptr, [adj.indptr[-1] + len(starts)]]).astype(idx, copy=False)
+    indices = np.concatenate([adj.indices.astype(idx, copy=False), starts.astype(idx)])
+    big = sp.csr_matrix((np.ones(len(indices), dtype=np.int8), indices, indptr), shape=(n + 1, n + 1))
     order = csgraph.breadth_first_order(big, n, directed=True, return_predecessors=False)
     mask = np.zeros(n + 1, dtype=bool)
     mask[order] = True
     return mask[:n]
+
+
+def reach_forward(ab, starts: np.ndarray) -> np.ndarray:
+    """Cells (or product nodes) of `ab` reachable from `starts` along its hyperedges: the same
+    mask as `reach_mask(ab.adjacency, starts)`, one breadth-first layer at a time over the
+    hyperedge arrays, so no cell graph is built (at λ 0.935 that graph, and scipy's float64
+    copy of it, are the largest arrays a run holds)."""
+    n = ab.n_cells
+    hstart = getattr(ab, "hstart", None)
+    if hstart is None:
+        hstart = np.searchsorted(ab.src, np.arange(n + 1), side="left")
+    mask = np.zeros(n, dtype=bool)
+    frontier = np.unique(np.asarray(starts, dtype=np.int64))
+    mask[frontier] = True
+    while len(frontier):
+        h = _ranges(hstart[frontier], hstart[frontier + 1] - 1)
+        t = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]
+        t = np.unique(t[~mask[t]])
+        mask[t] = True
+        frontier = t
+    return mask
 
 
 def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
@@ -325,19 +350,21 @@ class CounterProduct:
 
 
 def counter_product(ab: Abstraction, k: int) -> CounterProduct:
-    C, H = ab.n_cells, ab.n_hyperedges
-    run = np.diff(ab.tstart)
-    srcs, tstarts, tgts = [], [], []
-    offset = 0
+    C, H, E = ab.n_cells, ab.n_hyperedges, ab.n_edges
+    # level j's copy of the graph written in place (no per-level temporaries to concatenate)
+    src = np.empty((k + 1) * H, dtype=np.int64)
+    tstart = np.empty((k + 1) * H + 1, dtype=np.int64)
+    tgt = np.empty((k + 1) * E, dtype=np.int64)
+    outcome, silent = ab.kind == EdgeKind.OUTCOME, ab.kind == EdgeKind.SILENT
     for j in range(k + 1):
-        jn = np.where(ab.kind == EdgeKind.OUTCOME, min(j + 1, k),
-                      np.where(ab.kind == EdgeKind.SILENT, j, 0))
-        srcs.append(j * C + ab.src)
-        tgts.append(np.repeat(jn * C, run) + ab.tgt)
-        tstarts.append(offset + ab.tstart[:-1])
-        offset += len(ab.tgt)
-    tstart = np.concatenate(tstarts + [np.array([offset])])
-    return CounterProduct(base=ab, k=k, src=np.concatenate(srcs), p_lo=np.tile(ab.p_lo, k + 1),
-                          p_hi=np.tile(ab.p_hi, k + 1), tstart=tstart, tgt=np.concatenate(tgts),
+        hs, es = slice(j * H, (j + 1) * H), slice(j * E, (j + 1) * E)
+        np.add(ab.src, j * C, out=src[hs])
+        np.add(ab.tstart[:-1], j * E, out=tstart[hs])
+        jn = np.where(outcome, min(j + 1, k), np.where(silent, j, 0)) * C  # the target level
+        tgt[es] = ab.tgt
+        tgt[es] += np.repeat(jn, np.diff(ab.tstart))
+    tstart[-1] = (k + 1) * E
+    return CounterProduct(base=ab, k=k, src=src, p_lo=np.tile(ab.p_lo, k + 1),
+                          p_hi=np.tile(ab.p_hi, k + 1), tstart=tstart, tgt=tgt,
                           p_rel=ab.p_rel) if H else CounterProduct(
         base=ab, k=k, src=ab.src, p_lo=ab.p_lo, p_hi=ab.p_hi, tstart=ab.tstart, tgt=ab.tgt, p_rel=ab.p_rel)

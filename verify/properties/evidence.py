@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.model import ActionKind
-from verify.abstraction.graph import Abstraction, EdgeKind, counter_product, reach_mask
+from verify.abstraction.graph import Abstraction, EdgeKind, counter_product, reach_forward, reach_mask
 from verify.properties.common import need_two_classes
 from verify.properties.risk import Event, check_event
 from verify.properties.search import Candidates, likely_paths
@@ -68,7 +68,7 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
     def event(ab: Abstraction, active: np.ndarray, starts: np.ndarray) -> Event:
         prod = counter_product(ab, k)
         dec = m.kind[ab.partition.action] == ActionKind.DECLARE
-        reach = reach_mask(prod.adjacency, starts)  # product nodes the scope's starts reach
+        reach = reach_forward(prod, starts)  # product nodes the scope's starts reach
         bad = prod.lift(dec & active, range(k)) & reach  # a declaration at counter level < k
         return Event(prod, reach, bad, bad, prod.lift(dec), starts)
 
