@@ -119,3 +119,28 @@ use = 1
     text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
     text = re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)  # cheap measurement: worth it
     return M.loads(text, source="<tiny>")
+
+
+def _hand_policy(model, mission, special: dict[int, list[tuple[list[float], str]]]):
+    """Rows per volume: `special[x]` as (alpha, action name), else the two declarations (which
+    tie exactly at b = 1/2, where the lower row, declare-abiotic, wins)."""
+    import numpy as np
+
+    from lifedet.policy import assemble
+
+    names = model.action_names
+    alpha, action, volume = [], [], []
+    for x in range(model.n_volumes):
+        for a, n in special.get(x, [([1.0, 0.0], "declare-abiotic"), ([0.0, 1.0], "declare-biotic")]):
+            alpha.append(a)
+            action.append(names.index(n))
+            volume.append(x)
+    return assemble(np.array(alpha), np.array(action), np.array(volume), model=model,
+                    mission_toml=mission.text, solver={})
+
+
+@pytest.fixture(scope="session")
+def hand_policy():
+    """A policy built by hand, `hand_policy(model, mission, {x: [(alpha, action name), ...]})`
+    (the executor's tests: point regions, ties, regions next to certainty)."""
+    return _hand_policy

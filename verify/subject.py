@@ -111,10 +111,21 @@ class Subject:
         return np.arange(part.n_cells)
 
     def active(self, ab: Abstraction, scope: Scope) -> np.ndarray:
-        """Cells reachable in the scope's closed loop (declarations reset to the prior)."""
+        """Cells reachable in the scope's closed loop (declarations reset to the prior); computed
+        once per abstraction and scope (most properties ask), a fresh copy returned."""
         if scope == Scope.ALL:
             return ab.reached.copy()
-        return reach_forward(ab, self.starts(ab.partition, scope))
+        return self.cached(("active", id(ab), scope),
+                           lambda: reach_forward(ab, self.starts(ab.partition, scope))).copy()
+
+    def closed_loop(self, scope: Scope, refine: int = 0) -> tuple[Partition, Abstraction, np.ndarray, np.ndarray]:
+        """What a quantitative checker starts from at refinement round `refine`: the partition,
+        its abstraction, the scope's active cells and its start cells among them."""
+        part = self.partition(refine=refine)
+        ab = self.abstraction(part, scope)
+        active = self.active(ab, scope)
+        starts = self.starts(part, scope)
+        return part, ab, active, starts[active[starts]]
 
     def cached(self, key, compute):
         """A result shared by the checkers of this run (e.g. the probability of one event,

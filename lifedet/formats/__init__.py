@@ -121,9 +121,6 @@ class Layout:
     def state(self, x: np.ndarray | int, j: np.ndarray | int) -> np.ndarray:
         return np.asarray(x) * self.per_volume + np.asarray(j)
 
-    def split_state(self, s: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
-        return np.divmod(np.asarray(s), self.per_volume)
-
 
 def layout(model: Model) -> Layout:
     ks = [model.obs[a].shape[0] for a in model.instruments]

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from lifedet.errors import InputError
+from lifedet.fileio import read_input_bytes
 from lifedet.formats import layout
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy, assemble, envelope
@@ -78,19 +79,7 @@ def _floats(src: str, text: str, where: str) -> np.ndarray:
 def read_policy(path: str | Path) -> ApplPolicy:
     """Parse an APPL `.policy` file; every defect names the file, the vector and the field."""
     src = str(path)
-    p = Path(src)
-    try:
-        size = p.stat().st_size
-        if size > MAX_BYTES:
-            raise InputError(f"{src}: {size:,} bytes: larger than an APPL policy this reader accepts "
-                             f"({MAX_BYTES:,} bytes)")
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{src}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{src}: is a directory, expected an APPL .policy file") from None
-    except OSError as e:
-        raise InputError(f"{src}: cannot read: {e}") from None
+    data = read_input_bytes(src, "APPL .policy file", MAX_BYTES)
     nul = data.find(b"\x00")
     if nul >= 0:
         raise InputError(f"{src}: binary data (a NUL byte at offset {nul}), expected APPL's XML policy")

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.errors import InputError
-from lifedet.fileio import atomic_path
+from lifedet.fileio import atomic_path, read_input_bytes
 from lifedet.formats import FlatModel, flat_model, format_numbers, safe_names
 from lifedet.model import Model
 
@@ -643,17 +643,7 @@ def _rewards(p: _Parser, T: list[sp.csr_matrix], O: list[sp.csr_matrix]) -> np.n
 def read_pomdp(path: str | Path) -> PomdpFile:
     """Parse a `.pomdp` file (see the module docstring for the accepted subset)."""
     src = str(path)
-    try:
-        size = os.path.getsize(src)
-        if size > MAX_BYTES:
-            raise InputError(f"{src}: {size:,} bytes: larger than this reader accepts ({MAX_BYTES:,})")
-        data = Path(src).read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{src}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{src}: is a directory, expected a .pomdp file") from None
-    except OSError as e:
-        raise InputError(f"{src}: cannot read: {e}") from None
+    data = read_input_bytes(src, ".pomdp file", MAX_BYTES)
     digest = hashlib.sha256(data).hexdigest()
     if b"\x00" in data:
         off = data.index(b"\x00")

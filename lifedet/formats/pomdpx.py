@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.errors import InputError
-from lifedet.fileio import atomic_path
+from lifedet.fileio import atomic_path, read_input_bytes
 from lifedet.formats import (
     APPL_DROP,
     clean_distribution,
@@ -382,12 +382,9 @@ def _is_number(t: str) -> bool:
 def read_pomdpx(path: str | Path) -> PomdpxFile:
     """Parse a `.pomdpx` file with TBL parameters (ValueEnum or NumValues variables)."""
     src = str(path)
+    data = read_input_bytes(src, ".pomdpx file", MAX_BYTES)
     try:
-        if os.path.getsize(src) > MAX_BYTES:
-            _fail(src, f"larger than this reader accepts ({MAX_BYTES:,} bytes)")
-        root = ET.parse(src).getroot()
-    except FileNotFoundError:
-        raise InputError(f"{src}: file not found") from None
+        root = ET.fromstring(data)
     except ET.ParseError as e:
         line, col = e.position
         raise InputError(f"{src}:{line}: not well-formed XML (column {col}): {e}") from None

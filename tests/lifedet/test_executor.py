@@ -15,21 +15,6 @@ from lifedet import executor as E
 from lifedet.cli import main
 from lifedet.errors import ExitCode, InputError
 from lifedet.model import ActionKind
-from lifedet.policy import assemble
-
-
-def hand_policy(model, mission, special: dict[int, list[tuple[list[float], str]]]):
-    """Rows per volume: `special[x]` as (alpha, action name), else the two declarations (which
-    tie exactly at b = 1/2, where the lower row, declare-abiotic, wins)."""
-    names = model.action_names
-    alpha, action, volume = [], [], []
-    for x in range(model.n_volumes):
-        for a, n in special.get(x, [([1.0, 0.0], "declare-abiotic"), ([0.0, 1.0], "declare-biotic")]):
-            alpha.append(a)
-            action.append(names.index(n))
-            volume.append(x)
-    return assemble(np.array(alpha), np.array(action), np.array(volume), model=model,
-                    mission_toml=mission.text, solver={})
 
 
 def _exp_sign(l: float, p: Fraction) -> int:
@@ -94,7 +79,7 @@ def test_tables_reproduce_the_regions_and_merge_same_action_neighbours(solved_07
         assert list(t.above_action[s:e - 1]) == list(want)
 
 
-def test_llr_groups_are_bit_exact_per_outcome(default_model, default_mission):
+def test_llr_groups_are_bit_exact_per_outcome(hand_policy, default_model, default_mission):
     m = default_model
     t = E.build_tables(hand_policy(m, default_mission, {}), m)
     for a in range(m.n_actions):
@@ -113,7 +98,7 @@ def test_llr_groups_are_bit_exact_per_outcome(default_model, default_mission):
     assert int(t.group_start[hrms + 1] - t.group_start[hrms]) < 0.3 * len(m.obs[hrms])
 
 
-def test_point_regions_and_ties(default_model, default_mission):
+def test_point_regions_and_ties(hand_policy, default_model, default_mission):
     m = default_model
     pol = hand_policy(m, default_mission, {
         0: [([1.0, 0.0], "declare-abiotic"), ([1.0, 2.0], "HRMS")],  # the point {b = 0}: declare-abiotic
@@ -145,7 +130,7 @@ def test_point_regions_and_ties(default_model, default_mission):
     assert th == [-math.inf, 0.0, math.inf] and at[1] == n("declare-abiotic") and ab[1] == n("declare-biotic")
 
 
-def test_a_region_within_1e_16_of_certainty_is_kept(default_model, default_mission):
+def test_a_region_within_1e_16_of_certainty_is_kept(hand_policy, default_model, default_mission):
     """b = 1 − 1e-300 is no double, so the float regions cannot see the region above it; its
     log-odds (~690.8) is, and the executor keeps it."""
     m = default_model
@@ -195,7 +180,7 @@ def test_prefix(solved_072, tmp_path):
             E.check_prefix(bad)
 
 
-def test_reset_prior_rule_is_compiled_in(default_model, default_mission, tmp_path):
+def test_reset_prior_rule_is_compiled_in(hand_policy, default_model, default_mission, tmp_path):
     from lifedet import mission as M
     from lifedet.model import build_model
 

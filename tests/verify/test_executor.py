@@ -10,30 +10,16 @@ import re
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from lifedet import executor as E
 from lifedet.cli import main
 from lifedet.errors import ExitCode, InputError
-from lifedet.policy import assemble
 from verify.executor import ULP_BOUND, ExecutorCheck, check_executor
 
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None,
                               reason="no C compiler: `cc` is not on PATH (the checker compiles the module)")
 
-
-def hand_policy(model, mission, special: dict[int, list[tuple[list[float], str]]]):
-    """Rows per volume: `special[x]` as (alpha, action name), else the two declarations."""
-    names = model.action_names
-    alpha, action, volume = [], [], []
-    for x in range(model.n_volumes):
-        for a, n in special.get(x, [([1.0, 0.0], "declare-abiotic"), ([0.0, 1.0], "declare-biotic")]):
-            alpha.append(a)
-            action.append(names.index(n))
-            volume.append(x)
-    return assemble(np.array(alpha), np.array(action), np.array(volume), model=model,
-                    mission_toml=mission.text, solver={})
 
 
 def _export(policy, root: Path, name: str = "p.npz") -> tuple[Path, Path]:
@@ -159,7 +145,7 @@ def test_an_llr_one_ulp_off_is_caught(exported_072, solved_072, tmp_path):
 
 
 @needs_cc
-def test_a_foreign_policy_warnings_and_library_calls_are_caught(exported_072, solved_072, default_mission, tmp_path):
+def test_a_foreign_policy_warnings_and_library_calls_are_caught(hand_policy, exported_072, solved_072, default_mission, tmp_path):
     out, path, _ = exported_072
     model = solved_072[1]
     other = tmp_path / "other.npz"
@@ -179,7 +165,7 @@ def test_a_foreign_policy_warnings_and_library_calls_are_caught(exported_072, so
 
 
 @needs_cc
-def test_hand_built_point_regions_and_ties_are_exported_correctly(default_model, default_mission, tmp_path):
+def test_hand_built_point_regions_and_ties_are_exported_correctly(hand_policy, default_model, default_mission, tmp_path):
     pol = hand_policy(default_model, default_mission, {
         0: [([1.0, 0.0], "declare-abiotic"), ([1.0, 2.0], "HRMS")],  # point region {b = 0}
         1: [([0.0, 1.0], "declare-biotic"), ([2.0, 1.0], "accumulate")],  # point region {b = 1}
@@ -197,7 +183,7 @@ def test_hand_built_point_regions_and_ties_are_exported_correctly(default_model,
 
 
 @needs_cc
-def test_the_reset_prior_rule(default_model, default_mission, tmp_path):
+def test_the_reset_prior_rule(hand_policy, default_model, default_mission, tmp_path):
     from lifedet import mission as M
     from lifedet.model import build_model
 

@@ -54,11 +54,7 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
     bounds straddle the threshold."""
     need_two_classes(s, prop)
     for rnd in range(s.budget.refinements + 1):
-        part = s.partition(refine=rnd)
-        ab = s.abstraction(part, prop.scope)
-        active = s.active(ab, prop.scope)
-        starts = s.starts(part, prop.scope)
-        starts = starts[active[starts]]
+        part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         bd = compute(ab, active, starts)
         L = np.clip(bd.lower[starts], 0.0, 1.0)
         U = np.clip(bd.upper[starts], 0.0, 1.0)

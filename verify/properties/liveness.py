@@ -138,11 +138,7 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
     U = prop.params.get("max_volume")
     rounds_n = 200
     for rnd in range(s.budget.refinements + 1):
-        part = s.partition(refine=rnd)
-        ab = s.abstraction(part, prop.scope)
-        active = s.active(ab, prop.scope)
-        starts = s.starts(part, prop.scope)
-        starts = starts[active[starts]]
+        part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         one = np.ones(part.n_cells)
         reach = s.cached(("declares-within", id(ab), _digest(active), _digest(dec), rounds_n),

@@ -135,11 +135,7 @@ def check_event(s: Subject, prop, what: str,
     finish = post or (lambda v: v)
 
     def bounds(rnd: int):
-        part = s.partition(refine=rnd)
-        ab = s.abstraction(part, prop.scope)
-        active = s.active(ab, prop.scope)
-        starts = s.starts(part, prop.scope)
-        starts = starts[active[starts]]
+        part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         ev = event_of(ab, active, starts)
         key = ("event", id(ab), prop.scope, risk.horizon, _digest(ev.surely), _digest(ev.possibly))
         bd = s.cached(key, lambda: event_bounds(ev, risk.horizon, s.budget.max_sweeps))

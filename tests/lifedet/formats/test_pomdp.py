@@ -336,3 +336,17 @@ def test_export_command(tmp_path, capsys, small_models):
     assert code == 2 and "--format" in out.err
     code, out = _run(["export", "--mission", "tiger", "--lambda", "0.5", "-o", str(tmp_path / "t.pomdp")], capsys)
     assert code == 2 and "reward.lambda" in out.err
+
+
+@pytest.mark.parametrize("reader", ["pomdp", "pomdpx", "appl_policy"])
+def test_interop_readers_refuse_what_is_not_a_regular_file(reader, tmp_path):
+    """The shared input guard (`lifedet.fileio.read_input_bytes`): /dev/zero and a folder are
+    refused at once, naming the file, instead of a read that never ends."""
+    from lifedet.formats import appl_policy, pomdpx
+    from lifedet.formats import pomdp as P
+
+    read = {"pomdp": P.read_pomdp, "pomdpx": pomdpx.read_pomdpx, "appl_policy": appl_policy.read_policy}[reader]
+    with pytest.raises(InputError, match="/dev/zero: is a character device"):
+        read("/dev/zero")
+    with pytest.raises(InputError, match="is a directory"):
+        read(tmp_path)
