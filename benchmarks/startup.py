@@ -142,8 +142,8 @@ def main() -> int:
                      "simulate": "lifedet simulate (10,000 × 200)"}[name]
             print(f"{label:<34} {cold_s:>26} {hot_s:>26} {min(hot) / min(cold):9.2f} {target:6.1f}s  "
                   f"{'yes' if met else 'NO'}")
-        print("\nwarm = the compiled model read from the cache (no pgmpy, no scipy.stats); "
-              "cold = an empty cache (pgmpy inference, entry written)")
+        print("\nwarm = the compiled model and the CPDs read from the cache (no pgmpy, no scipy.stats; "
+              "`model` imports no scipy at all); cold = an empty cache (pgmpy inference, entry written)")
     return 0
 
 

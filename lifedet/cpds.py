@@ -12,7 +12,8 @@ A node's CPD is written as one of:
 
 `load_nodes` validates the whole network (parents exist, no cycle, every row sums to 1) and
 compiles every CPD into an array whose last axis is the child. Every error names the file, the
-key and its line (`lifedet.tomlsource.Reader`).
+key and its line (`lifedet.tomlsource.Reader`). The arrays of Beta/Gaussian CPDs come from the
+CPD memo (`lifedet.cpdcache`) when it holds them, so that a warm command imports no scipy.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from lifedet import cpdcache
 from lifedet.distributions import FAMILIES, Dist, Domain, discretise, flatten, product_of_experts
 from lifedet.tomlsource import PathT, Reader, dotted, tname
 
@@ -101,6 +103,22 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
         r.fail(("nodes", cycle[0], "parents"),
                "the network has a cycle: " + " -> ".join(cycle + [cycle[0]]) + " (expected a DAG)")
 
+    # the memo (lifedet.cpdcache) of the continuous nodes' arrays: on a hit every node is still
+    # read and checked below, only their arithmetic (discretise: scipy.special; the product of
+    # experts) is skipped. The key is what those arrays are a function of: the nodes' own tables
+    # and shapes (their parents' cardinalities) and the discretisation.
+    shapes = {n: tuple(cards[q] for q in parents_of[n]) + (cards[n],) for n, t in raw.items()
+              if _continuous(t.get("cpd"))}
+    memo_key = memo = None
+    if shapes and cpdcache.enabled():
+        try:
+            memo_key = cpdcache.key({n: {"node": raw[n], "shape": list(shapes[n])} for n in shapes},
+                                    discretisation)
+        except (TypeError, ValueError):  # pragma: no cover - tomllib yields only JSON-able values
+            memo_key = None
+        if memo_key is not None:
+            memo = cpdcache.load(memo_key, shapes)
+
     nodes: dict[str, Node] = {}
     for nname, t in raw.items():
         p = ("nodes", nname)
@@ -115,10 +133,14 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
         if len(forms) + (1 if fam_keys else 0) != 1:
             r.fail(cp, "expected exactly one of: a distribution (probs/weights/beta/gaussian, root "
                        "nodes only), 'given', 'product' or 'table'")
+        known = memo.get(nname) if memo is not None else None  # the memoised array, if any
 
-        def disc(dist: Dist) -> np.ndarray:
+        def check(dist: Dist) -> None:
             if dist.family in ("beta", "gaussian") and dom is None:
                 r.fail(cp, f"family '{dist.family}' needs a numeric 'domain' on node '{nname}'")
+
+        def disc(dist: Dist) -> np.ndarray:
+            check(dist)
             try:
                 return discretise(dist, dom, card, discretisation)
             except ValueError as e:
@@ -129,7 +151,11 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
                 r.fail(cp, f"node '{nname}' has parents {list(par)}: expected 'given', 'product' "
                            "or 'table', not a single distribution")
             dist = _read_dist(r, cpd_t, cp, card)
-            cpd = disc(dist)
+            if known is not None:
+                check(dist)
+                cpd = known
+            else:
+                cpd = disc(dist)
             form, given = "dist", dist
         elif forms[0] == "table":
             r.keys(cpd_t, cp, {"table"})
@@ -141,10 +167,16 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
             if not par:
                 r.fail(cp + ("given",), "'given' needs parents; a root node takes a distribution")
             given = _read_given(r, cpd_t["given"], cp + ("given",), pcards, card)
-            flat = np.empty((int(np.prod(pcards)), card))
-            for idx, dist in enumerate(flatten(given, len(pcards))):
-                flat[idx] = disc(dist)
-            cpd, form = flat.reshape(pcards + (card,)), "given"
+            if known is not None:
+                for dist in flatten(given, len(pcards)):
+                    check(dist)
+                cpd = known
+            else:
+                flat = np.empty((int(np.prod(pcards)), card))
+                for idx, dist in enumerate(flatten(given, len(pcards))):
+                    flat[idx] = disc(dist)
+                cpd = flat.reshape(pcards + (card,))
+            form = "given"
         else:
             r.keys(cpd_t, cp, {"product"})
             facs = r.check(cpd_t["product"], cp + ("product",), "list[table]")
@@ -156,18 +188,39 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
                 fp = cp + ("product", fi)
                 r.keys(f, fp, {"parent", "given"})
                 g = _read_given(r, f["given"], fp + ("given",), (cards[f["parent"]],), card)
-                comps.append((f["parent"], tuple(disc(d) for d in g), g))
-            cpd = product_of_experts([c[1] for c in comps], card)
-            if not np.all(cpd.sum(axis=-1) > 0):
-                r.fail(cp + ("product",), "a parent combination gives all-zero weights (the "
-                                          "factors have disjoint support)")
-            cpd = cpd / cpd.sum(axis=-1, keepdims=True)
+                if known is not None:
+                    for d in g:
+                        check(d)
+                    comps.append((f["parent"], (), g))
+                else:
+                    comps.append((f["parent"], tuple(disc(d) for d in g), g))
+            if known is not None:
+                cpd = known
+            else:
+                cpd = product_of_experts([c[1] for c in comps], card)
+                if not np.all(cpd.sum(axis=-1) > 0):
+                    r.fail(cp + ("product",), "a parent combination gives all-zero weights (the "
+                                              "factors have disjoint support)")
+                cpd = cpd / cpd.sum(axis=-1, keepdims=True)
             form, given = "product", tuple((c[0], c[2]) for c in comps)
         if not np.all(np.isfinite(cpd)):
             r.fail(cp, "the CPD has non-finite entries after discretisation")
         nodes[nname] = Node(name=nname, meaning=r.get(t, p, "meaning", "str", ""), parents=par,
                             states=states_of[nname], domain=dom, form=form, given=given, cpd=cpd)
+    if memo_key is not None and memo is None:
+        cpdcache.store(memo_key, {n: nodes[n].cpd for n in shapes})
     return nodes
+
+
+def _continuous(v: Any) -> bool:
+    """Whether a node's raw `cpd` value names a beta or gaussian anywhere (a root's
+    distribution, a `given` row, a `product` factor): the CPDs whose arrays need scipy, and the
+    ones the memo keeps."""
+    if isinstance(v, dict):
+        return any(k in ("beta", "gaussian") or _continuous(x) for k, x in v.items())
+    if isinstance(v, list):
+        return any(_continuous(x) for x in v)
+    return False
 
 
 def _split(key: str) -> list[str | int]:

@@ -87,7 +87,9 @@ def discretise(dist: Dist, domain: Domain | None, card: int, mode: str) -> np.nd
 
 
 # Densities and distribution functions with `scipy.special` only: importing `scipy.stats` costs
-# about a second, and `scipy.special` is loaded anyway (lifedet.belief). Each computes what
+# about a second, and `scipy.special` is loaded anyway (lifedet.belief) by every command that
+# updates a belief (a warm `lifedet model` reads the arrays from the CPD memo,
+# lifedet.cpdcache, and imports no scipy at all). Each computes what
 # scipy.stats computes for these arguments, operation for operation, so the numbers (and every
 # model fingerprint) are the same to the bit (tests/lifedet/test_lean_imports.py).
 

@@ -14,8 +14,8 @@ checked end to end: the model assembled from the entry must have the recorded fi
   lifedet, numpy, scipy, pgmpy and networkx (`importlib.metadata`, nothing imported), and a
   digest of the lifedet sources that compute the entry (an editable install changes code
   without changing its version).
-* **Folder**: `$LIFEDET_CACHE_DIR/models`, else `platformdirs.user_cache_dir("lifedet")/models`.
-  `lifedet cache info|clear`.
+* **Folder**: `$LIFEDET_CACHE_DIR/models`, else `platformdirs.user_cache_dir("lifedet")/models`
+  (`lifedet.cachedir`). `lifedet cache info|clear`.
 * **Entries** are `.npz` files read with `allow_pickle=False` and written atomically
   (`lifedet.fileio.atomic_path`), so concurrent commands never see half an entry.
 * **Trust**: an entry that cannot be read, is not ours, has another key, tables of the wrong
@@ -27,11 +27,15 @@ checked end to end: the model assembled from the entry must have the recorded fi
 
 Tabular missions compile without inference and are never cached; a call that passes
 `likelihoods=` (λ sweeps, experiment workers) does not touch the cache either.
+
+Beside it, in `cpds/` of the same folder and under the same switches, the CPD memo
+(`lifedet.cpdcache`) keeps the discretised Beta/Gaussian CPDs that loading a mission computes
+with scipy.special, so that a warm command imports no scipy at all; `lifedet cache info|clear`
+report and clear both.
 """
 from __future__ import annotations
 
 import contextlib
-import contextvars
 import functools
 import hashlib
 import io
@@ -41,20 +45,22 @@ import re
 import time
 import tomllib
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+# the folder and the off switch live in lifedet.cachedir (layer 0), shared with the CPD memo
+# (lifedet.cpdcache), and are re-exported: modelcache.disabled(), .enabled(), .cache_dir(), ...
+from lifedet import cachedir, cpdcache
+from lifedet.cachedir import ENV_DIR, ENV_OFF, CacheWarning, cache_dir, disabled, enabled  # noqa: F401
 from lifedet.fileio import InputFileError, atomic_path, read_input_bytes
 
 if TYPE_CHECKING:  # pragma: no cover
     from lifedet.mission import Mission
     from lifedet.model import Model
 
-ENV_DIR = "LIFEDET_CACHE_DIR"
-ENV_OFF = "LIFEDET_NO_CACHE"
 FORMAT = "lifedet-model-cache-1"
 SUBDIR = "models"
 VERSIONED = ("lifedet", "numpy", "scipy", "pgmpy", "networkx")
@@ -67,41 +73,13 @@ MAX_ENTRIES = 256  # least recently used entries beyond this are deleted when on
 _ENTRY = re.compile(r"^[a-z0-9_-]{0,40}-[0-9a-f]{24}\.npz$")
 _TEMP = re.compile(r"^\.[a-z0-9_-]{0,40}-[0-9a-f]{24}\.npz\..+\.npz$")  # atomic_path leftovers
 
-_disabled: contextvars.ContextVar[bool] = contextvars.ContextVar("lifedet_model_cache_disabled",
-                                                                 default=False)
 
-
-class ModelCacheWarning(UserWarning):
+class ModelCacheWarning(CacheWarning):
     """A cache entry was unusable (and rebuilt), or the cache could not be written."""
 
 
 # ---------------------------------------------------------------------------------------------
-# switch and folder
-
-
-@contextlib.contextmanager
-def disabled() -> Iterator[None]:
-    """Inside this block `build_model` neither reads nor writes the cache (`--no-cache`)."""
-    token = _disabled.set(True)
-    try:
-        yield
-    finally:
-        _disabled.reset(token)
-
-
-def enabled() -> bool:
-    """False inside `disabled()` or with LIFEDET_NO_CACHE set (to anything but '' or '0')."""
-    return not _disabled.get() and os.environ.get(ENV_OFF, "") in ("", "0")
-
-
-def cache_dir() -> Path:
-    """lifedet's cache folder: LIFEDET_CACHE_DIR if set, else the platform's user cache folder."""
-    env = os.environ.get(ENV_DIR, "")
-    if env:
-        return Path(env).expanduser()
-    import platformdirs
-
-    return Path(platformdirs.user_cache_dir("lifedet", appauthor=False))
+# folder
 
 
 def entries_dir() -> Path:
@@ -115,44 +93,19 @@ def entries_dir() -> Path:
 @functools.lru_cache(maxsize=1)
 def versions() -> dict[str, str]:
     """Installed versions of lifedet and of the libraries the compiled numbers depend on."""
-    from importlib import metadata
-
-    out = {}
-    for name in VERSIONED:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return cachedir.versions(VERSIONED)
 
 
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """sha256 over the lifedet sources that compute an entry or check it."""
-    h = hashlib.sha256()
-    here = Path(__file__).resolve().parent
-    for name in SOURCES:
-        try:
-            h.update(name.encode() + b"\0" + (here / name).read_bytes() + b"\0")
-        except OSError:  # pragma: no cover - sources not on disk (zipped install): versions decide
-            h.update(name.encode() + b"\0?\0")
-    return h.hexdigest()
-
-
-def _toml_default(v: Any) -> Any:
-    """TOML's date and time values, which JSON lacks, as tagged ISO strings."""
-    iso = getattr(v, "isoformat", None)
-    if iso is None:  # pragma: no cover - tomllib yields nothing else
-        raise TypeError(f"unexpected TOML value {v!r}")
-    return {"$toml": type(v).__name__, "value": iso()}
+    return cachedir.source_digest(SOURCES)
 
 
 def canonical_mission(mission: "Mission") -> str:
     """The parsed mission as canonical JSON: equal for files that differ only in comments,
     layout, key order or quoting; floats written exactly (repr round-trips)."""
-    data = tomllib.loads(mission.text)
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
-                      allow_nan=True, default=_toml_default)
+    return cachedir.canonical_json(tomllib.loads(mission.text))
 
 
 def _network_digest(mission: "Mission") -> str:
@@ -298,19 +251,7 @@ def store(mission: "Mission", likelihoods: tuple[np.ndarray, ...], fingerprint: 
 def _prune(folder: Path, keep: Path) -> None:
     """Delete the least recently used entries beyond MAX_ENTRIES (each λ or rate given on a
     command line is an entry of its own; a library upgrade orphans the old ones)."""
-    entries, _ = _files(folder)
-    limit = MAX_ENTRIES
-    if len(entries) <= limit:
-        return
-
-    def age(p: Path) -> float:
-        try:
-            return p.stat().st_mtime
-        except OSError:
-            return float("inf")
-    for p in sorted((e for e in entries if e != keep), key=age)[: len(entries) - limit]:
-        with contextlib.suppress(OSError):
-            p.unlink()
+    cachedir.prune(_files(folder)[0], keep, MAX_ENTRIES)
 
 
 def cached_model(mission: "Mission", assemble: Callable[["Mission", tuple[np.ndarray, ...]], "Model"]) -> "Model":
@@ -385,12 +326,13 @@ def info() -> dict[str, Any]:
         "count": len(described),
         "bytes": sum(d.get("bytes", 0) for d in described),
         "temporary_files": len(temps),
+        "cpds": cpdcache.info(),  # the CPD memo beside the models (count, bytes, folder)
     }
 
 
 def clear() -> tuple[int, int]:
-    """Delete every entry (and leftover temporary file) of the cache folder, nothing else in
-    it; returns (files removed, bytes freed)."""
+    """Delete every entry (and leftover temporary file) of the models folder, nothing else in
+    it; returns (files removed, bytes freed). The CPD memo: `cpdcache.clear()`."""
     entries, temps = _files(entries_dir())
     n = freed = 0
     for p in entries + temps:

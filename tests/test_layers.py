@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # (layer, module prefix): the first matching prefix (longest first) decides a module's layer
 LAYERS = {
     "lifedet.errors": 0, "lifedet.fileio": 0, "lifedet.progress": 0,
-    "lifedet.distributions": 0, "lifedet.belief": 0,
-    "lifedet.tomlsource": 1,
+    "lifedet.distributions": 0, "lifedet.belief": 0, "lifedet.cachedir": 0,
+    "lifedet.tomlsource": 1, "lifedet.cpdcache": 1,
     "lifedet.cpds": 2, "lifedet.mission": 2,
     "lifedet.uncertainty": 2,
     "lifedet.bayesnet": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,

@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an internal error")
-    no_cache_help = "neither read nor write the compiled-model cache (lifedet cache info)"
+    no_cache_help = "neither read nor write the compiled-model cache or the CPD memo (lifedet cache info)"
     parser.add_argument("--no-cache", action="store_true", help=no_cache_help)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -62,12 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
         mod.register(sub)
 
     def honouring_no_cache(func):
-        """`func(args)`, inside `lifedet.modelcache.disabled()` when --no-cache was given: the
-        switch is scoped to the command (a context variable), nothing global is set."""
+        """`func(args)`, inside `lifedet.cachedir.disabled()` (both caches) when --no-cache was
+        given: the switch is scoped to the command (a context variable), nothing global is set."""
         def run(args: argparse.Namespace):
             if not getattr(args, "no_cache", False):
                 return func(args)
-            from lifedet.modelcache import disabled
+            from lifedet.cachedir import disabled
 
             with disabled():
                 return func(args)

@@ -337,21 +337,28 @@ def test_cache_info_and_clear(cache, default_mission, inference, capsys):
 
 
 # ---------------------------------------------------------------------------------------------
-# a warm `lifedet model` imports neither pgmpy nor scipy.stats
+# a warm `lifedet model` imports neither pgmpy nor scipy.stats nor scipy.special
 
 
-def test_warm_model_command_imports_neither_pgmpy_nor_scipy_stats(cache, default_mission, inference):
-    build_model(default_mission)  # warm the cache (the session tables, a valid entry)
+def test_warm_model_command_imports_neither_pgmpy_nor_scipy(cache, default_mission, inference):
+    """The model comes from this cache, the Beta/Gaussian CPDs from the CPD memo beside it
+    (lifedet.cpdcache): the first run writes the memo (and needs scipy.special to compute it),
+    the second imports none of pgmpy, scipy.stats, scipy.special."""
+    build_model(default_mission)  # warm the model cache (the session tables, a valid entry)
     code = textwrap.dedent("""\
         import sys
         from lifedet.cli import main
         rc = main(['model'])
-        print(rc, sorted(m for m in sys.modules if m.startswith(('pgmpy', 'scipy.stats'))))
+        print(rc, sorted(m for m in sys.modules if m.startswith(('pgmpy', 'scipy.stats', 'scipy.special'))))
     """)
     env = {**os.environ, "LIFEDET_CACHE_DIR": str(cache)}
     env.pop("LIFEDET_NO_CACHE", None)
-    r = subprocess.run([sys.executable, "-W", "error", "-c", code], capture_output=True, text=True,
-                       env=env, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip().splitlines()[-1] == "0 []", r.stdout[-500:]
-    assert "Warning" not in r.stderr, r.stderr
+    runs = []
+    for _ in range(2):
+        r = subprocess.run([sys.executable, "-W", "error", "-c", code], capture_output=True, text=True,
+                           env=env, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "Warning" not in r.stderr, r.stderr
+        runs.append(r.stdout.strip().splitlines()[-1])
+    assert "'scipy.special'" in runs[0] and "pgmpy" not in runs[0], runs[0]  # the check can see it
+    assert runs[1] == "0 []", runs[1][-500:]
