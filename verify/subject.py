@@ -7,7 +7,9 @@ belief), `resets` = the prior at every volume level, `all` = every cell of every
 """
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property
@@ -17,7 +19,14 @@ import numpy as np
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction.cells import Partition, Resolution, build_partition
-from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, reach_forward
+from verify.abstraction.graph import (
+    Abstraction,
+    build_abstraction,
+    outcome_groups,
+    reach_forward,
+    same_but_kernel,
+    with_kernel,
+)
 from verify.regions.exact import ExactRegions, certify
 
 
@@ -56,6 +65,8 @@ class Subject:
         self._partitions: dict = {}
         self._abstractions: dict = {}
         self._results: dict = {}
+        self._ahead: dict = {}  # key -> _Ahead: results computed in a background thread
+        self._kernel_of: Subject | None = None  # same dynamics but the plume kernel (robust_to)
         self.timings: dict[str, float] = {}
 
     @property
@@ -99,7 +110,12 @@ class Subject:
         if key not in self._abstractions:
             starts = np.arange(part.n_cells) if everything else part.prior_cell
             t = time.perf_counter()
-            self._abstractions[key] = build_abstraction(self.model, self.policy, part, starts, self.groups)
+            base = self._kernel_of
+            if base is not None and key in base._abstractions:
+                # another plume rate: the parent's abstraction with its accumulation replaced
+                self._abstractions[key] = with_kernel(base._abstractions[key], self.model)
+            else:
+                self._abstractions[key] = build_abstraction(self.model, self.policy, part, starts, self.groups)
             self.timings["abstraction_s"] = self.timings.get("abstraction_s", 0.0) + time.perf_counter() - t
         return self._abstractions[key]
 
@@ -134,6 +150,19 @@ class Subject:
             self._results[key] = compute()
         return self._results[key]
 
+    def ahead(self, key, compute: Callable[[], object]) -> None:
+        """Start computing `compute()` in a background thread (z3 queries, which run in C
+        without the interpreter lock, beside the numpy work of other properties);
+        `result_ahead(key)` waits for it. Same answer as computing it on the spot."""
+        if key not in self._ahead:
+            self._ahead[key] = _Ahead(compute)
+
+    def result_ahead(self, key, compute: Callable[[], object]):
+        """The result started by `ahead(key, …)` (its exception re-raised here), else
+        `compute()` now."""
+        job = self._ahead.pop(key, None)
+        return compute() if job is None else job.result()
+
     def drop_refined(self) -> None:
         """Forget refined partitions and their abstractions (they serve one property only)."""
         base = self._partitions.get(((), 0))
@@ -151,4 +180,30 @@ class Subject:
             other._partitions = self._partitions
             if "regions" in self.__dict__:
                 other.__dict__["regions"] = self.regions
+            if same_but_kernel(self.model, model):  # only the plume rate differs
+                other._kernel_of = self
+                other.__dict__["groups"] = self.groups
         return other
+
+
+class _Ahead:
+    """One computation in a daemon thread (a daemon: an interrupted run does not wait for it)."""
+
+    def __init__(self, compute: Callable[[], object]):
+        self._compute = compute
+        self._value: object = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="lifedet-ahead", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._value = self._compute()
+        except BaseException as e:  # handed to the waiting checker, which raises it
+            self._error = e
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value

@@ -36,6 +36,7 @@ from verify.abstraction.cells import Partition
 from verify.arithmetic import ULP
 
 EPS = 1e-9  # log-odds widening of every image
+IDX = np.int32  # cell indices (src, tgt, label): a partition holds far fewer than 2^31 cells
 FMAX = np.finfo(float).max
 
 
@@ -67,13 +68,13 @@ class Abstraction:
     partition: Partition
     starts: np.ndarray
     reached: np.ndarray  # (C,) bool: expanded (reachable from `starts`)
-    src: np.ndarray  # (H,)
-    kind: np.ndarray  # (H,) EdgeKind
-    label: np.ndarray  # (H,) group index (OUTCOME), new volume (ACCUMULATE), else -1
+    src: np.ndarray  # (H,) IDX
+    kind: np.ndarray  # (H,) EdgeKind, int8
+    label: np.ndarray  # (H,) IDX: group index (OUTCOME), new volume (ACCUMULATE), else -1
     p_lo: np.ndarray  # (H,)
     p_hi: np.ndarray  # (H,)
-    tstart: np.ndarray  # (H+1,)
-    tgt: np.ndarray  # (E,)
+    tstart: np.ndarray  # (H+1,) int64
+    tgt: np.ndarray  # (E,) IDX
     hstart: np.ndarray = field(repr=False)  # (C+1,) hyperedges of cell c: hstart[c]:hstart[c+1]
     p_rel: float = 0.0  # relative rounding bound of p_lo / p_hi (outward in the iteration)
 
@@ -89,20 +90,24 @@ class Abstraction:
     def n_edges(self) -> int:
         return len(self.tgt)
 
-    @cached_property
+    @property
     def edge_src(self) -> np.ndarray:
+        """Source cell of every edge (computed on each use: kept, it was the largest array)."""
         return np.repeat(self.src, np.diff(self.tstart))
 
-    @cached_property
+    @property
     def edge_h(self) -> np.ndarray:
         return np.repeat(np.arange(self.n_hyperedges), np.diff(self.tstart))
 
     @cached_property
     def adjacency(self) -> sp.csr_matrix:
-        """Cell graph (an edge for every hyperedge target), C × C."""
+        """Cell graph (an edge for every hyperedge target, repeats kept), C × C, assembled as
+        CSR from the sorted hyperedges directly (no per-edge source array)."""
         n = self.n_cells
-        return sp.csr_matrix((np.ones(self.n_edges, dtype=np.int8), (self.edge_src, self.tgt)),
-                             shape=(n, n))
+        per_cell = np.bincount(self.src, weights=np.diff(self.tstart), minlength=n)
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(per_cell.astype(np.int64), out=indptr[1:])
+        return sp.csr_matrix((np.ones(self.n_edges, dtype=np.int8), self.tgt, indptr), shape=(n, n))
 
     @cached_property
     def weighted(self) -> sp.csr_matrix:
@@ -112,6 +117,26 @@ class Abstraction:
         choose which abstract counterexample to replay first."""
         p = np.maximum(self.p_lo, self.p_hi)[self.edge_h]
         g = sp.csr_matrix((p, (self.edge_src, self.tgt)), shape=(self.n_cells, self.n_cells))
+        g.sum_duplicates()
+        g.data = -np.log(np.clip(g.data, 1e-300, 1.0)) + 1e-9
+        return g
+
+    def weighted_from(self, active: np.ndarray) -> sp.csr_matrix:
+        """`weighted` with only the rows of the `active` cells (the others empty): every path
+        from a scope's start cells stays among its active cells, so shortest paths and
+        reachability from them are the same, for a fraction of the memory. Assembled as CSR
+        directly (hyperedges are sorted by source cell; 32-bit indices where they fit)."""
+        h = np.flatnonzero(active[self.src])
+        n_e = self.tstart[h + 1] - self.tstart[h]
+        idx = np.int32 if self.n_cells < 2 ** 31 and len(self.tgt) < 2 ** 31 else np.int64
+        per_cell = np.bincount(self.src[h], weights=n_e, minlength=self.n_cells).astype(idx)
+        indptr = np.zeros(self.n_cells + 1, dtype=idx)
+        np.cumsum(per_cell, out=indptr[1:])
+        del per_cell
+        et = self.tgt[_ranges(self.tstart[h], self.tstart[h + 1] - 1)].astype(idx)
+        p = np.repeat(np.maximum(self.p_lo[h], self.p_hi[h]), n_e)
+        del h, n_e
+        g = sp.csr_matrix((p, et, indptr), shape=(self.n_cells, self.n_cells))
         g.sum_duplicates()
         g.data = -np.log(np.clip(g.data, 1e-300, 1.0)) + 1e-9
         return g
@@ -166,14 +191,15 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
         raise ValueError("the interval abstraction needs two hidden classes")
     groups = outcome_groups(model) if groups is None else groups
     C = part.n_cells
+    if C >= 2 ** 31:
+        raise ValueError(f"{C} cells: more than 32-bit cell indices hold")
     reached = np.zeros(C, dtype=bool)
     frontier = np.unique(np.asarray(starts, dtype=np.int64))
     reached[frontier] = True
     parts: list[dict[str, np.ndarray]] = []
-    keys_lo, keys_hi = part.keys(part.lo), part.keys(part.hi)
     weights = part.end_weights()
     while len(frontier):
-        hs = _expand(model, part, groups, frontier, keys_lo, keys_hi, eps, weights)
+        hs = _expand(model, part, groups, frontier, eps, weights)
         parts.append(hs)
         mark = np.zeros(C, dtype=bool)
         mark[_ranges(hs["first"], hs["last"])] = True
@@ -191,13 +217,64 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
     counts = last - first + 1
     tstart = np.concatenate([[0], np.cumsum(counts)])
     del counts
-    tgt = _ranges(first, last)
+    tgt = _ranges(first, last, IDX)
     del first, last
     hstart = np.searchsorted(cat["src"], np.arange(C + 1), side="left")
     return Abstraction(partition=part, starts=np.unique(np.asarray(starts, dtype=np.int64)),
                        reached=reached, src=cat["src"], kind=cat["kind"], label=cat["label"],
                        p_lo=cat["p_lo"], p_hi=cat["p_hi"], tstart=tstart, tgt=tgt, hstart=hstart,
                        p_rel=probability_rounding(groups))
+
+
+def same_but_kernel(a: Model, b: Model) -> bool:
+    """Whether two models have the same closed-loop dynamics except the accumulation kernel
+    (a `robust_to` environment with another plume rate): every array an abstraction reads
+    besides the kernel is equal, and the instruments' outcome tables are the same."""
+    if a.n_hidden != b.n_hidden or a.n_actions != b.n_actions or a.capacity != b.capacity:
+        return False
+    if not all(np.array_equal(getattr(a, f), getattr(b, f)) for f in
+               ("kind", "declares", "next_volume", "informative", "prior")):
+        return False
+    return all((u is None and v is None) or (u is not None and v is not None and
+                                             (u is v or np.array_equal(u, v)))
+               for u, v in zip(a.obs, b.obs))
+
+
+def with_kernel(ab: Abstraction, model: Model) -> Abstraction:
+    """`ab` under `model`, a model that differs from ab's only in the accumulation kernel
+    (`same_but_kernel`): the same arrays as `build_abstraction(model, …)` with ab's partition
+    and start cells, built by replacing only the accumulation hyperedges. Sound and equal
+    because the expanded cells cannot change: accumulation leads only to prior cells, which
+    are start cells whenever every volume's prior cell is one (the loop scopes) or every cell
+    is (scope all)."""
+    part = ab.partition
+    starts = np.zeros(part.n_cells, dtype=bool)
+    starts[ab.starts] = True
+    if not starts[part.prior_cell].all():
+        raise ValueError("with_kernel needs an abstraction expanded from every prior cell")
+    acc = model.kind[part.action[ab.src]] == ActionKind.ACCUMULATE
+    kept = ~acc
+    cells = np.flatnonzero(ab.reached & (model.kind[part.action] == ActionKind.ACCUMULATE))
+    i, xp, p = model.acc_kernel.edges(part.volume[cells])
+    new_src = cells[i]
+    # every hyperedge of a cell comes from its one action: a cell's run of hyperedges is either
+    # all kept or all new, so a stable merge by source gives the order a fresh build gives
+    src = np.concatenate([ab.src[kept], new_src.astype(IDX)])
+    order = np.argsort(src, kind="stable")
+    n_new = len(new_src)
+    first_old = ab.tgt[ab.tstart[:-1][kept]]
+    lengths = np.concatenate([np.diff(ab.tstart)[kept], np.ones(n_new, dtype=np.int64)])[order]
+    run_first = np.concatenate([first_old, part.prior_cell[xp]])[order]
+    tstart = np.concatenate([[0], np.cumsum(lengths)])
+    tgt = _ranges(run_first, run_first + lengths - 1, IDX)
+    src = src[order]
+    return Abstraction(
+        partition=part, starts=ab.starts, reached=ab.reached, src=src,
+        kind=np.concatenate([ab.kind[kept], np.full(n_new, int(EdgeKind.ACCUMULATE), dtype=np.int8)])[order],
+        label=np.concatenate([ab.label[kept], xp.astype(IDX)])[order],
+        p_lo=np.concatenate([ab.p_lo[kept], p])[order], p_hi=np.concatenate([ab.p_hi[kept], p])[order],
+        tstart=tstart, tgt=tgt, hstart=np.searchsorted(src, np.arange(part.n_cells + 1), side="left"),
+        p_rel=ab.p_rel)
 
 
 def probability_rounding(groups) -> float:
@@ -210,21 +287,21 @@ def probability_rounding(groups) -> float:
     return (m + 8) * ULP
 
 
-def _ranges(first: np.ndarray, last: np.ndarray) -> np.ndarray:
-    """Concatenation of the integer ranges first[i]..last[i] (inclusive)."""
+def _ranges(first: np.ndarray, last: np.ndarray, dtype=np.int64) -> np.ndarray:
+    """Concatenation of the integer ranges first[i]..last[i] (inclusive), as `dtype` (which
+    must hold every value and the total length)."""
     n = last - first + 1
     if len(n) == 0:
-        return np.zeros(0, dtype=np.int64)
-    out = np.repeat(first - (np.cumsum(n) - n), n)  # first[i] − (offset of range i), per entry
-    out += np.arange(len(out), dtype=out.dtype)
+        return np.zeros(0, dtype=dtype)
+    out = np.repeat((first - (np.cumsum(n) - n)).astype(dtype), n)  # first[i] − offset of range i
+    out += np.arange(len(out), dtype=dtype)
     return out
 
 
 CELL_GROUP_BLOCK = 1 << 20  # cells × outcome groups evaluated at once when expanding
 
 
-def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_hi, eps,
-            weights) -> dict:
+def _expand(model: Model, part: Partition, groups, F: np.ndarray, eps, weights) -> dict:
     """Hyperedges of the frontier cells F (all kinds), as flat arrays."""
     out = []
     act = part.action[F]
@@ -248,7 +325,7 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
         info = model.informative[ai, x]
         if np.any(~info):
             c = cells[~info]
-            f, l = _image(part, keys_lo, keys_hi, c, xn[~info], 0.0, eps)
+            f, l = _image(part, c, xn[~info], 0.0, eps)
             out.append(_pack(c, EdgeKind.SILENT, -1, 1.0, 1.0, f, l))
         if np.any(info):
             g = groups[ai]
@@ -268,21 +345,21 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, keys_lo, keys_
                 ci, gi = np.nonzero(keep)
                 plo = w0l[ci, 0] * S0[0, gi] + w1l[ci, 0] * S1[0, gi]
                 phi = w0h[ci, 0] * S0[0, gi] + w1h[ci, 0] * S1[0, gi]
-                f, l = _image(part, keys_lo, keys_hi, c[ci], xi[ci], g.llr[gi], eps)
+                f, l = _image(part, c[ci], xi[ci], g.llr[gi], eps)
                 out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo, phi, f, l))
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
 
 
 def _pack(src, kind, label, p_lo, p_hi, first, last) -> dict:
     n = len(src)
-    return {"src": np.asarray(src, dtype=np.int64), "kind": np.full(n, int(kind), dtype=np.int8),
-            "label": np.broadcast_to(np.asarray(label, dtype=np.int64), (n,)).copy(),
+    return {"src": np.asarray(src, dtype=IDX), "kind": np.full(n, int(kind), dtype=np.int8),
+            "label": np.broadcast_to(np.asarray(label, dtype=IDX), (n,)).copy(),
             "p_lo": np.broadcast_to(np.asarray(p_lo, dtype=float), (n,)).copy(),
             "p_hi": np.broadcast_to(np.asarray(p_hi, dtype=float), (n,)).copy(),
             "first": np.asarray(first, dtype=np.int64), "last": np.asarray(last, dtype=np.int64)}
 
 
-def _image(part: Partition, keys_lo, keys_hi, c: np.ndarray, xn: np.ndarray, s, eps):
+def _image(part: Partition, c: np.ndarray, xn: np.ndarray, s, eps):
     """Target cell runs [first, last] at volume xn of the cells c shifted by s (±inf allowed)."""
     s = np.broadcast_to(np.asarray(s, dtype=float), c.shape)
     lo, hi = part.lo[c], part.hi[c]
@@ -291,19 +368,32 @@ def _image(part: Partition, keys_lo, keys_hi, c: np.ndarray, xn: np.ndarray, s, 
     with np.errstate(invalid="ignore"):
         u = np.clip(lo + s - eps, -FMAX, FMAX)
         v = np.clip(hi + s + eps, -FMAX, FMAX)
-    first = np.searchsorted(keys_hi, _cx(xn, u), side="left")
-    last = np.searchsorted(keys_lo, _cx(xn, v), side="right") - 1
+    first, last = _runs(part, xn, u, v)
     neg, pos = part.start[xn], part.start[xn + 1] - 1  # the certainty cells of xn
     first = np.where(to_inf < 0, neg, np.where(to_inf > 0, pos, first))
     last = np.where(to_inf < 0, neg, np.where(to_inf > 0, pos, last))
     return first, last
 
 
-def _cx(x, l):
-    k = np.empty(len(x), dtype=complex)
-    k.real = x
-    k.imag = l
-    return k
+def _runs(part: Partition, xn: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per query i, the cells of volume xn[i] that meet [u[i], v[i]]: the first whose upper
+    end is ≥ u and the last whose lower end is ≤ v (both ends increase along a volume's
+    cells). One binary search per volume over that volume's float ends: the same answer as a
+    search over (volume, end) pairs, several times faster."""
+    first = np.empty(len(xn), dtype=np.int64)
+    last = np.empty(len(xn), dtype=np.int64)
+    if not len(xn):
+        return first, last
+    order = np.argsort(xn, kind="stable")
+    xs = xn[order]
+    cut = np.concatenate([[0], np.flatnonzero(xs[1:] != xs[:-1]) + 1, [len(xs)]])
+    for g0, g1 in zip(cut[:-1], cut[1:]):
+        x = int(xs[g0])
+        a, e = int(part.start[x]), int(part.start[x + 1])
+        idx = order[g0:g1]
+        first[idx] = a + np.searchsorted(part.hi[a:e], u[idx], side="left")
+        last[idx] = a + np.searchsorted(part.lo[a:e], v[idx], side="right") - 1
+    return first, last
 
 
 # ---------------------------------------------------------------------------------------------
@@ -315,20 +405,88 @@ class CounterProduct:
     """The abstraction × a counter j = 0..k of informative outcomes since the sample started
     (saturating at k): node j·C + c. An OUTCOME edge counts up, a SILENT one keeps the count,
     accumulation and declarations (new samples) reset it to 0. Same interface as
-    `Abstraction` for the interval iteration (`src`, `p_lo`, `p_hi`, `tstart`, `tgt`, …)."""
+    `Abstraction` for the interval iteration (`src`, `p_lo`, `p_hi`, `tstart`, `tgt`, …).
+
+    Node j·C + c has the hyperedges of c, in c's order, with targets moved to the level
+    `level_of(kind, j)`. Nothing is stored for it: the compiled kernel and `reach` read the
+    base abstraction's arrays; the flat arrays (k + 1 copies of the base's, the largest a run
+    would hold) are built only if a numpy path asks for them."""
 
     base: Abstraction
     k: int
-    src: np.ndarray
-    p_lo: np.ndarray
-    p_hi: np.ndarray
-    tstart: np.ndarray
-    tgt: np.ndarray
-    p_rel: float
 
     @property
     def n_cells(self) -> int:
         return (self.k + 1) * self.base.n_cells
+
+    @property
+    def p_rel(self) -> float:
+        return self.base.p_rel
+
+    def level_of(self, kind: np.ndarray, j) -> np.ndarray:
+        """The counter level after a hyperedge of `kind` taken at level j."""
+        return np.where(kind == EdgeKind.OUTCOME, np.minimum(np.asarray(j) + 1, self.k),
+                        np.where(kind == EdgeKind.SILENT, j, 0))
+
+    def reach(self, starts: np.ndarray) -> np.ndarray:
+        """Product nodes reachable from `starts` (the same mask as `reach_forward` on the flat
+        arrays), one breadth-first layer at a time over the base abstraction's arrays."""
+        ab, C = self.base, self.base.n_cells
+        mask = np.zeros(self.n_cells, dtype=bool)
+        frontier = np.unique(np.asarray(starts, dtype=np.int64))
+        mask[frontier] = True
+        while len(frontier):
+            j, c = np.divmod(frontier, C)
+            n_h = ab.hstart[c + 1] - ab.hstart[c]
+            h = _ranges(ab.hstart[c], ab.hstart[c + 1] - 1)
+            jn = self.level_of(ab.kind[h], np.repeat(j, n_h))
+            n_e = ab.tstart[h + 1] - ab.tstart[h]
+            t = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] + np.repeat(jn, n_e) * C
+            t = np.unique(t[~mask[t]])
+            mask[t] = True
+            frontier = t
+        return mask
+
+    # the flat arrays, for the numpy paths only
+
+    @cached_property
+    def _flat(self) -> dict[str, np.ndarray]:
+        ab, k = self.base, self.k
+        C, H, E = ab.n_cells, ab.n_hyperedges, ab.n_edges
+        if not H:
+            return {"src": ab.src, "p_lo": ab.p_lo, "p_hi": ab.p_hi, "tstart": ab.tstart, "tgt": ab.tgt}
+        src = np.empty((k + 1) * H, dtype=np.int64)
+        tstart = np.empty((k + 1) * H + 1, dtype=np.int64)
+        tgt = np.empty((k + 1) * E, dtype=np.int64)
+        for j in range(k + 1):  # level j's copy written in place
+            hs, es = slice(j * H, (j + 1) * H), slice(j * E, (j + 1) * E)
+            np.add(ab.src, j * C, out=src[hs])
+            np.add(ab.tstart[:-1], j * E, out=tstart[hs])
+            tgt[es] = ab.tgt
+            tgt[es] += np.repeat(self.level_of(ab.kind, j) * C, np.diff(ab.tstart))
+        tstart[-1] = (k + 1) * E
+        return {"src": src, "p_lo": np.tile(ab.p_lo, k + 1), "p_hi": np.tile(ab.p_hi, k + 1),
+                "tstart": tstart, "tgt": tgt}
+
+    @property
+    def src(self) -> np.ndarray:
+        return self._flat["src"]
+
+    @property
+    def p_lo(self) -> np.ndarray:
+        return self._flat["p_lo"]
+
+    @property
+    def p_hi(self) -> np.ndarray:
+        return self._flat["p_hi"]
+
+    @property
+    def tstart(self) -> np.ndarray:
+        return self._flat["tstart"]
+
+    @property
+    def tgt(self) -> np.ndarray:
+        return self._flat["tgt"]
 
     @cached_property
     def edge_src(self) -> np.ndarray:
@@ -340,6 +498,11 @@ class CounterProduct:
         return sp.csr_matrix((np.ones(len(self.tgt), dtype=np.int8), (self.edge_src, self.tgt)),
                              shape=(n, n))
 
+    @cached_property
+    def hstart(self) -> np.ndarray:
+        """Hyperedges of node v: hstart[v]:hstart[v+1] (`src` is sorted: level after level)."""
+        return np.searchsorted(self.src, np.arange(self.n_cells + 1), side="left")
+
     def lift(self, mask: np.ndarray, levels: range | None = None) -> np.ndarray:
         """A cell mask copied to the counter levels `levels` (default all), False elsewhere."""
         out = np.zeros(self.n_cells, dtype=bool)
@@ -350,21 +513,6 @@ class CounterProduct:
 
 
 def counter_product(ab: Abstraction, k: int) -> CounterProduct:
-    C, H, E = ab.n_cells, ab.n_hyperedges, ab.n_edges
-    # level j's copy of the graph written in place (no per-level temporaries to concatenate)
-    src = np.empty((k + 1) * H, dtype=np.int64)
-    tstart = np.empty((k + 1) * H + 1, dtype=np.int64)
-    tgt = np.empty((k + 1) * E, dtype=np.int64)
-    outcome, silent = ab.kind == EdgeKind.OUTCOME, ab.kind == EdgeKind.SILENT
-    for j in range(k + 1):
-        hs, es = slice(j * H, (j + 1) * H), slice(j * E, (j + 1) * E)
-        np.add(ab.src, j * C, out=src[hs])
-        np.add(ab.tstart[:-1], j * E, out=tstart[hs])
-        jn = np.where(outcome, min(j + 1, k), np.where(silent, j, 0)) * C  # the target level
-        tgt[es] = ab.tgt
-        tgt[es] += np.repeat(jn, np.diff(ab.tstart))
-    tstart[-1] = (k + 1) * E
-    return CounterProduct(base=ab, k=k, src=src, p_lo=np.tile(ab.p_lo, k + 1),
-                          p_hi=np.tile(ab.p_hi, k + 1), tstart=tstart, tgt=tgt,
-                          p_rel=ab.p_rel) if H else CounterProduct(
-        base=ab, k=k, src=ab.src, p_lo=ab.p_lo, p_hi=ab.p_hi, tstart=ab.tstart, tgt=ab.tgt, p_rel=ab.p_rel)
+    if (k + 1) * ab.n_cells >= 2 ** 31:
+        raise ValueError(f"a counter product of {(k + 1) * ab.n_cells} nodes: more than 32-bit indices hold")
+    return CounterProduct(base=ab, k=k)

@@ -30,13 +30,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from verify.abstraction import native
-from verify.abstraction.graph import _ranges
+from verify.abstraction.graph import CounterProduct, _ranges
 from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
 
@@ -58,6 +59,7 @@ class _Block:
 
     n_cells: int
     n_src: int
+    n_hyperedges: int
     levels: int  # sparse-table levels needed (the longest run < 2^levels)
     qa: np.ndarray  # (H,) flat index level·C + first
     qb: np.ndarray  # (H,) flat index level·C + last − 2^level + 1
@@ -133,16 +135,113 @@ def _block(ab, h: np.ndarray, src_pos: np.ndarray, n_src: int) -> _Block:
     n = int(np.max(np.bincount(src_pos, minlength=1))) if len(h) else 0
     rel = (n + 2) * ULP
     p_rel = float(getattr(ab, "p_rel", 0.0))
-    flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] if len(h) else np.zeros(0, np.int64)
+    flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] if len(h) else np.zeros(0, np.int32)
     ts = np.concatenate([[0], np.cumsum(length)]).astype(np.int64)
     hptr = np.searchsorted(src_pos, np.arange(n_src + 1), side="left").astype(np.int64)
-    return _Block(n_cells=C, n_src=n_src, levels=levels, qa=qa, qb=qb,
+    return _Block(n_cells=C, n_src=n_src, n_hyperedges=len(h), levels=levels, qa=qa, qb=qb,
                   plo=np.ascontiguousarray(ab.p_lo[h], dtype=np.float64),
                   phi=np.ascontiguousarray(ab.p_hi[h], dtype=np.float64),
                   src_pos=np.asarray(src_pos, dtype=np.int64), hptr=hptr, ts=ts,
-                  flat=np.ascontiguousarray(flat, dtype=np.int64),
+                  flat=np.ascontiguousarray(flat, dtype=np.int32),
                   rel_lo=1.0 - (1.0 - rel) * (1.0 - p_rel), rel_hi=(1.0 + rel) * (1.0 + p_rel) - 1.0 + 2 * ULP,
                   absolute=(n + 1) * TINY)
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """The operators of a set of source cells for the compiled kernel, which reads the
+    abstraction's own arrays (`hstart`, `tstart`, `tgt`, `p_lo`, `p_hi`): nothing is copied
+    per block. Same sums in the same order as `_Block`, so the same numbers to the bit."""
+
+    fn: Any  # the ctypes function
+    cells: np.ndarray
+    hstart: np.ndarray
+    tstart: np.ndarray
+    tgt: np.ndarray
+    plo: np.ndarray
+    phi: np.ndarray
+    n_hyperedges: int
+    rel_lo: float
+    rel_hi: float
+    absolute: float
+
+    def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n = len(self.cells)
+        lo, hi = np.empty(n), np.empty(n)
+        self.fn(n, self.cells, self.hstart, self.tstart, self.tgt, self.plo, self.phi,
+                np.ascontiguousarray(L, dtype=np.float64), np.ascontiguousarray(U, dtype=np.float64),
+                self.rel_lo, self.rel_hi, self.absolute, lo, hi)
+        return lo, hi
+
+
+@dataclass(frozen=True)
+class _ProductCells:
+    """`_Cells` for nodes of a counter product, read from its base abstraction's arrays."""
+
+    fn: Any  # the ctypes function
+    nodes: np.ndarray
+    C: int
+    k: int
+    base: Any  # the product's base Abstraction
+    n_hyperedges: int
+    rel_lo: float
+    rel_hi: float
+    absolute: float
+
+    def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, b = len(self.nodes), self.base
+        lo, hi = np.empty(n), np.empty(n)
+        self.fn(n, self.nodes, self.C, self.k, b.hstart, b.kind, b.tstart, b.tgt,
+                b.p_lo, b.p_hi, np.ascontiguousarray(L, dtype=np.float64),
+                np.ascontiguousarray(U, dtype=np.float64), self.rel_lo, self.rel_hi, self.absolute, lo, hi)
+        return lo, hi
+
+
+def _rounding(ab, n: int) -> dict:
+    """Outward rounding of a cell whose largest sum has n terms (module docstring)."""
+    rel = (n + 2) * ULP
+    p_rel = float(getattr(ab, "p_rel", 0.0))
+    return {"rel_lo": 1.0 - (1.0 - rel) * (1.0 - p_rel),
+            "rel_hi": (1.0 + rel) * (1.0 + p_rel) - 1.0 + 2 * ULP, "absolute": (n + 1) * TINY}
+
+
+def _hstart(ab) -> np.ndarray:
+    h = getattr(ab, "hstart", None)
+    return np.searchsorted(ab.src, np.arange(ab.n_cells + 1), side="left") if h is None else h
+
+
+def _c64(a: np.ndarray, dtype) -> np.ndarray:
+    """`a` as a C-contiguous array of `dtype` (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
+def _operator(ab, cells: np.ndarray):
+    """One application of the interval operators to `cells`: the compiled kernel on the
+    abstraction's arrays where it is available, else a `_Block` of copied hyperedges."""
+    cells = _c64(cells, np.int64)
+    if isinstance(ab, CounterProduct) and native.product_kernel() is not None:
+        b, C = ab.base, ab.base.n_cells
+        if _native_arrays(b):
+            per = b.hstart[cells % C + 1] - b.hstart[cells % C]
+            return _ProductCells(fn=native.product_kernel(), nodes=cells, C=C, k=ab.k, base=b,
+                                 n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
+    fn = native.cells_kernel()
+    if fn is None:
+        h, pos = _cell_hyperedges(ab, cells)
+        return _block(ab, h, pos, len(cells))
+    hstart = _c64(_hstart(ab), np.int64)
+    per = hstart[cells + 1] - hstart[cells]
+    return _Cells(fn=fn, cells=cells, hstart=hstart, tstart=_c64(ab.tstart, np.int64),
+                  tgt=_c64(ab.tgt, np.int32), plo=_c64(ab.p_lo, np.float64), phi=_c64(ab.p_hi, np.float64),
+                  n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
+
+
+def _native_arrays(b) -> bool:
+    """Whether an abstraction's arrays have the dtypes and layout the product kernel reads."""
+    ok = all(getattr(b, f).dtype == np.int64 and getattr(b, f).flags.c_contiguous
+             for f in ("hstart", "tstart")) and b.tgt.dtype == np.int32 and b.tgt.flags.c_contiguous
+    return ok and b.kind.dtype == np.int8 and b.kind.flags.c_contiguous and all(
+        getattr(b, f).dtype == np.float64 and getattr(b, f).flags.c_contiguous for f in ("p_lo", "p_hi"))
 
 
 def _cell_hyperedges(ab, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -163,13 +262,12 @@ def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray
     is nowhere larger), from which no later step can rise. `cap` is a sound ceiling of the
     values (1 for probabilities), so a saturated upper bound is a post-fixpoint too."""
     cells = np.flatnonzero(active & ~absorbing)
-    h, pos = _cell_hyperedges(ab, cells)
-    blk = _block(ab, h, pos, len(cells))
+    blk = _operator(ab, cells)
     L = np.where(absorbing, absorb_lo, 0.0)
     U = np.where(absorbing, absorb_hi, 0.0)
     done = 1
     for done in range(1, steps):
-        if not len(h):
+        if not blk.n_hyperedges:
             break
         lo, hi = blk.apply(L, U)
         hi = np.minimum(hi, cap)
@@ -186,10 +284,7 @@ def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarr
     per-step `reward` of every non-absorbing cell on the way (None: no reward), from below
     (starting at 0) and above (starting at `upper_init`, a sound overestimate)."""
     levels, cyclic = _levels(ab, active, absorbing, cut)
-    blocks = []
-    for cells in levels:
-        h, pos = _cell_hyperedges(ab, cells)
-        blocks.append(_block(ab, h, pos, len(cells)))
+    blocks = [_operator(ab, cells) for cells in levels]
     L = np.where(absorbing, absorb_lo, 0.0)
     U = np.where(absorbing, absorb_hi, upper_init)
     converged, sweeps = False, 0

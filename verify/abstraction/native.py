@@ -24,41 +24,88 @@ import numpy as np
 
 SOURCE = r"""
 #include <math.h>
+#include <stddef.h>
 #include <stdint.h>
 
-/* One application of the lower and upper interval operators to n sources. Hyperedges of
-   source i are hptr[i]..hptr[i+1]-1 (local indices); hyperedge h has end probabilities
-   plo[h], phi[h] and the target run tgt[ts[h]..ts[h+1]-1]. Results rounded outward. */
-void interval_apply(int64_t n, const int64_t *hptr, const int64_t *ts, const int64_t *tgt,
+/* Hyperedges h0..h1-1 of one source: hyperedge h has end probabilities plo[h], phi[h] and the
+   target run tgt[ts[h]..ts[h+1]-1] (+ off, the level of a counter product). The two end sums
+   of the lower and upper operators, then the outward rounding, written to *lo and *hi.
+   kind == NULL: every hyperedge keeps off; else off is chosen per hyperedge (see below). */
+static void one_source(int64_t h0, int64_t h1, const int64_t *ts, const int32_t *tgt,
+                       const int8_t *kind, int64_t j, int64_t k, int64_t C,
+                       const double *plo, const double *phi, const double *L, const double *U,
+                       double rel_lo, double rel_hi, double absolute, double *out_lo, double *out_hi)
+{
+    double alo = 0.0, blo = 0.0, ahi = 0.0, bhi = 0.0;
+    int some = 0;
+    for (int64_t h = h0; h < h1; h++) {
+        /* counter product: an outcome (kind 0) counts up to k, silent (1) keeps the level,
+           anything else starts a new sample (level 0); 64-bit: (k + 1)·C may pass 2^31 */
+        int64_t off = kind == NULL ? 0 : (kind[h] == 0 ? (j + 1 < k ? j + 1 : k) : (kind[h] == 1 ? j : 0)) * C;
+        int64_t t = ts[h], e = ts[h + 1];
+        double mlo = L[tgt[t] + off], mhi = U[tgt[t] + off];
+        for (t = t + 1; t < e; t++) {
+            double l = L[tgt[t] + off], u = U[tgt[t] + off];
+            if (l < mlo) mlo = l;
+            if (u > mhi) mhi = u;
+        }
+        alo += plo[h] * mlo; blo += phi[h] * mlo;
+        ahi += plo[h] * mhi; bhi += phi[h] * mhi;
+        if (mhi != 0.0) some = 1;
+    }
+    double lo = alo < blo ? alo : blo;
+    double hi = ahi > bhi ? ahi : bhi;
+    lo = nextafter(lo * (1.0 - rel_lo) - absolute, -INFINITY);
+    *out_lo = lo > 0.0 ? lo : 0.0;
+    *out_hi = some ? nextafter(hi * (1.0 + rel_hi) + absolute, INFINITY) : 0.0;
+}
+
+/* One application of the lower and upper interval operators to n sources whose hyperedges
+   were copied into a block: source i has the local hyperedges hptr[i]..hptr[i+1]-1. */
+void interval_apply(int64_t n, const int64_t *hptr, const int64_t *ts, const int32_t *tgt,
                     const double *plo, const double *phi, const double *L, const double *U,
                     double rel_lo, double rel_hi, double absolute, double *out_lo, double *out_hi)
 {
+    for (int64_t i = 0; i < n; i++)
+        one_source(hptr[i], hptr[i + 1], ts, tgt, NULL, 0, 0, 0, plo, phi, L, U,
+                   rel_lo, rel_hi, absolute, out_lo + i, out_hi + i);
+}
+
+/* The same for the cells cells[0..n-1], reading the abstraction's own arrays: the
+   hyperedges of cell c are hstart[c]..hstart[c+1]-1. Nothing is copied per block. */
+void interval_apply_cells(int64_t n, const int64_t *cells, const int64_t *hstart,
+                          const int64_t *tstart, const int32_t *tgt,
+                          const double *plo, const double *phi, const double *L, const double *U,
+                          double rel_lo, double rel_hi, double absolute,
+                          double *out_lo, double *out_hi)
+{
+    for (int64_t i = 0; i < n; i++)
+        one_source(hstart[cells[i]], hstart[cells[i] + 1], tstart, tgt, NULL, 0, 0, 0, plo, phi,
+                   L, U, rel_lo, rel_hi, absolute, out_lo + i, out_hi + i);
+}
+
+/* The same for nodes of the product of an abstraction (C cells) with a counter 0..k: node
+   v = j*C + c has the hyperedges of cell c, targets moved to their level. Nothing of the
+   product is stored. */
+void interval_apply_product(int64_t n, const int64_t *nodes, int64_t C, int64_t k,
+                            const int64_t *hstart, const int8_t *kind,
+                            const int64_t *tstart, const int32_t *tgt,
+                            const double *plo, const double *phi, const double *L, const double *U,
+                            double rel_lo, double rel_hi, double absolute,
+                            double *out_lo, double *out_hi)
+{
     for (int64_t i = 0; i < n; i++) {
-        double alo = 0.0, blo = 0.0, ahi = 0.0, bhi = 0.0;
-        int some = 0;
-        for (int64_t h = hptr[i]; h < hptr[i + 1]; h++) {
-            int64_t t = ts[h], e = ts[h + 1];
-            double mlo = L[tgt[t]], mhi = U[tgt[t]];
-            for (t = t + 1; t < e; t++) {
-                double l = L[tgt[t]], u = U[tgt[t]];
-                if (l < mlo) mlo = l;
-                if (u > mhi) mhi = u;
-            }
-            alo += plo[h] * mlo; blo += phi[h] * mlo;
-            ahi += plo[h] * mhi; bhi += phi[h] * mhi;
-            if (mhi != 0.0) some = 1;
-        }
-        double lo = alo < blo ? alo : blo;
-        double hi = ahi > bhi ? ahi : bhi;
-        lo = nextafter(lo * (1.0 - rel_lo) - absolute, -INFINITY);
-        out_lo[i] = lo > 0.0 ? lo : 0.0;
-        out_hi[i] = some ? nextafter(hi * (1.0 + rel_hi) + absolute, INFINITY) : 0.0;
+        int64_t j = nodes[i] / C, c = nodes[i] % C;
+        one_source(hstart[c], hstart[c + 1], tstart, tgt, kind, j, k, C, plo, phi, L, U,
+                   rel_lo, rel_hi, absolute, out_lo + i, out_hi + i);
     }
 }
 """
 
 _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+_I8 = np.ctypeslib.ndpointer(dtype=np.int8, flags="C_CONTIGUOUS")
+_I32 = np.ctypeslib.ndpointer(dtype=np.int32, flags="C_CONTIGUOUS")
 
 
 def _cache_dir() -> Path:
@@ -74,8 +121,8 @@ def _cache_dir() -> Path:
 
 
 @lru_cache(maxsize=1)
-def kernel():
-    """The compiled `interval_apply`, or None (no compiler, a failed build, or disabled)."""
+def _library():
+    """The compiled library, or None (no compiler, a failed build, or disabled)."""
     if os.environ.get("LIFEDET_NO_NATIVE", "") not in ("", "0"):
         return None
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -98,11 +145,51 @@ def kernel():
         except (OSError, subprocess.SubprocessError):
             return None
     try:
-        so = ctypes.CDLL(str(lib))
+        return ctypes.CDLL(str(lib))
     except OSError:
+        return None
+
+
+@lru_cache(maxsize=1)
+def kernel():
+    """The compiled `interval_apply` (hyperedges copied into a block), or None."""
+    so = _library()
+    if so is None:
         return None
     fn = so.interval_apply
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I64, _F64, _F64, _F64, _F64,
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _F64, _F64, _F64, _F64,
                    ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
     return fn
+
+
+@lru_cache(maxsize=1)
+def cells_kernel():
+    """The compiled `interval_apply_cells` (the abstraction's arrays read in place), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.interval_apply_cells
+    fn.restype = None
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I64, _I32, _F64, _F64, _F64, _F64,
+                   ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
+    return fn
+
+
+@lru_cache(maxsize=1)
+def product_kernel():
+    """The compiled `interval_apply_product` (a counter product read from its base), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.interval_apply_product
+    fn.restype = None
+    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, _I8, _I64, _I32,
+                   _F64, _F64, _F64, _F64, ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
+    return fn
+
+
+def reset() -> None:
+    """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
+    for f in (_library, kernel, cells_kernel, product_kernel):
+        f.cache_clear()

@@ -23,13 +23,13 @@ from collections.abc import Callable
 from typing import Any
 
 from verify.properties.common import Kind, Param
-from verify.properties.confidence import check_declaration_confidence
+from verify.properties.confidence import ahead_declaration_confidence, check_declaration_confidence
 from verify.properties.evidence import check_evidence_before_declaration
-from verify.properties.feasible import check_feasible_actions
+from verify.properties.feasible import ahead_feasible_actions, check_feasible_actions
 from verify.properties.liveness import check_declares_eventually, check_declares_within, check_mean_steps_to_declaration
 from verify.properties.misclassification import check_misclassification_bound
 from verify.properties.robustness import check_robust_to
-from verify.properties.threshold import check_threshold_structure
+from verify.properties.threshold import ahead_threshold_structure, check_threshold_structure
 from verify.subject import Scope, Subject
 from verify.verdict import Verdict
 
@@ -44,7 +44,8 @@ _RISK = (Param("max_probability", "budget", required=False,
 
 KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("feasible_actions", _RISK, _ANY, check_feasible_actions,
-         "never an instrument whose volume use exceeds the chamber volume", event=True),
+         "never an instrument whose volume use exceeds the chamber volume", event=True,
+         ahead=ahead_feasible_actions),
     Kind("declares_eventually", (), _ANY, check_declares_eventually,
          "with probability 1 a declaration follows (every bottom SCC of the closed loop declares)",
          liveness=True),
@@ -60,13 +61,14 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("declaration_confidence", (Param("min_posterior", "table[probability]",
                                           doc="hidden class -> minimum posterior of the declared class"),) + _RISK,
          _ANY, check_declaration_confidence,
-         "declare class y only when P(y) ≥ min_posterior[y]", declaration_safety=True, event=True),
+         "declare class y only when P(y) ≥ min_posterior[y]", declaration_safety=True, event=True,
+         ahead=ahead_declaration_confidence),
     Kind("evidence_before_declaration", (Param("min_outcomes", "int", doc="k ≥ 1"),) + _RISK, _LOOP,
          check_evidence_before_declaration, "at least k instrument outcomes since the sample started before a declaration",
          declaration_safety=True, event=True),
     Kind("threshold_structure", _RISK, _ANY, check_threshold_structure,
          "per volume the biotic region is one upper interval and the abiotic region one lower interval",
-         declaration_safety=True, event=True),
+         declaration_safety=True, event=True, ahead=ahead_threshold_structure),
     Kind("misclassification_bound", (Param("epsilon", "probability"),), _ANY, check_misclassification_bound,
          "P(the first declaration after a sample starts is wrong) ≤ ε from every start point",
          declaration_safety=True),
@@ -90,6 +92,10 @@ def thresholds_of(props) -> tuple[float, ...]:
 def run(s: Subject, props, on_done: Callable | None = None) -> list[tuple[Any, Verdict, float]]:
     """Check every property; (property, verdict, seconds) in spec order."""
     byid = {p.id: p for p in props}
+    for p in props:  # z3 second opinions start now, in a background thread, beside the rest
+        ahead = KINDS[p.kind].ahead
+        if ahead is not None:
+            ahead(s, p)
     out = []
     for p in props:
         t = time.perf_counter()

@@ -41,6 +41,7 @@ class Kind:
     declaration_safety: bool = False  # a "never a wrong declaration" kind: needs a liveness pair
     liveness: bool = False  # a time-to-declaration kind
     event: bool = False  # a bad event with a probability: accepts max_probability and horizon
+    ahead: Callable[..., None] | None = None  # (subject, prop): start slow work in the background
 
 def need_two_classes(s: Subject, prop) -> None:
     if not s.two_class:

@@ -8,7 +8,7 @@ import numpy as np
 
 from lifedet.errors import InputError
 from verify.properties.common import need_two_classes
-from verify.properties.region_check import region_check
+from verify.properties.region_check import region_check, smt_ahead
 from verify.properties.risk import check_event, plain_event
 from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
@@ -63,6 +63,14 @@ def check_declaration_confidence(s: Subject, prop, siblings=None) -> Verdict:
     return check_event(s, prop, "reachable declaration below its confidence threshold",
                        plain_event(m, bad, lambda ab, active: cells_below(ab, active, surely=False)),
                        bad_cells_finder(s, prop.scope, bad), final)
+
+
+def ahead_declaration_confidence(s: Subject, prop) -> None:
+    try:
+        mp = min_posterior(s, prop)
+    except InputError:
+        return  # the check reports it
+    smt_ahead(s, prop, lambda x, A, act: _smt_confidence(s, x, A, act, mp))
 
 
 def _smt_confidence(s: Subject, x: int, A, act, mp: dict[int, float]):

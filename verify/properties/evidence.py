@@ -6,7 +6,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.model import ActionKind
-from verify.abstraction.graph import Abstraction, EdgeKind, counter_product, reach_forward, reach_mask
+from verify.abstraction.graph import Abstraction, EdgeKind, counter_product
 from verify.properties.common import need_two_classes
 from verify.properties.risk import Event, check_event
 from verify.properties.search import Candidates, likely_paths
@@ -25,29 +25,35 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
     def find(ab: Abstraction, active: np.ndarray):
         part = ab.partition
         C = ab.n_cells
-        g = ab.weighted.tocoo()
-        es, et, w = g.row, g.col, g.data
-        # the counter step depends on the source cell's action only
-        kind_c = np.full(C, int(EdgeKind.DECLARE), dtype=np.int64)
-        kind_c[ab.src] = ab.kind
-        kind = kind_c[es]
-        rows, cols, ws = [], [], []
-        for j in range(k + 1):
-            jn = np.where(kind == EdgeKind.OUTCOME, min(j + 1, k), np.where(kind == EdgeKind.SILENT, j, 0))
-            rows.append(j * C + es)
-            cols.append(jn * C + et)
-            ws.append(w)
         n = (k + 1) * C
-        prod = sp.csr_matrix((np.concatenate(ws), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        prod_g = counter_product(ab, k)
         starts = s.starts(part, prop.scope)
         starts = starts[active[starts]]
         dec = m.kind[part.action] == ActionKind.DECLARE
         bad = np.zeros(n, dtype=bool)
         for j in range(k):
             bad[j * C:(j + 1) * C] = dec & active
-        reached = reach_mask(prod, starts)
+        reached = prod_g.reach(starts)  # the product graph's reachability, from the base arrays
         info = {"product_nodes": int(n), "counter_levels": k + 1,
                 "bad_product_nodes_reached": int((bad & reached).sum())}
+        if not (bad & reached).any():
+            return Candidates([], info)
+        # the weighted product graph, for the most probable paths: the counter step depends on
+        # the source cell's action only, so product row j·C + c is base row c with its columns
+        # moved to one level — CSR assembled level by level
+        g = ab.weighted_from(active)
+        kind_c = np.full(C, int(EdgeKind.DECLARE), dtype=np.int64)
+        kind_c[ab.src] = ab.kind
+        idx = np.int32 if n < 2 ** 31 and (k + 1) * g.nnz < 2 ** 31 else np.int64
+        per_row = np.diff(g.indptr)
+        indptr = np.concatenate([g.indptr[:-1].astype(idx) + j * g.nnz for j in range(k + 1)] +
+                                [np.array([(k + 1) * g.nnz], dtype=idx)])
+        indices = np.empty((k + 1) * g.nnz, dtype=idx)
+        for j in range(k + 1):
+            shift = (prod_g.level_of(kind_c, j) * C).astype(idx)
+            np.add(g.indices, np.repeat(shift, per_row), out=indices[j * g.nnz:(j + 1) * g.nnz])
+        prod = sp.csr_matrix((np.tile(g.data, k + 1), indices, indptr), shape=(n, n))
+        del g, indices, indptr
         paths = likely_paths(prod, starts, bad & reached, s.budget.candidates)
         return Candidates([[c % C for c in p] for p in paths], info)
 
@@ -68,7 +74,7 @@ def check_evidence_before_declaration(s: Subject, prop, siblings=None) -> Verdic
     def event(ab: Abstraction, active: np.ndarray, starts: np.ndarray) -> Event:
         prod = counter_product(ab, k)
         dec = m.kind[ab.partition.action] == ActionKind.DECLARE
-        reach = reach_forward(prod, starts)  # product nodes the scope's starts reach
+        reach = prod.reach(starts)  # product nodes the scope's starts reach
         bad = prod.lift(dec & active, range(k)) & reach  # a declaration at counter level < k
         return Event(prod, reach, bad, bad, prod.lift(dec), starts)
 

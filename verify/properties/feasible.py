@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from verify.properties.common import need_two_classes
-from verify.properties.region_check import region_check
+from verify.properties.region_check import region_check, smt_ahead
 from verify.properties.risk import check_event, plain_event
 from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
@@ -32,6 +32,10 @@ def check_feasible_actions(s: Subject, prop, siblings=None) -> Verdict:
 
     return check_event(s, prop, "reachable infeasible instrument use", plain_event(m, bad),
                        bad_cells_finder(s, prop.scope, bad), lambda x, b, a: not m.feasible[a, x])
+
+def ahead_feasible_actions(s: Subject, prop) -> None:
+    smt_ahead(s, prop, lambda x, A, act: _smt_infeasible(s, x, A, act))
+
 
 def _smt_infeasible(s: Subject, x: int, A, act):
     from verify.regions import smt

@@ -43,7 +43,7 @@ def check_declares_eventually(s: Subject, prop, siblings=None) -> Verdict:
         if not target.any():
             return Candidates([], info, proof="every reachable cell declares with probability 1 "
                               "however the abstraction's choices are resolved (no cell can avoid declaring)")
-        paths = likely_paths(ab.weighted, scope_starts(s, ab, active, prop.scope), target,
+        paths = likely_paths(ab.weighted_from(active), scope_starts(s, ab, active, prop.scope), target,
                               s.budget.candidates)
 
         def final(x: int, b: Fraction, a: int) -> bool:

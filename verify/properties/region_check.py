@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from verify.regions import exact as RG
-from verify.subject import Subject
+from verify.subject import Scope, Subject
 from verify.verdict import Status, Step, Trace, Verdict
 
 
@@ -41,20 +41,44 @@ def volume_alpha(s: Subject, x: int) -> tuple[np.ndarray, np.ndarray]:
     return A[~dominated], act[~dominated]
 
 
-def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], list],
-                  smt_defect: Callable[[int, np.ndarray, np.ndarray], Any]) -> Verdict:
-    """A region property over every belief of every volume: exact regions decide (two
-    classes), z3 agrees or the verdict is INCONCLUSIVE; z3 decides for more classes."""
-    X = s.model.n_volumes
-    found, checked_smt = [], 0
-    answers: dict[bytes, Any] = {}  # identical volumes (same vectors, same feasibility) get one query
+SmtQuery = Callable[[int, np.ndarray, np.ndarray], Any]
 
-    def smt(x: int):
+
+def smt_answers(s: Subject, smt_defect: SmtQuery) -> tuple[list[Any], int]:
+    """z3's answer at every volume (a witness or None) and the number of distinct queries:
+    identical volumes (same vectors, same feasibility) get one."""
+    answers: dict[bytes, Any] = {}
+    out = []
+    for x in range(s.model.n_volumes):
         A, act = volume_alpha(s, x)
         key = A.tobytes() + act.tobytes() + s.model.feasible[:, x].tobytes()
         if key not in answers:
             answers[key] = smt_defect(x, A, act)
-        return answers[key]
+        out.append(answers[key])
+    return out, len(answers)
+
+
+def smt_ahead(s: Subject, prop, smt_defect: SmtQuery) -> None:
+    """Start the property's z3 queries in the background (`Subject.ahead`), so they run while
+    the properties before it are checked."""
+    if prop.scope == Scope.ALL and (s.budget.smt or not s.two_class):
+        s.ahead(("smt", prop.id), lambda: smt_answers(s, smt_defect))
+
+
+def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], list],
+                 smt_defect: SmtQuery) -> Verdict:
+    """A region property over every belief of every volume: exact regions decide (two
+    classes), z3 agrees or the verdict is INCONCLUSIVE; z3 decides for more classes."""
+    X = s.model.n_volumes
+    found, checked_smt = [], 0
+    by_volume: list[Any] = []
+    answers = 0
+
+    def smt(x: int):
+        nonlocal by_volume, answers
+        if not by_volume:
+            by_volume, answers = s.result_ahead(("smt", prop.id), lambda: smt_answers(s, smt_defect))
+        return by_volume[x]
 
     if s.two_class:
         for x in range(X):
@@ -70,7 +94,7 @@ def region_check(s: Subject, prop, what: str, regions_defects: Callable[[int], l
                     return _smt_disagree(prop.kind, x, bool(ws), z is not None)
             found.extend(ws)
         ev = {"volumes": X, "defects": len(found), "smt_checked_volumes": checked_smt,
-              "smt_queries": len(answers),
+              "smt_queries": answers,
               "float_region_mismatches": list(s.regions.mismatches[:5]),
               "witnesses": [w.as_dict() for w in found[:10]]}
         if found:

@@ -127,7 +127,7 @@ def bad_cells_finder(s: Subject, scope: Scope, bad_of: Callable[[Abstraction, np
         info = {"bad_cells": int(bad.sum())}
         if not bad.any():
             return Candidates([], info)
-        return Candidates(likely_paths(ab.weighted, scope_starts(s, ab, active, scope), bad,
+        return Candidates(likely_paths(ab.weighted_from(active), scope_starts(s, ab, active, scope), bad,
                                         s.budget.candidates), info)
     return find
 

@@ -7,7 +7,7 @@ from fractions import Fraction
 import numpy as np
 
 from verify.properties.common import need_two_classes
-from verify.properties.region_check import region_check
+from verify.properties.region_check import region_check, smt_ahead
 from verify.properties.risk import check_event, plain_event
 from verify.properties.search import bad_cells_finder
 from verify.regions import exact as RG
@@ -71,6 +71,10 @@ def check_threshold_structure(s: Subject, prop, siblings=None) -> Verdict:
     return check_event(s, prop, "reachable belief in a declaration island or out-of-order "
                        "declaration region", plain_event(m, bad), bad_cells_finder(s, prop.scope, bad),
                        final, post)
+
+def ahead_threshold_structure(s: Subject, prop) -> None:
+    smt_ahead(s, prop, lambda x, A, act: _smt_threshold(s, x, A, act))
+
 
 def _smt_threshold(s: Subject, x: int, A, act):
     from verify.regions import smt

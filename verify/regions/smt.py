@@ -19,6 +19,7 @@ so the final answer is exact.
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -49,80 +50,169 @@ def exact_winner(alpha: np.ndarray, actions: np.ndarray, b: Sequence[Fraction]) 
 
 
 # ---------------------------------------------------------------------------------------------
-# encoding helpers
+# encoding helpers: each query is SMT-LIB text, parsed and solved inside z3 in a z3 context of
+# the calling thread (building it as z3 Python objects cost more than solving it, and held the
+# interpreter lock throughout; a background thread can now run the queries beside the
+# verifier's numpy work)
 
 
-def _z3():
-    import z3
+_local = threading.local()
 
-    return z3
+
+def _ctx():
+    """This thread's z3 context (z3 is thread-safe with one context per thread)."""
+    ctx = getattr(_local, "ctx", None)
+    if ctx is None:
+        import z3
+
+        ctx = _local.ctx = z3.Context()
+    return ctx
 
 
 @functools.lru_cache(maxsize=1 << 16)
-def _q(v: float):
-    """The double `v` as an exact z3 rational. (`z3.RealVal` of the Fraction builds the same
-    numeral as `z3.Q(num, den)` without Q's simplify call: 7× faster, and the queries build
-    thousands of them, the same alpha entries again for every threshold and tier: cached.)"""
-    return _z3().RealVal(Fraction(float(v)))
+def _num(v: Fraction) -> str:
+    """An exact rational as an SMT-LIB real term (the same alpha entries recur in every query)."""
+    n, d = abs(v.numerator), v.denominator
+    t = f"{n}.0" if d == 1 else f"(/ {n}.0 {d}.0)"
+    return f"(- {t})" if v < 0 else t
 
 
-def _dot(row: np.ndarray, b: list):
-    z3 = _z3()
-    return z3.Sum([_q(a) * y for a, y in zip(row, b)])
+@functools.lru_cache(maxsize=1 << 16)
+def _q(v: float) -> str:
+    """The double `v` as an exact SMT-LIB rational."""
+    return _num(Fraction(float(v)))
 
 
-def _simplex(s, name: str, n: int, total=None) -> list:
-    z3 = _z3()
-    b = [z3.Real(f"{name}{i}") for i in range(n)]
-    s.add(*[y >= 0 for y in b])
-    s.add(z3.Sum(b) == (1 if total is None else total))
-    return b
+class _Query:
+    """SMT-LIB text of one query: declarations and assertions, then solved and read."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def real(self, name: str) -> str:
+        self.lines.append(f"(declare-const {name} Real)")
+        return name
+
+    def add(self, *terms: str) -> None:
+        for t in terms:
+            self.lines.append(f"(assert {t})")
+
+    def simplex(self, name: str, n: int, total: str = "1.0") -> "_Vec":
+        """A (scaled) belief: n non-negative reals summing to `total`. Two classes need one
+        variable (b0 = total − b1): the queries are then two-dimensional, ~1.5× faster."""
+        if n == 2:
+            x = self.real(f"{name}1")
+            self.add(f"(>= {x} 0.0)", f"(<= {x} {total})")
+            return _Vec([f"(- {total} {x})", x], total, (None, x))
+        b = [self.real(f"{name}{i}") for i in range(n)]
+        self.add(*[f"(>= {y} 0.0)" for y in b])
+        self.add(f"(= (+ {' '.join(b)}) {total})" if n > 1 else f"(= {b[0]} {total})")
+        return _Vec(b, total, tuple(b))
+
+    def solve(self):
+        """(z3 result, model or None) of the query in this thread's context."""
+        import z3
+
+        # equalities eliminated first (the simplex sums): ~1.4× faster than the default solver
+        s = z3.Then("simplify", "solve-eqs", "smt", ctx=_ctx()).solver()
+        s.from_string("\n".join(self.lines))
+        r = s.check()
+        return r, (s.model() if r == z3.sat else None)
+
+
+@dataclass(frozen=True)
+class _Vec:
+    """A (scaled) belief in a query: its coordinates as terms, their sum `total`, and the
+    declared variable behind each coordinate (None where it is derived)."""
+
+    terms: list[str]
+    total: str
+    names: tuple[str | None, ...]
+
+    def __getitem__(self, i: int) -> str:
+        return self.terms[i]
+
+    def __add__(self, other: "_Vec") -> "_Vec":
+        return _Vec([f"(+ {u} {v})" for u, v in zip(self.terms, other.terms)],
+                    f"(+ {self.total} {other.total})", (None,) * len(self.terms))
+
+    def read(self, val: Callable, total: Fraction = Fraction(1)) -> tuple[Fraction, ...]:
+        """The coordinates' values in a model (`total`: the value of the sum)."""
+        if len(self.terms) == 2 and self.names[0] is None:
+            x = val(self.names[1])
+            return (total - x, x)
+        return tuple(val(y) for y in self.names)
+
+
+def _dot(row: np.ndarray, b: _Vec) -> str:
+    if len(b.terms) == 2:  # a0·(t − x) + a1·x = a0·t + (a1 − a0)·x, exactly
+        a0 = Fraction(float(row[0]))
+        slope = _num(Fraction(float(row[1])) - a0)
+        head = _q(row[0]) if b.total == "1.0" else f"(* {_q(row[0])} {b.total})"
+        return f"(+ {head} (* {slope} {b.terms[1]}))"
+    return "(+ " + " ".join(f"(* {_q(a)} {y})" for a, y in zip(row, b.terms)) + ")"
 
 
 def _value(m) -> Callable:
-    def val(v) -> Fraction:
-        r = m.eval(v, model_completion=True)
+    import z3
+
+    ctx = _ctx()
+
+    def val(name: str) -> Fraction:
+        r = m.eval(z3.Real(name, ctx), model_completion=True)
         return Fraction(r.numerator_as_long(), r.denominator_as_long())
     return val
 
 
-def _wins(s, alpha: np.ndarray, actions: np.ndarray, a_set: set[int], b: list, tier: str, tag: str) -> None:
+def _any(terms: list[str]) -> str:
+    return terms[0] if len(terms) == 1 else "(or " + " ".join(terms) + ")"
+
+
+def _all(terms: list[str]) -> str:
+    if not terms:
+        return "true"
+    return terms[0] if len(terms) == 1 else "(and " + " ".join(terms) + ")"
+
+
+def _wins(s: _Query, alpha: np.ndarray, actions: np.ndarray, a_set: set[int], b: _Vec,
+          tier: str, tag: str) -> None:
     """Constrain "the winner at (scaled) belief b has an action in a_set" in one of three tiers.
 
     conservative: some a_set row ≥ M ≥ every other row (ties count as wins);
     strict: some a_set row > M ≥ every other row (no ties with other actions);
     exact: some a_set row r beats every lower row strictly and every higher row weakly."""
-    z3 = _z3()
     mine = [r for r in range(len(alpha)) if int(actions[r]) in a_set]
     other = [r for r in range(len(alpha)) if int(actions[r]) not in a_set]
     if not mine:
-        s.add(z3.BoolVal(False))
+        s.add("false")
         return
     vals = [_dot(alpha[r], b) for r in range(len(alpha))]
     if tier == "exact":
-        s.add(z3.Or([z3.And([vals[r] > vals[t] for t in range(r)] +
-                            [vals[r] >= vals[t] for t in range(r + 1, len(alpha))])
-                     for r in mine]))
+        s.add(_any([_all([f"(> {vals[r]} {vals[t]})" for t in range(r)] +
+                         [f"(>= {vals[r]} {vals[t]})" for t in range(r + 1, len(alpha))])
+                    for r in mine]))
         return
-    m = z3.Real(f"M_{tag}")
-    s.add(*[m >= vals[t] for t in other])
-    s.add(z3.Or([(vals[r] > m) if tier == "strict" else (vals[r] >= m) for r in mine]))
+    m = s.real(f"M_{tag}")
+    s.add(*[f"(>= {m} {vals[t]})" for t in other])
+    op = ">" if tier == "strict" else ">="
+    s.add(_any([f"({op} {vals[r]} {m})" for r in mine]))
 
 
 def _tiers(build: Callable[[str], tuple], confirm: Callable[[tuple], bool]) -> SmtWitness | None:
     """Run a query conservatively, then strictly, then exactly; return the first witness that
     the exact re-check confirms, None if the exact tier is unsatisfiable."""
-    z3 = _z3()
+    import z3
+
     for tier in ("conservative", "strict", "exact"):
         s, read = build(tier)
-        r = s.check()
+        r, m = s.solve()
         if r == z3.unsat:
             if tier == "conservative":
                 return None  # the conservative encoding over-approximates: nothing anywhere
             continue
         if r != z3.sat:
             raise RuntimeError(f"z3 returned {r} on a linear real query")
-        w = read(s.model())
+        w = read(_value(m))
         if confirm(w):
             return SmtWitness(w, tier)
     return None
@@ -142,15 +232,14 @@ def find_action(alpha: np.ndarray, actions: np.ndarray, a: int | set[int],
     a_set = {a} if isinstance(a, (int, np.integer)) else set(a)
 
     def build(tier):
-        z3 = _z3()
-        s = z3.Solver()
-        b = _simplex(s, "b", n)
+        s = _Query()
+        b = s.simplex("b", n)
         if below is not None:
-            s.add(b[below[0]] < z3.Q(below[1].numerator, below[1].denominator))
+            s.add(f"(< {b[below[0]]} {_num(Fraction(below[1]))})")
         if above is not None:
-            s.add(b[above[0]] > z3.Q(above[1].numerator, above[1].denominator))
+            s.add(f"(> {b[above[0]]} {_num(Fraction(above[1]))})")
         _wins(s, alpha, actions, a_set, b, tier, "a")
-        return s, lambda m: (tuple(_value(m)(y) for y in b),)
+        return s, lambda val: (b.read(val),)
 
     def confirm(w):
         (bb,) = w
@@ -174,22 +263,20 @@ def find_nonconvex(alpha: np.ndarray, actions: np.ndarray, a: int) -> SmtWitness
     others = {int(v) for v in actions} - {a}
 
     def build(tier):
-        z3 = _z3()
-        s = z3.Solver()
-        th = z3.Real("theta")
-        s.add(th > 0, th < 1)
-        c1 = _simplex(s, "c", n, th)
-        c3 = _simplex(s, "d", n, 1 - th)
-        c2 = [u + v for u, v in zip(c1, c3)]
+        s = _Query()
+        th = s.real("theta")
+        s.add(f"(> {th} 0.0)", f"(< {th} 1.0)")
+        c1 = s.simplex("c", n, th)
+        c3 = s.simplex("d", n, f"(- 1.0 {th})")
+        c2 = c1 + c3
         _wins(s, alpha, actions, {a}, c1, tier, "1")
         _wins(s, alpha, actions, {a}, c3, tier, "3")
         _wins(s, alpha, actions, others, c2, tier, "2")
 
-        def read(m):
-            val = _value(m)
+        def read(val):
             t = val(th)
-            b1 = tuple(val(y) / t for y in c1)
-            b3 = tuple(val(y) / (1 - t) for y in c3)
+            b1 = tuple(v / t for v in c1.read(val, t))
+            b3 = tuple(v / (1 - t) for v in c3.read(val, 1 - t))
             b2 = tuple(t * u + (1 - t) * v for u, v in zip(b1, b3))
             return b1, b2, b3
         return s, read
@@ -209,13 +296,12 @@ def find_order_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int) ->
     others = {int(v) for v in actions} - {d}
 
     def build(tier):
-        z3 = _z3()
-        s = z3.Solver()
-        on, off = _simplex(s, "p", 2), _simplex(s, "q", 2)
-        s.add(on[1] < off[1] if y == 1 else on[1] > off[1])
+        s = _Query()
+        on, off = s.simplex("p", 2), s.simplex("q", 2)
+        s.add(f"(< {on[1]} {off[1]})" if y == 1 else f"(> {on[1]} {off[1]})")
         _wins(s, alpha, actions, {d}, on, tier, "on")
         _wins(s, alpha, actions, others, off, tier, "off")
-        return s, lambda m: (tuple(_value(m)(v) for v in on), tuple(_value(m)(v) for v in off))
+        return s, lambda val: (on.read(val), off.read(val))
 
     def confirm(w):
         b_on, b_off = w

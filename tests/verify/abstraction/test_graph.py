@@ -185,3 +185,33 @@ def test_tiger_closed_loop(tiger_mission, tiger_model):
     bd = IV.bounded(ab, active, dec, wl, wh, 12)
     c = part.prior_cell[0]
     assert bd.lower[c] <= en.wrong.sum() <= bd.upper[c]  # sound without slack: rounded outward
+
+
+def test_another_plume_rate_reuses_the_abstraction_exactly(subject072, abs072):
+    """`robust_to` under another accumulation rate replaces only the accumulation hyperedges
+    of the base abstraction: the result equals a fresh build array for array (dtype too),
+    and a model that differs in anything else is not treated as the same dynamics."""
+    import dataclasses
+
+    from lifedet.model import build_model
+    from verify.abstraction.graph import build_abstraction, same_but_kernel, with_kernel
+
+    s = subject072
+    part, ab = abs072
+    fast = build_model(s.mission.with_overrides(accumulation_rate=0.1), likelihoods=s.model.likelihoods)
+    assert same_but_kernel(s.model, fast)
+    fresh = build_abstraction(fast, s.policy, part, part.prior_cell, s.groups)
+    quick = with_kernel(ab, fast)
+    for f in ("reached", "starts", "src", "kind", "label", "p_lo", "p_hi", "tstart", "tgt", "hstart"):
+        a, b = getattr(fresh, f), getattr(quick, f)
+        assert a.dtype == b.dtype and np.array_equal(a, b), f
+    assert not np.array_equal(quick.p_lo, ab.p_lo) or not np.array_equal(quick.tgt, ab.tgt)
+    # the robust subject uses it (and its verdicts are those of a fresh subject)
+    sub = s.with_model(fast, s.mission)
+    assert sub._kernel_of is s
+    got = sub.abstraction(part, Scope.RESETS)
+    assert np.array_equal(got.tgt, fresh.tgt) and np.array_equal(got.p_hi, fresh.p_hi)
+    other = dataclasses.replace(fast, next_volume=np.where(fast.next_volume > 0, fast.next_volume - 1,
+                                                           fast.next_volume))
+    assert not same_but_kernel(s.model, other)
+    assert s.with_model(other, s.mission)._kernel_of is None

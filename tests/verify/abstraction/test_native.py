@@ -67,12 +67,60 @@ def test_kernel_equals_numpy_on_the_default_policy(solved_072):
     _compare(blk, L, L + rng.random(part.n_cells))
 
 
+def test_in_place_kernel_equals_the_block_kernel_to_the_bit(solved_072):
+    """The kernel that reads the abstraction's arrays in place (no per-block copies) sums the
+    same terms in the same order as the block kernel: identical numbers."""
+    mission, model, _, policy = solved_072
+    s = Subject(model, policy, mission)
+    ab = s.abstraction(s.partition(), Scope.RESETS)
+    cells = np.flatnonzero(s.active(ab, Scope.RESETS))
+    rng = np.random.default_rng(2)
+    for sub in (cells, cells[::7], cells[:1]):
+        op = IV._operator(ab, sub)
+        assert isinstance(op, IV._Cells)
+        h, pos = IV._cell_hyperedges(ab, sub)
+        blk = IV._block(ab, h, pos, len(sub))
+        assert op.n_hyperedges == blk.n_hyperedges == len(h)
+        L = rng.random(ab.n_cells) * (rng.random(ab.n_cells) > 0.2)
+        U = L + rng.random(ab.n_cells)
+        for x, y in zip(op.apply(L, U), blk.apply(L, U)):
+            assert np.array_equal(x, y)
+
+
 def test_disabled_by_the_environment(monkeypatch):
-    native.kernel.cache_clear()
+    native.reset()
     monkeypatch.setenv("LIFEDET_NO_NATIVE", "1")
     try:
-        assert native.kernel() is None
+        assert native.kernel() is None and native.cells_kernel() is None
+        ab = _G(np.random.default_rng(0))
+        assert isinstance(IV._operator(ab, np.unique(ab.src)), IV._Block)  # the numpy path
     finally:
         monkeypatch.delenv("LIFEDET_NO_NATIVE")
-        native.kernel.cache_clear()
+        native.reset()
     assert native.kernel() is not None
+
+
+@pytest.mark.parametrize("k", [1, 2])
+def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
+    """The counter product stores nothing of its own: its reachability and its kernel, read
+    from the base abstraction, equal those of the k + 1 materialised copies."""
+    from verify.abstraction.graph import counter_product, reach_forward
+
+    mission, model, _, policy = solved_072
+    s = Subject(model, policy, mission)
+    ab = s.abstraction(s.partition(), Scope.RESETS)
+    prod = counter_product(ab, k)
+    starts = ab.partition.prior_cell
+    reach = prod.reach(starts)
+    assert "_flat" not in prod.__dict__  # nothing materialised so far
+    assert np.array_equal(reach, reach_forward(prod, starts))
+    nodes = np.flatnonzero(reach)
+    op = IV._operator(prod, nodes)
+    assert isinstance(op, IV._ProductCells)
+    h, pos = IV._cell_hyperedges(prod, nodes)
+    blk = IV._block(prod, h, pos, len(nodes))
+    rng = np.random.default_rng(k)
+    L = rng.random(prod.n_cells) * (rng.random(prod.n_cells) > 0.3)
+    U = L + rng.random(prod.n_cells)
+    for x, y in zip(op.apply(L, U), blk.apply(L, U)):
+        assert np.array_equal(x, y)
