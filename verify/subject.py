@@ -24,10 +24,18 @@ from verify.abstraction.graph import (
     build_abstraction,
     outcome_groups,
     reach_forward,
+    reach_mask,
     same_but_kernel,
     with_kernel,
 )
 from verify.regions.exact import ExactRegions, certify
+
+
+def mask_digest(mask: np.ndarray) -> str:
+    """A short key for a cell mask (results computed for a mask are shared by that key)."""
+    import hashlib
+
+    return hashlib.sha256(np.packbits(mask).tobytes()).hexdigest()
 
 
 def threshold_margin(lt):
@@ -142,6 +150,21 @@ class Subject:
         active = self.active(ab, scope)
         starts = self.starts(part, scope)
         return part, ab, active, starts[active[starts]]
+
+    def can_reach(self, ab: Abstraction, targets: np.ndarray) -> np.ndarray:
+        """Cells of `ab` from which some cell of `targets` is reachable (a fresh copy; shared
+        by the checkers that ask for the same targets, e.g. every cell that declares)."""
+        return self.cached(("can-reach", id(ab), mask_digest(targets)),
+                           lambda: reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets))
+                           if targets.any() else np.zeros(len(targets), dtype=bool)).copy()
+
+    def levels(self, ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
+        """The sweep order of `unbounded` (`verify.abstraction.iteration.levels`), shared by
+        the expected-value checks on the same closed loop."""
+        from verify.abstraction.iteration import levels
+
+        return self.cached(("levels", id(ab), mask_digest(active), mask_digest(absorbing), mask_digest(cut)),
+                           lambda: levels(ab, active, absorbing, cut))
 
     def cached(self, key, compute):
         """A result shared by the checkers of this run (e.g. the probability of one event,

@@ -162,11 +162,41 @@ def reach_mask(adj: sp.csr_matrix, starts: np.ndarray) -> np.ndarray:
     return mask[:n]
 
 
+def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
+                  product: bool) -> np.ndarray | None:
+    """Reachability by the compiled breadth-first search over `base`'s arrays (its counter
+    product with levels 0..k if `product`), or None where the kernel or the dtypes are not
+    there (the numpy search runs instead)."""
+    from verify.abstraction import native
+
+    fn = native.reach_kernel()
+    if fn is None or not isinstance(base, Abstraction):
+        return None
+    arrays = (base.hstart, base.tstart, base.tgt, base.kind)
+    if not all(a.flags.c_contiguous for a in arrays) or base.hstart.dtype != np.int64 or \
+            base.tstart.dtype != np.int64 or base.tgt.dtype != np.int32 or base.kind.dtype != np.int8:
+        return None
+    mask = np.zeros(n_nodes, dtype=np.uint8)
+    queue = np.empty(n_nodes, dtype=np.int64)
+    st = np.ascontiguousarray(np.asarray(starts, dtype=np.int64))
+    fn(len(st), st, base.n_cells, k, base.hstart, base.kind.ctypes.data if product else None,
+       base.tstart, base.tgt, mask, queue)
+    return mask.view(bool)
+
+
 def reach_forward(ab, starts: np.ndarray) -> np.ndarray:
     """Cells (or product nodes) of `ab` reachable from `starts` along its hyperedges: the same
-    mask as `reach_mask(ab.adjacency, starts)`, one breadth-first layer at a time over the
-    hyperedge arrays, so no cell graph is built (at λ 0.935 that graph, and scipy's float64
-    copy of it, are the largest arrays a run holds)."""
+    mask as `reach_mask(ab.adjacency, starts)`, by the compiled breadth-first search where
+    available, else one breadth-first layer at a time over the hyperedge arrays — no cell
+    graph is built either way (at λ 0.935 that graph, and scipy's float64 copy of it, are the
+    largest arrays a run holds)."""
+    fast = _native_reach(ab, starts, ab.n_cells, 0, False)
+    if fast is not None:
+        return fast
+    return _reach_numpy(ab, starts)
+
+
+def _reach_numpy(ab, starts: np.ndarray) -> np.ndarray:
     n = ab.n_cells
     hstart = getattr(ab, "hstart", None)
     if hstart is None:
@@ -430,7 +460,11 @@ class CounterProduct:
 
     def reach(self, starts: np.ndarray) -> np.ndarray:
         """Product nodes reachable from `starts` (the same mask as `reach_forward` on the flat
-        arrays), one breadth-first layer at a time over the base abstraction's arrays."""
+        arrays), over the base abstraction's arrays: the compiled search where available,
+        else one breadth-first layer at a time."""
+        fast = _native_reach(self.base, starts, self.n_cells, self.k, True)
+        if fast is not None:
+            return fast
         ab, C = self.base, self.base.n_cells
         mask = np.zeros(self.n_cells, dtype=bool)
         frontier = np.unique(np.asarray(starts, dtype=np.int64))

@@ -279,18 +279,20 @@ def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray
 
 def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray,
               absorb_hi: np.ndarray, upper_init: np.ndarray, cut: np.ndarray,
-              tol: float = 1e-12, max_sweeps: int = 2000, reward: np.ndarray | None = None) -> Bounds:
+              tol: float = 1e-12, max_sweeps: int = 2000, reward: np.ndarray | None = None,
+              order: tuple[list, list] | None = None) -> Bounds:
     """Expected value at the first absorbing cell (0 if none is ever entered), plus the
     per-step `reward` of every non-absorbing cell on the way (None: no reward), from below
-    (starting at 0) and above (starting at `upper_init`, a sound overestimate)."""
-    levels, cyclic = _levels(ab, active, absorbing, cut)
-    blocks = [_operator(ab, cells) for cells in levels]
+    (starting at 0) and above (starting at `upper_init`, a sound overestimate). `order`:
+    `levels(ab, active, absorbing, cut)` when the caller has it already."""
+    levels_, cyclic = levels(ab, active, absorbing, cut) if order is None else order
+    blocks = [_operator(ab, cells) for cells in levels_]
     L = np.where(absorbing, absorb_lo, 0.0)
     U = np.where(absorbing, absorb_hi, upper_init)
     converged, sweeps = False, 0
     for sweeps in range(1, max_sweeps + 1):
         delta = 0.0
-        for cells, blk, cyc in zip(levels, blocks, cyclic):
+        for cells, blk, cyc in zip(levels_, blocks, cyclic):
             r = None if reward is None else reward[cells]
             for _inner in range(10_000 if cyc else 1):
                 lo, hi = blk.apply(L, U)
@@ -310,7 +312,7 @@ def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarr
     return Bounds(L, U, sweeps, converged)
 
 
-def _levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
+def levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray) -> tuple[list, list]:
     """Active non-absorbing cells grouped so that each group depends only on earlier groups,
     absorbing cells and `cut` cells (edges into cut cells are ignored for the order): strongly
     connected components of the rest, peeled from the sinks. Returns (groups, is_cyclic)."""

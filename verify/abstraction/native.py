@@ -84,6 +84,31 @@ void interval_apply_cells(int64_t n, const int64_t *cells, const int64_t *hstart
                    L, U, rel_lo, rel_hi, absolute, out_lo + i, out_hi + i);
 }
 
+/* Breadth-first reachability from starts[0..n-1] along the hyperedges' targets, into
+   mask (0/1, zero on entry, starts not yet marked); queue has room for every node. With
+   kind != NULL the graph is the counter product of the abstraction (nodes j*C + c, levels
+   as in one_source). Returns the number of nodes marked. */
+int64_t reach(int64_t n, const int64_t *starts, int64_t C, int64_t k, const int64_t *hstart,
+              const int8_t *kind, const int64_t *tstart, const int32_t *tgt, uint8_t *mask,
+              int64_t *queue)
+{
+    int64_t head = 0, tail = 0;
+    for (int64_t i = 0; i < n; i++)
+        if (!mask[starts[i]]) { mask[starts[i]] = 1; queue[tail++] = starts[i]; }
+    while (head < tail) {
+        int64_t v = queue[head++];
+        int64_t j = kind == NULL ? 0 : v / C, c = kind == NULL ? v : v % C;
+        for (int64_t h = hstart[c]; h < hstart[c + 1]; h++) {
+            int64_t off = kind == NULL ? 0 : (kind[h] == 0 ? (j + 1 < k ? j + 1 : k) : (kind[h] == 1 ? j : 0)) * C;
+            for (int64_t t = tstart[h]; t < tstart[h + 1]; t++) {
+                int64_t w = tgt[t] + off;
+                if (!mask[w]) { mask[w] = 1; queue[tail++] = w; }
+            }
+        }
+    }
+    return tail;
+}
+
 /* The same for nodes of the product of an abstraction (C cells) with a counter 0..k: node
    v = j*C + c has the hyperedges of cell c, targets moved to their level. Nothing of the
    product is stored. */
@@ -106,6 +131,7 @@ _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _I8 = np.ctypeslib.ndpointer(dtype=np.int8, flags="C_CONTIGUOUS")
 _I32 = np.ctypeslib.ndpointer(dtype=np.int32, flags="C_CONTIGUOUS")
+_U8 = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 
 
 def _cache_dir() -> Path:
@@ -189,7 +215,20 @@ def product_kernel():
     return fn
 
 
+@lru_cache(maxsize=1)
+def reach_kernel():
+    """The compiled breadth-first `reach` (an abstraction or its counter product), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.reach
+    fn.restype = ctypes.c_int64
+    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, ctypes.c_void_p,
+                   _I64, _I32, _U8, _I64]
+    return fn
+
+
 def reset() -> None:
     """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
-    for f in (_library, kernel, cells_kernel, product_kernel):
+    for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel):
         f.cache_clear()

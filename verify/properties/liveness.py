@@ -10,12 +10,11 @@ from scipy.sparse import csgraph
 from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import Partition
-from verify.abstraction.graph import Abstraction, reach_mask
+from verify.abstraction.graph import Abstraction, _ranges
 from verify.properties.common import need_two_classes, per_start, quantitative
-from verify.properties.risk import _digest
 from verify.properties.search import Candidates, likely_paths, scope_starts, search, summary
 from verify.regions import exact as RG
-from verify.subject import Subject
+from verify.subject import Subject, mask_digest
 from verify.verdict import Status, Verdict
 
 
@@ -33,7 +32,7 @@ def check_declares_eventually(s: Subject, prop, siblings=None) -> Verdict:
     def find(ab: Abstraction, active: np.ndarray):
         part = ab.partition
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
-        can = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(dec)) if dec.any() else np.zeros_like(dec)
+        can = s.can_reach(ab, dec)
         never = active & ~can
         avoid = _prob0e(ab, active & ~dec)
         info = {"declaring_cells": int(dec.sum()), "cells_that_cannot_declare": int(never.sum()),
@@ -79,18 +78,24 @@ def _representing_cells(s: Subject, part: Partition, x: int, b: Fraction, a: int
 
 def _prob0e(ab: Abstraction, R0: np.ndarray) -> np.ndarray:
     """Greatest set R ⊆ R0 such that every cell of R has an end e where every hyperedge of
-    positive probability at e has a target in R: from R an adversary can avoid leaving R."""
+    positive probability at e has a target in R: from R an adversary can avoid leaving R.
+    Each round looks only at the hyperedges of the cells still in R."""
     R = R0.copy()
-    src, plo, phi = ab.src, ab.p_lo > 0, ab.p_hi > 0
-    idx = ab.tstart[:-1]
+    h = np.flatnonzero(R[ab.src])
     while True:
-        hit = np.maximum.reduceat(R[ab.tgt].astype(np.int8), idx) > 0
-        bad_lo = np.bincount(src, weights=(plo & ~hit), minlength=ab.n_cells) > 0
-        bad_hi = np.bincount(src, weights=(phi & ~hit), minlength=ab.n_cells) > 0
-        new = R & ~(bad_lo & bad_hi)
-        if np.array_equal(new, R):
+        src = ab.src[h]
+        n_e = ab.tstart[h + 1] - ab.tstart[h]
+        flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]
+        hit = np.logical_or.reduceat(R[flat], np.cumsum(n_e) - n_e) if len(h) else np.zeros(0, bool)
+        bad_lo = np.zeros(ab.n_cells, dtype=bool)
+        bad_hi = np.zeros(ab.n_cells, dtype=bool)
+        bad_lo[src[(ab.p_lo[h] > 0) & ~hit]] = True
+        bad_hi[src[(ab.p_hi[h] > 0) & ~hit]] = True
+        gone = R & bad_lo & bad_hi
+        if not gone.any():
             return R
-        R = new
+        R &= ~gone
+        h = h[R[src]]
 
 def _bottom_components(ab: Abstraction, never: np.ndarray) -> int:
     """Bottom strongly connected components of the cell graph inside `never` (networkx on
@@ -117,7 +122,7 @@ def check_declares_within(s: Subject, prop, siblings=None) -> Verdict:
         part = ab.partition
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         one = np.ones(part.n_cells)
-        return s.cached(("declares-within", id(ab), _digest(active), _digest(dec), N),
+        return s.cached(("declares-within", id(ab), mask_digest(active), mask_digest(dec), N),
                         lambda: IV.bounded(ab, active, dec, one, one, N, cap=1.0))
 
     return quantitative(s, prop, compute, "min", p, f"P(a declaration within {N} steps)")
@@ -141,21 +146,22 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
         part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         dec = active & (m.kind[part.action] == ActionKind.DECLARE)
         one = np.ones(part.n_cells)
-        reach = s.cached(("declares-within", id(ab), _digest(active), _digest(dec), rounds_n),
+        reach = s.cached(("declares-within", id(ab), mask_digest(active), mask_digest(dec), rounds_n),
                          lambda: IV.bounded(ab, active, dec, one, one, rounds_n, cap=1.0))
         rest = active & ~dec
         q = float(reach.lower[rest].min()) if rest.any() else 1.0
         cap = np.inf if q <= 0 else rounds_n / q * (1 + 1e-9)
         cut = np.zeros(part.n_cells, dtype=bool)
         cut[part.prior_cell] = True
+        order = s.levels(ab, active, dec, cut)  # the misclassification bound's order, shared
         steps = IV.unbounded(ab, active, dec, one, one, np.full(part.n_cells, cap), cut,
-                             max_sweeps=s.budget.max_sweeps, reward=one)
+                             max_sweeps=s.budget.max_sweeps, reward=one, order=order)
         quantities = [("E[steps to a declaration]", steps, T)]
         if U is not None:
             use = np.where(m.kind[part.action] == ActionKind.INSTRUMENT, m.use[part.action], 0).astype(float)
             zero = np.zeros(part.n_cells)
             vol = IV.unbounded(ab, active, dec, zero, zero, np.full(part.n_cells, cap * float(use.max(initial=0))),
-                               cut, max_sweeps=s.budget.max_sweeps, reward=use)
+                               cut, max_sweeps=s.budget.max_sweeps, reward=use, order=order)
             quantities.append(("E[volume used until a declaration]", vol, float(U)))
         rows, ok_all, bad_any = [], True, False
         for name, bd, limit in quantities:

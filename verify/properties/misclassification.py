@@ -6,7 +6,6 @@ import numpy as np
 
 from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
-from verify.abstraction.graph import reach_mask
 from verify.properties.common import quantitative
 from verify.subject import Scope, Subject
 from verify.verdict import Verdict
@@ -34,11 +33,11 @@ def check_misclassification_bound(s: Subject, prop, siblings=None) -> Verdict:
         nmin, nmax = part.nonbelief_range()
         wl = np.where(y == 1, nmin, bmin)
         wh = np.where(y == 1, nmax, bmax)
-        can = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(dec)) if dec.any() else dec
+        can = s.can_reach(ab, dec)
         cut = np.zeros(part.n_cells, dtype=bool)
         cut[part.prior_cell] = True
         return IV.unbounded(ab, active, dec, wl, wh, can.astype(float), cut,
-                            max_sweeps=s.budget.max_sweeps)
+                            max_sweeps=s.budget.max_sweeps, order=s.levels(ab, active, dec, cut))
 
     return quantitative(s, prop, compute, "max", eps,
                          "P(the first declaration after a sample starts is wrong)")

@@ -33,7 +33,7 @@ from verify.abstraction.graph import Abstraction, reach_mask
 from verify.arithmetic import down
 from verify.properties.common import need_two_classes, per_start
 from verify.properties.search import Candidates, search, summary
-from verify.subject import Subject
+from verify.subject import Subject, mask_digest
 from verify.verdict import Status, Trace, Verdict
 
 DEFAULT_HORIZON = 200  # steps from each start point: the paper's campaign (episode) length
@@ -87,19 +87,13 @@ def event_bounds(ev: Event, horizon: int | str, max_sweeps: int) -> IV.Bounds:
     if horizon == SAMPLE:
         stop = ev.possibly | (ev.declaring & ev.active)
         can = reach_mask(ev.graph.adjacency.T.tocsr(), np.flatnonzero(ev.possibly & ev.active)) \
-            if (ev.possibly & ev.active).any() else np.zeros_like(ev.possibly)
+            if (ev.possibly & ev.active).any() else np.zeros_like(ev.possibly)  # (graph: maybe a product)
         cut = np.zeros(len(ev.active), dtype=bool)
         cut[ev.starts] = True
         return IV.unbounded(ev.graph, ev.active, stop, ev.surely.astype(float),
                             ev.possibly.astype(float), can.astype(float), cut, max_sweeps=max_sweeps)
     return IV.bounded(ev.graph, ev.active, ev.possibly, ev.surely.astype(float),
                       np.ones(len(ev.active)), int(horizon), cap=1.0)
-
-
-def _digest(mask: np.ndarray) -> str:
-    import hashlib
-
-    return hashlib.sha256(np.packbits(mask).tobytes()).hexdigest()
 
 
 def _trace_lower(tr: Trace | None, horizon: int | str) -> float:
@@ -137,7 +131,7 @@ def check_event(s: Subject, prop, what: str,
     def bounds(rnd: int):
         part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         ev = event_of(ab, active, starts)
-        key = ("event", id(ab), prop.scope, risk.horizon, _digest(ev.surely), _digest(ev.possibly))
+        key = ("event", id(ab), prop.scope, risk.horizon, mask_digest(ev.surely), mask_digest(ev.possibly))
         bd = s.cached(key, lambda: event_bounds(ev, risk.horizon, s.budget.max_sweeps))
         L = np.clip(bd.lower[ev.starts], 0.0, 1.0)
         U = np.clip(bd.upper[ev.starts], 0.0, 1.0)

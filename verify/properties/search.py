@@ -41,10 +41,12 @@ class Candidates:
 def summary(ab: Abstraction, active: np.ndarray, rounds: int, **more) -> dict[str, Any]:
     part = ab.partition
     per_vol = np.diff(part.start)
-    act_h = active[ab.src]
+    # per active cell: its hyperedges hstart[c]:hstart[c+1], their edges tstart[hstart[c]]:…
+    c = np.flatnonzero(active)
+    h0, h1 = ab.hstart[c], ab.hstart[c + 1]
     return {"cells": int(part.n_cells), "cells_per_volume_min": int(per_vol.min()),
-            "reachable_cells": int(active.sum()), "hyperedges": int(act_h.sum()),
-            "edges": int(np.diff(ab.tstart)[act_h].sum()), "refinements": rounds, **more}
+            "reachable_cells": int(len(c)), "hyperedges": int((h1 - h0).sum()),
+            "edges": int((ab.tstart[h1] - ab.tstart[h0]).sum()), "refinements": rounds, **more}
 
 
 def likely_paths(w: sp.csr_matrix, starts: np.ndarray, bad: np.ndarray, limit: int) -> list[list[int]]:

@@ -104,16 +104,19 @@ def test_disabled_by_the_environment(monkeypatch):
 def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
     """The counter product stores nothing of its own: its reachability and its kernel, read
     from the base abstraction, equal those of the k + 1 materialised copies."""
-    from verify.abstraction.graph import counter_product, reach_forward
+    from verify.abstraction.graph import _reach_numpy, counter_product, reach_forward
 
     mission, model, _, policy = solved_072
     s = Subject(model, policy, mission)
     ab = s.abstraction(s.partition(), Scope.RESETS)
     prod = counter_product(ab, k)
     starts = ab.partition.prior_cell
-    reach = prod.reach(starts)
+    reach = prod.reach(starts)  # the compiled breadth-first search
     assert "_flat" not in prod.__dict__  # nothing materialised so far
-    assert np.array_equal(reach, reach_forward(prod, starts))
+    assert np.array_equal(reach, reach_forward(prod, starts))  # numpy, on the flat arrays
+    assert np.array_equal(reach, _reach_numpy(prod, starts))
+    for st in (starts[:1], starts):  # and on the abstraction itself
+        assert np.array_equal(reach_forward(ab, st), _reach_numpy(ab, st))
     nodes = np.flatnonzero(reach)
     op = IV._operator(prod, nodes)
     assert isinstance(op, IV._ProductCells)
