@@ -23,8 +23,8 @@ from verify.abstraction.graph import (
     Abstraction,
     build_abstraction,
     outcome_groups,
+    reach_backward,
     reach_forward,
-    reach_mask,
     same_but_kernel,
     with_kernel,
 )
@@ -155,8 +155,7 @@ class Subject:
         """Cells of `ab` from which some cell of `targets` is reachable (a fresh copy; shared
         by the checkers that ask for the same targets, e.g. every cell that declares)."""
         return self.cached(("can-reach", id(ab), mask_digest(targets)),
-                           lambda: reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets))
-                           if targets.any() else np.zeros(len(targets), dtype=bool)).copy()
+                           lambda: reach_backward(ab, targets)).copy()
 
     def levels(self, ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
         """The sweep order of `unbounded` (`verify.abstraction.iteration.levels`), shared by

@@ -70,9 +70,11 @@ def load_simulation(path: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     from lifedet.errors import InputError
     from lifedet.fileio import write_text
+    from lifedet.memory import return_large_frees
     from verify import html as H
     from verify.run import report_policy
 
+    return_large_frees()  # the verifier's arrays go back to the system when dropped
     if not os.path.isfile(args.policy):
         raise InputError(f"{args.policy}: file not found (expected a policy .npz)")
     if args.simulate and args.simulation:

@@ -39,8 +39,11 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from lifedet.fileio import write_text
+    from lifedet.memory import return_large_frees
     from verify import report as R
     from verify.run import verify_policy
+
+    return_large_frees()  # the verifier's arrays go back to the system when dropped
 
     rep = verify_policy(args.policy, args.specs, mission_path=args.mission,
                         allow_mismatch=args.allow_mismatch, strict=args.strict)

@@ -163,3 +163,19 @@ def test_helper_reads_what_read_text_read(tmp_path):
 def test_helper_reads_files_whose_size_is_not_reported():
     assert os.stat("/proc/self/status").st_size == 0
     assert b"Name:" in fileio.read_input_bytes("/proc/self/status")
+
+
+def test_large_frees_go_back_to_the_system():
+    """The verifier's commands fix glibc's mmap threshold (Linux/glibc: the call succeeds);
+    it is harmless to repeat and never fails elsewhere."""
+    import sys
+
+    from lifedet.memory import return_large_frees
+
+    ok = return_large_frees()
+    assert ok == return_large_frees()
+    if sys.platform.startswith("linux"):
+        import platform
+
+        if platform.libc_ver()[0] == "glibc":
+            assert ok

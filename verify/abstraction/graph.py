@@ -184,6 +184,45 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
     return mask.view(bool)
 
 
+def _native_ok(ab) -> bool:
+    return (isinstance(ab, Abstraction) and ab.hstart.dtype == np.int64 and ab.tstart.dtype == np.int64
+            and ab.tgt.dtype == np.int32 and all(a.flags.c_contiguous for a in (ab.hstart, ab.tstart, ab.tgt)))
+
+
+def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
+    """Cells of `ab` from which a cell of the mask `targets` is reachable (the targets
+    included): the same mask as `reach_mask(ab.adjacency.T.tocsr(), targets)`, by the compiled
+    search over a reversed index of one 32-bit entry per edge where available."""
+    from verify.abstraction import native
+
+    fn = native.reach_back_kernel()
+    if fn is None or not _native_ok(ab):
+        return reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
+            else np.zeros(len(targets), dtype=bool)
+    C = ab.n_cells
+    mask = np.ascontiguousarray(targets, dtype=np.uint8).copy()
+    fn(C, ab.hstart, ab.tstart, ab.tgt, np.empty(C + 1, dtype=np.int64), np.empty(ab.n_edges, dtype=np.int32),
+       mask, np.empty(C, dtype=np.int64))
+    return mask.view(bool)
+
+
+def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """For each hyperedge h[i]: does its target run contain a cell of the mask R."""
+    from verify.abstraction import native
+
+    fn = native.runs_any_kernel()
+    h = np.ascontiguousarray(h, dtype=np.int64)
+    if fn is None or not _native_ok(ab):
+        if not len(h):
+            return np.zeros(0, dtype=bool)
+        n_e = ab.tstart[h + 1] - ab.tstart[h]
+        return np.logical_or.reduceat(R[ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]],
+                                      np.cumsum(n_e) - n_e)
+    out = np.empty(len(h), dtype=np.uint8)
+    fn(len(h), h, ab.tstart, ab.tgt, np.ascontiguousarray(R, dtype=np.uint8), out)
+    return out.view(bool)
+
+
 def reach_forward(ab, starts: np.ndarray) -> np.ndarray:
     """Cells (or product nodes) of `ab` reachable from `starts` along its hyperedges: the same
     mask as `reach_mask(ab.adjacency, starts)`, by the compiled breadth-first search where

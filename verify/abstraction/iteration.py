@@ -320,14 +320,22 @@ def levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray) -> tu
     if not len(cells):
         return [], []
     n = ab.n_cells
-    es, et = ab.edge_src, ab.tgt
-    keep = active[es] & ~absorbing[es] & active[et] & ~absorbing[et] & ~cut[et]
-    es, et = es[keep], et[keep]
-    g = sp.csr_matrix((np.ones(len(es), dtype=np.int8), (es, et)), shape=(n, n))
+    inner = active & ~absorbing
+    # edges between inner cells, into no cut cell; sorted by source (hyperedges are), so the
+    # graph is assembled as CSR directly, 32-bit indices
+    keep = np.repeat(inner[ab.src], np.diff(ab.tstart))
+    keep &= inner[ab.tgt]
+    keep &= ~cut[ab.tgt]
+    es = np.repeat(ab.src, np.diff(ab.tstart))[keep]
+    et = np.ascontiguousarray(ab.tgt[keep], dtype=np.int32)
+    del keep
+    indptr = np.searchsorted(es, np.arange(n + 1), side="left")
+    g = sp.csr_matrix((np.ones(len(et), dtype=np.int8), et, indptr), shape=(n, n))
     _, lab = csgraph.connected_components(g, directed=True, connection="strong")
+    del g
     lab_c = lab[cells]
     uniq, comp = np.unique(lab_c, return_inverse=True)
-    cid = np.full(n, -1, dtype=np.int64)
+    cid = np.full(n, -1, dtype=np.int32 if n < 2 ** 31 else np.int64)
     cid[cells] = comp
     size = np.bincount(comp)
     cs, ct = cid[es], cid[et]

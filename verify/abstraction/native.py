@@ -109,6 +109,40 @@ int64_t reach(int64_t n, const int64_t *starts, int64_t C, int64_t k, const int6
     return tail;
 }
 
+/* Cells from which some cell with mask[c] = 1 is reachable (marked in mask, which holds the
+   targets on entry): the reversed edges as a CSR built in rev_ptr (C + 1) and rev (one entry
+   per edge), then a breadth-first search backwards; queue has room for C cells. */
+void reach_back(int64_t C, const int64_t *hstart, const int64_t *tstart, const int32_t *tgt,
+                int64_t *rev_ptr, int32_t *rev, uint8_t *mask, int64_t *queue)
+{
+    for (int64_t c = 0; c <= C; c++) rev_ptr[c] = 0;
+    for (int64_t c = 0; c < C; c++)
+        for (int64_t t = tstart[hstart[c]]; t < tstart[hstart[c + 1]]; t++) rev_ptr[tgt[t] + 1]++;
+    for (int64_t c = 0; c < C; c++) rev_ptr[c + 1] += rev_ptr[c];
+    for (int64_t c = 0; c < C; c++)  /* fill, using queue as the write positions */
+        queue[c] = rev_ptr[c];
+    for (int64_t c = 0; c < C; c++)
+        for (int64_t t = tstart[hstart[c]]; t < tstart[hstart[c + 1]]; t++) rev[queue[tgt[t]]++] = (int32_t)c;
+    int64_t head = 0, tail = 0;
+    for (int64_t c = 0; c < C; c++) if (mask[c]) queue[tail++] = c;
+    while (head < tail) {
+        int64_t w = queue[head++];
+        for (int64_t i = rev_ptr[w]; i < rev_ptr[w + 1]; i++)
+            if (!mask[rev[i]]) { mask[rev[i]] = 1; queue[tail++] = rev[i]; }
+    }
+}
+
+/* hit[i] = 1 if some target of hyperedge h[i] has R = 1 (the runs tgt[tstart[h]..]). */
+void runs_any(int64_t n, const int64_t *h, const int64_t *tstart, const int32_t *tgt,
+              const uint8_t *R, uint8_t *hit)
+{
+    for (int64_t i = 0; i < n; i++) {
+        uint8_t any = 0;
+        for (int64_t t = tstart[h[i]]; t < tstart[h[i] + 1] && !any; t++) any = R[tgt[t]];
+        hit[i] = any;
+    }
+}
+
 /* The same for nodes of the product of an abstraction (C cells) with a counter 0..k: node
    v = j*C + c has the hyperedges of cell c, targets moved to their level. Nothing of the
    product is stored. */
@@ -228,7 +262,32 @@ def reach_kernel():
     return fn
 
 
+@lru_cache(maxsize=1)
+def reach_back_kernel():
+    """The compiled backward reachability `reach_back`, or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.reach_back
+    fn.restype = None
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _I64, _I32, _U8, _I64]
+    return fn
+
+
+@lru_cache(maxsize=1)
+def runs_any_kernel():
+    """The compiled `runs_any` (does a hyperedge's target run meet a cell set), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.runs_any
+    fn.restype = None
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _U8, _U8]
+    return fn
+
+
 def reset() -> None:
     """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
-    for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel):
+    for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel, reach_back_kernel,
+              runs_any_kernel):
         f.cache_clear()

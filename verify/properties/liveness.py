@@ -10,7 +10,7 @@ from scipy.sparse import csgraph
 from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import Partition
-from verify.abstraction.graph import Abstraction, _ranges
+from verify.abstraction.graph import Abstraction, runs_meet
 from verify.properties.common import need_two_classes, per_start, quantitative
 from verify.properties.search import Candidates, likely_paths, scope_starts, search, summary
 from verify.regions import exact as RG
@@ -84,9 +84,7 @@ def _prob0e(ab: Abstraction, R0: np.ndarray) -> np.ndarray:
     h = np.flatnonzero(R[ab.src])
     while True:
         src = ab.src[h]
-        n_e = ab.tstart[h + 1] - ab.tstart[h]
-        flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]
-        hit = np.logical_or.reduceat(R[flat], np.cumsum(n_e) - n_e) if len(h) else np.zeros(0, bool)
+        hit = runs_meet(ab, h, R)
         bad_lo = np.zeros(ab.n_cells, dtype=bool)
         bad_hi = np.zeros(ab.n_cells, dtype=bool)
         bad_lo[src[(ab.p_lo[h] > 0) & ~hit]] = True

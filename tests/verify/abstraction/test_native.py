@@ -127,3 +127,24 @@ def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
     U = L + rng.random(prod.n_cells)
     for x, y in zip(op.apply(L, U), blk.apply(L, U)):
         assert np.array_equal(x, y)
+
+
+def test_compiled_backward_reach_and_run_tests_equal_the_sparse_graph_ones(solved_072):
+    """`reach_backward` (a reversed index in C) equals the backward search on scipy's cell
+    graph, and `runs_meet` equals numpy's reduction over the flattened runs."""
+    from verify.abstraction.graph import _ranges, reach_backward, reach_mask, runs_meet
+
+    mission, model, _, policy = solved_072
+    s = Subject(model, policy, mission)
+    ab = s.abstraction(s.partition(), Scope.RESETS)
+    rng = np.random.default_rng(3)
+    for density in (0.0, 0.001, 0.05):
+        targets = rng.random(ab.n_cells) < density
+        want = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
+            else np.zeros(ab.n_cells, dtype=bool)
+        assert np.array_equal(reach_backward(ab, targets), want)
+        h = np.flatnonzero(rng.random(ab.n_hyperedges) < 0.3)
+        n_e = ab.tstart[h + 1] - ab.tstart[h]
+        ref = np.logical_or.reduceat(targets[ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]],
+                                     np.cumsum(n_e) - n_e)
+        assert np.array_equal(runs_meet(ab, h, targets), ref)
