@@ -73,7 +73,7 @@ class Abstraction:
     label: np.ndarray  # (H,) IDX: group index (OUTCOME), new volume (ACCUMULATE), else -1
     p_lo: np.ndarray  # (H,)
     p_hi: np.ndarray  # (H,)
-    tstart: np.ndarray  # (H+1,) int64
+    tstart: np.ndarray  # (H+1,) IDX (an abstraction holds fewer than 2^31 edges)
     tgt: np.ndarray  # (E,) IDX
     hstart: np.ndarray = field(repr=False)  # (C+1,) hyperedges of cell c: hstart[c]:hstart[c+1]
     p_rel: float = 0.0  # relative rounding bound of p_lo / p_hi (outward in the iteration)
@@ -174,7 +174,7 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
         return None
     arrays = (base.hstart, base.tstart, base.tgt, base.kind)
     if not all(a.flags.c_contiguous for a in arrays) or base.hstart.dtype != np.int64 or \
-            base.tstart.dtype != np.int64 or base.tgt.dtype != np.int32 or base.kind.dtype != np.int8:
+            base.tstart.dtype != np.int32 or base.tgt.dtype != np.int32 or base.kind.dtype != np.int8:
         return None
     mask = np.zeros(n_nodes, dtype=np.uint8)
     queue = np.empty(n_nodes, dtype=np.int64)
@@ -185,7 +185,7 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
 
 
 def _native_ok(ab) -> bool:
-    return (isinstance(ab, Abstraction) and ab.hstart.dtype == np.int64 and ab.tstart.dtype == np.int64
+    return (isinstance(ab, Abstraction) and ab.hstart.dtype == np.int64 and ab.tstart.dtype == np.int32
             and ab.tgt.dtype == np.int32 and all(a.flags.c_contiguous for a in (ab.hstart, ab.tstart, ab.tgt)))
 
 
@@ -284,7 +284,9 @@ def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
     del order
     first, last = cat.pop("first"), cat.pop("last")
     counts = last - first + 1
-    tstart = np.concatenate([[0], np.cumsum(counts)])
+    if int(counts.sum()) >= 2 ** 31:
+        raise ValueError(f"{int(counts.sum())} edges: more than 32-bit edge offsets hold")
+    tstart = np.concatenate([[0], np.cumsum(counts)]).astype(IDX)
     del counts
     tgt = _ranges(first, last, IDX)
     del first, last
@@ -321,29 +323,54 @@ def with_kernel(ab: Abstraction, model: Model) -> Abstraction:
     starts[ab.starts] = True
     if not starts[part.prior_cell].all():
         raise ValueError("with_kernel needs an abstraction expanded from every prior cell")
-    acc = model.kind[part.action[ab.src]] == ActionKind.ACCUMULATE
-    kept = ~acc
-    cells = np.flatnonzero(ab.reached & (model.kind[part.action] == ActionKind.ACCUMULATE))
+    acc_cell = ab.reached & (model.kind[part.action] == ActionKind.ACCUMULATE)
+    cells = np.flatnonzero(acc_cell)
     i, xp, p = model.acc_kernel.edges(part.volume[cells])
-    new_src = cells[i]
-    # every hyperedge of a cell comes from its one action: a cell's run of hyperedges is either
-    # all kept or all new, so a stable merge by source gives the order a fresh build gives
-    src = np.concatenate([ab.src[kept], new_src.astype(IDX)])
-    order = np.argsort(src, kind="stable")
-    n_new = len(new_src)
-    first_old = ab.tgt[ab.tstart[:-1][kept]]
-    lengths = np.concatenate([np.diff(ab.tstart)[kept], np.ones(n_new, dtype=np.int64)])[order]
-    run_first = np.concatenate([first_old, part.prior_cell[xp]])[order]
-    tstart = np.concatenate([[0], np.cumsum(lengths)])
-    tgt = _ranges(run_first, run_first + lengths - 1, IDX)
-    src = src[order]
-    return Abstraction(
-        partition=part, starts=ab.starts, reached=ab.reached, src=src,
-        kind=np.concatenate([ab.kind[kept], np.full(n_new, int(EdgeKind.ACCUMULATE), dtype=np.int8)])[order],
-        label=np.concatenate([ab.label[kept], xp.astype(IDX)])[order],
-        p_lo=np.concatenate([ab.p_lo[kept], p])[order], p_hi=np.concatenate([ab.p_hi[kept], p])[order],
-        tstart=tstart, tgt=tgt, hstart=np.searchsorted(src, np.arange(part.n_cells + 1), side="left"),
-        p_rel=ab.p_rel)
+    # every hyperedge of a cell comes from its one action, so a cell keeps all its hyperedges
+    # or has only new ones: each lands at its cell's new offset, in the order a fresh build
+    # gives (fields written one at a time into their place: no sorted copies)
+    per_cell = np.diff(ab.hstart)
+    per_cell[cells] = np.bincount(i, minlength=len(cells))
+    hstart = np.zeros(part.n_cells + 1, dtype=np.int64)
+    np.cumsum(per_cell, out=hstart[1:])
+    del per_cell
+    kept_h = np.flatnonzero(~acc_cell[ab.src]).astype(IDX)  # 32-bit: H < 2^31 (tstart is)
+    dest = kept_h + (hstart[:-1] - ab.hstart[:-1]).astype(IDX)[ab.src[kept_h]]
+    first_new = hstart[cells][i]
+    rank = np.arange(len(i)) - np.searchsorted(i, i, side="left")  # i is sorted: edges row by row
+    dest_new = first_new + rank
+    H2 = int(hstart[-1])
+
+    where = (kept_h, dest, dest_new)
+    del kept_h, dest, dest_new
+    # the target runs first (their scratch is the largest), then the per-hyperedge fields
+    lengths = _place(H2, where, np.diff(ab.tstart), 1, IDX)
+    run_first = _place(H2, where, ab.tgt[ab.tstart[:-1]], part.prior_cell[xp], IDX)
+    tstart = np.zeros(H2 + 1, dtype=IDX)
+    np.cumsum(lengths, out=tstart[1:])
+    run_last = run_first + lengths
+    del lengths
+    run_last -= 1
+    tgt = _ranges(run_first, run_last, IDX)
+    del run_first, run_last
+    src = _place(H2, where, ab.src, cells[i], IDX)
+    kind = _place(H2, where, ab.kind, int(EdgeKind.ACCUMULATE), np.int8)
+    label = _place(H2, where, ab.label, xp, IDX)
+    p_lo, p_hi = _place(H2, where, ab.p_lo, p, np.float64), _place(H2, where, ab.p_hi, p, np.float64)
+    del where
+    return Abstraction(partition=part, starts=ab.starts, reached=ab.reached, src=src, kind=kind,
+                       label=label, p_lo=p_lo, p_hi=p_hi, tstart=tstart, tgt=tgt, hstart=hstart,
+                       p_rel=ab.p_rel)
+
+
+def _place(n: int, where: tuple, old: np.ndarray, new, dtype) -> np.ndarray:
+    """An array of n values: old[kept] at the kept hyperedges' new positions, `new` at the new
+    hyperedges' (`with_kernel`)."""
+    kept, dest, dest_new = where
+    out = np.empty(n, dtype=dtype)
+    out[dest] = old[kept]
+    out[dest_new] = new
+    return out
 
 
 def probability_rounding(groups) -> float:
@@ -358,12 +385,19 @@ def probability_rounding(groups) -> float:
 
 def _ranges(first: np.ndarray, last: np.ndarray, dtype=np.int64) -> np.ndarray:
     """Concatenation of the integer ranges first[i]..last[i] (inclusive), as `dtype` (which
-    must hold every value and the total length)."""
+    must hold every value and the total length). Temporaries: one array per range, and the
+    positions added a million at a time (the output is the only array of its length)."""
     n = last - first + 1
     if len(n) == 0:
         return np.zeros(0, dtype=dtype)
-    out = np.repeat((first - (np.cumsum(n) - n)).astype(dtype), n)  # first[i] − offset of range i
-    out += np.arange(len(out), dtype=dtype)
+    base = np.cumsum(n, dtype=dtype)
+    base -= n
+    np.subtract(first, base, out=base, casting="same_kind")  # first[i] − (offset of range i)
+    out = np.repeat(base, n)
+    del base
+    step = 1 << 20
+    for a in range(0, len(out), step):
+        out[a:a + step] += np.arange(a, min(a + step, len(out)), dtype=dtype)
     return out
 
 
@@ -529,7 +563,7 @@ class CounterProduct:
         if not H:
             return {"src": ab.src, "p_lo": ab.p_lo, "p_hi": ab.p_hi, "tstart": ab.tstart, "tgt": ab.tgt}
         src = np.empty((k + 1) * H, dtype=np.int64)
-        tstart = np.empty((k + 1) * H + 1, dtype=np.int64)
+        tstart = np.empty((k + 1) * H + 1, dtype=IDX)
         tgt = np.empty((k + 1) * E, dtype=np.int64)
         for j in range(k + 1):  # level j's copy written in place
             hs, es = slice(j * H, (j + 1) * H), slice(j * E, (j + 1) * E)
@@ -586,6 +620,6 @@ class CounterProduct:
 
 
 def counter_product(ab: Abstraction, k: int) -> CounterProduct:
-    if (k + 1) * ab.n_cells >= 2 ** 31:
+    if (k + 1) * max(ab.n_cells, ab.n_edges) >= 2 ** 31:
         raise ValueError(f"a counter product of {(k + 1) * ab.n_cells} nodes: more than 32-bit indices hold")
     return CounterProduct(base=ab, k=k)

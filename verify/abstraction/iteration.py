@@ -136,7 +136,7 @@ def _block(ab, h: np.ndarray, src_pos: np.ndarray, n_src: int) -> _Block:
     rel = (n + 2) * ULP
     p_rel = float(getattr(ab, "p_rel", 0.0))
     flat = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] if len(h) else np.zeros(0, np.int32)
-    ts = np.concatenate([[0], np.cumsum(length)]).astype(np.int64)
+    ts = np.concatenate([[0], np.cumsum(length)]).astype(np.int32)
     hptr = np.searchsorted(src_pos, np.arange(n_src + 1), side="left").astype(np.int64)
     return _Block(n_cells=C, n_src=n_src, n_hyperedges=len(h), levels=levels, qa=qa, qb=qb,
                   plo=np.ascontiguousarray(ab.p_lo[h], dtype=np.float64),
@@ -231,15 +231,15 @@ def _operator(ab, cells: np.ndarray):
         return _block(ab, h, pos, len(cells))
     hstart = _c64(_hstart(ab), np.int64)
     per = hstart[cells + 1] - hstart[cells]
-    return _Cells(fn=fn, cells=cells, hstart=hstart, tstart=_c64(ab.tstart, np.int64),
+    return _Cells(fn=fn, cells=cells, hstart=hstart, tstart=_c64(ab.tstart, np.int32),
                   tgt=_c64(ab.tgt, np.int32), plo=_c64(ab.p_lo, np.float64), phi=_c64(ab.p_hi, np.float64),
                   n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
 
 
 def _native_arrays(b) -> bool:
     """Whether an abstraction's arrays have the dtypes and layout the product kernel reads."""
-    ok = all(getattr(b, f).dtype == np.int64 and getattr(b, f).flags.c_contiguous
-             for f in ("hstart", "tstart")) and b.tgt.dtype == np.int32 and b.tgt.flags.c_contiguous
+    ok = b.hstart.dtype == np.int64 and all(getattr(b, f).flags.c_contiguous for f in ("hstart", "tstart", "tgt"))
+    ok = ok and b.tstart.dtype == np.int32 and b.tgt.dtype == np.int32
     return ok and b.kind.dtype == np.int8 and b.kind.flags.c_contiguous and all(
         getattr(b, f).dtype == np.float64 and getattr(b, f).flags.c_contiguous for f in ("p_lo", "p_hi"))
 
@@ -319,6 +319,40 @@ def levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray) -> tu
     cells = np.flatnonzero(active & ~absorbing)
     if not len(cells):
         return [], []
+    fast = _levels_native(ab, active & ~absorbing, cut, cells)
+    if fast is not None:
+        return fast
+    return _levels_numpy(ab, active, absorbing, cut, cells)
+
+
+def _levels_native(ab, inner: np.ndarray, cut: np.ndarray, cells: np.ndarray):
+    """`levels` by the compiled Tarjan search with heights (no per-edge arrays), or None."""
+    from verify.abstraction.graph import _native_ok
+
+    fn = native.scc_kernel()
+    if fn is None or not _native_ok(ab):
+        return None
+    C = ab.n_cells
+    comp = np.empty(C, dtype=np.int32)
+    height = np.zeros(C, dtype=np.int32)
+    cyclic = np.zeros(C, dtype=np.uint8)
+    scratch = [np.empty(C, dtype=np.int32) for _ in range(4)]
+    fn(C, ab.hstart, ab.tstart, ab.tgt, np.ascontiguousarray(inner, dtype=np.uint8),
+       np.ascontiguousarray(cut, dtype=np.uint8), comp, height, cyclic, *scratch,
+       np.empty(C, dtype=np.int64), np.empty(C, dtype=np.int64), np.empty(C, dtype=np.uint8))
+    lvl = height[comp[cells]]
+    order = np.argsort(lvl, kind="stable")
+    lv = int(lvl.max()) + 1
+    splits = np.searchsorted(lvl[order], np.arange(lv + 1))
+    groups, cyc = [], []
+    for k in range(lv):
+        g = cells[order[splits[k]:splits[k + 1]]]
+        groups.append(g)
+        cyc.append(bool(np.any(cyclic[comp[g]])))
+    return groups, cyc
+
+
+def _levels_numpy(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray, cells: np.ndarray):
     n = ab.n_cells
     inner = active & ~absorbing
     # edges between inner cells, into no cut cell; sorted by source (hyperedges are), so the

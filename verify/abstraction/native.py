@@ -31,7 +31,7 @@ SOURCE = r"""
    target run tgt[ts[h]..ts[h+1]-1] (+ off, the level of a counter product). The two end sums
    of the lower and upper operators, then the outward rounding, written to *lo and *hi.
    kind == NULL: every hyperedge keeps off; else off is chosen per hyperedge (see below). */
-static void one_source(int64_t h0, int64_t h1, const int64_t *ts, const int32_t *tgt,
+static void one_source(int64_t h0, int64_t h1, const int32_t *ts, const int32_t *tgt,
                        const int8_t *kind, int64_t j, int64_t k, int64_t C,
                        const double *plo, const double *phi, const double *L, const double *U,
                        double rel_lo, double rel_hi, double absolute, double *out_lo, double *out_hi)
@@ -62,7 +62,7 @@ static void one_source(int64_t h0, int64_t h1, const int64_t *ts, const int32_t 
 
 /* One application of the lower and upper interval operators to n sources whose hyperedges
    were copied into a block: source i has the local hyperedges hptr[i]..hptr[i+1]-1. */
-void interval_apply(int64_t n, const int64_t *hptr, const int64_t *ts, const int32_t *tgt,
+void interval_apply(int64_t n, const int64_t *hptr, const int32_t *ts, const int32_t *tgt,
                     const double *plo, const double *phi, const double *L, const double *U,
                     double rel_lo, double rel_hi, double absolute, double *out_lo, double *out_hi)
 {
@@ -74,7 +74,7 @@ void interval_apply(int64_t n, const int64_t *hptr, const int64_t *ts, const int
 /* The same for the cells cells[0..n-1], reading the abstraction's own arrays: the
    hyperedges of cell c are hstart[c]..hstart[c+1]-1. Nothing is copied per block. */
 void interval_apply_cells(int64_t n, const int64_t *cells, const int64_t *hstart,
-                          const int64_t *tstart, const int32_t *tgt,
+                          const int32_t *tstart, const int32_t *tgt,
                           const double *plo, const double *phi, const double *L, const double *U,
                           double rel_lo, double rel_hi, double absolute,
                           double *out_lo, double *out_hi)
@@ -89,7 +89,7 @@ void interval_apply_cells(int64_t n, const int64_t *cells, const int64_t *hstart
    kind != NULL the graph is the counter product of the abstraction (nodes j*C + c, levels
    as in one_source). Returns the number of nodes marked. */
 int64_t reach(int64_t n, const int64_t *starts, int64_t C, int64_t k, const int64_t *hstart,
-              const int8_t *kind, const int64_t *tstart, const int32_t *tgt, uint8_t *mask,
+              const int8_t *kind, const int32_t *tstart, const int32_t *tgt, uint8_t *mask,
               int64_t *queue)
 {
     int64_t head = 0, tail = 0;
@@ -112,7 +112,7 @@ int64_t reach(int64_t n, const int64_t *starts, int64_t C, int64_t k, const int6
 /* Cells from which some cell with mask[c] = 1 is reachable (marked in mask, which holds the
    targets on entry): the reversed edges as a CSR built in rev_ptr (C + 1) and rev (one entry
    per edge), then a breadth-first search backwards; queue has room for C cells. */
-void reach_back(int64_t C, const int64_t *hstart, const int64_t *tstart, const int32_t *tgt,
+void reach_back(int64_t C, const int64_t *hstart, const int32_t *tstart, const int32_t *tgt,
                 int64_t *rev_ptr, int32_t *rev, uint8_t *mask, int64_t *queue)
 {
     for (int64_t c = 0; c <= C; c++) rev_ptr[c] = 0;
@@ -132,8 +132,74 @@ void reach_back(int64_t C, const int64_t *hstart, const int64_t *tstart, const i
     }
 }
 
+/* Strongly connected components of the graph on the cells with inner = 1 whose edges are the
+   hyperedges' targets w with inner[w] = 1 and cut[w] = 0 (iterative Tarjan), and for each
+   component its height in the condensation (0 for a sink, else 1 + the largest height of a
+   successor: Tarjan emits a component after every component it reaches) and whether it is
+   cyclic (more than one cell, or an edge within it). comp[c] = -1 off the inner cells.
+   Scratch: ix, low, stack, node, next_h (C entries each), pos (C), onstack (C). Returns the
+   number of components. */
+int64_t scc_heights(int64_t C, const int64_t *hstart, const int32_t *tstart, const int32_t *tgt,
+                    const uint8_t *inner, const uint8_t *cut, int32_t *comp, int32_t *height,
+                    uint8_t *cyclic, int32_t *ix, int32_t *low, int32_t *stack, int32_t *node,
+                    int64_t *next_h, int64_t *pos, uint8_t *onstack)
+{
+    int64_t n_comp = 0, counter = 0, top = 0;
+    for (int64_t c = 0; c < C; c++) { ix[c] = -1; comp[c] = -1; onstack[c] = 0; }
+    for (int64_t root = 0; root < C; root++) {
+        if (!inner[root] || ix[root] >= 0) continue;
+        int64_t sp = 0;
+        node[sp] = (int32_t)root; next_h[sp] = hstart[root];
+        pos[sp] = hstart[root] < hstart[root + 1] ? tstart[hstart[root]] : 0; sp++;
+        ix[root] = low[root] = (int32_t)counter++; stack[top++] = (int32_t)root; onstack[root] = 1;
+        while (sp > 0) {
+            int64_t v = node[sp - 1], h = next_h[sp - 1], t = pos[sp - 1];
+            int pushed = 0;
+            while (h < hstart[v + 1] && !pushed) {
+                int64_t end = tstart[h + 1];
+                while (t < end) {
+                    int64_t w = tgt[t++];
+                    if (!inner[w] || cut[w]) continue;
+                    if (ix[w] < 0) {
+                        next_h[sp - 1] = h; pos[sp - 1] = t;
+                        node[sp] = (int32_t)w; next_h[sp] = hstart[w];
+                        pos[sp] = hstart[w] < hstart[w + 1] ? tstart[hstart[w]] : 0; sp++;
+                        ix[w] = low[w] = (int32_t)counter++; stack[top++] = (int32_t)w; onstack[w] = 1;
+                        pushed = 1;
+                        break;
+                    }
+                    if (onstack[w] && ix[w] < low[v]) low[v] = ix[w];
+                }
+                if (!pushed) { h++; if (h < hstart[v + 1]) t = tstart[h]; }
+            }
+            if (pushed) continue;
+            if (low[v] == ix[v]) {  /* v roots a component: pop it, then its height */
+                int64_t first = top;
+                do { first--; comp[stack[first]] = (int32_t)n_comp; onstack[stack[first]] = 0; }
+                while (stack[first] != v);
+                int32_t hgt = 0; uint8_t cyc = (top - first) > 1;
+                for (int64_t q = first; q < top; q++) {
+                    int64_t x = stack[q];
+                    for (int64_t g = hstart[x]; g < hstart[x + 1]; g++)
+                        for (int64_t e = tstart[g]; e < tstart[g + 1]; e++) {
+                            int64_t w = tgt[e];
+                            if (!inner[w] || cut[w]) continue;
+                            if (comp[w] == n_comp) cyc = 1;
+                            else if (height[comp[w]] + 1 > hgt) hgt = height[comp[w]] + 1;
+                        }
+                }
+                height[n_comp] = hgt; cyclic[n_comp] = cyc; n_comp++;
+                top = first;
+            }
+            sp--;
+            if (sp > 0) { int64_t u = node[sp - 1]; if (low[v] < low[u]) low[u] = low[v]; }
+        }
+    }
+    return n_comp;
+}
+
 /* hit[i] = 1 if some target of hyperedge h[i] has R = 1 (the runs tgt[tstart[h]..]). */
-void runs_any(int64_t n, const int64_t *h, const int64_t *tstart, const int32_t *tgt,
+void runs_any(int64_t n, const int64_t *h, const int32_t *tstart, const int32_t *tgt,
               const uint8_t *R, uint8_t *hit)
 {
     for (int64_t i = 0; i < n; i++) {
@@ -148,7 +214,7 @@ void runs_any(int64_t n, const int64_t *h, const int64_t *tstart, const int32_t 
    product is stored. */
 void interval_apply_product(int64_t n, const int64_t *nodes, int64_t C, int64_t k,
                             const int64_t *hstart, const int8_t *kind,
-                            const int64_t *tstart, const int32_t *tgt,
+                            const int32_t *tstart, const int32_t *tgt,
                             const double *plo, const double *phi, const double *L, const double *U,
                             double rel_lo, double rel_hi, double absolute,
                             double *out_lo, double *out_hi)
@@ -218,7 +284,7 @@ def kernel():
         return None
     fn = so.interval_apply
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _F64, _F64, _F64, _F64,
+    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _F64, _F64, _F64, _F64,
                    ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
     return fn
 
@@ -231,7 +297,7 @@ def cells_kernel():
         return None
     fn = so.interval_apply_cells
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I64, _I32, _F64, _F64, _F64, _F64,
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _I32, _F64, _F64, _F64, _F64,
                    ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
     return fn
 
@@ -244,7 +310,7 @@ def product_kernel():
         return None
     fn = so.interval_apply_product
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, _I8, _I64, _I32,
+    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, _I8, _I32, _I32,
                    _F64, _F64, _F64, _F64, ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
     return fn
 
@@ -258,7 +324,7 @@ def reach_kernel():
     fn = so.reach
     fn.restype = ctypes.c_int64
     fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, ctypes.c_void_p,
-                   _I64, _I32, _U8, _I64]
+                   _I32, _I32, _U8, _I64]
     return fn
 
 
@@ -270,7 +336,7 @@ def reach_back_kernel():
         return None
     fn = so.reach_back
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _I64, _I32, _U8, _I64]
+    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _I64, _I32, _U8, _I64]
     return fn
 
 
@@ -282,12 +348,25 @@ def runs_any_kernel():
         return None
     fn = so.runs_any
     fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _U8, _U8]
+    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _U8, _U8]
+    return fn
+
+
+@lru_cache(maxsize=1)
+def scc_kernel():
+    """The compiled `scc_heights` (the sweep order of the unbounded iteration), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.scc_heights
+    fn.restype = ctypes.c_int64
+    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _U8, _U8, _I32, _I32, _U8, _I32, _I32, _I32,
+                   _I32, _I64, _I64, _U8]
     return fn
 
 
 def reset() -> None:
     """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
     for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel, reach_back_kernel,
-              runs_any_kernel):
+              runs_any_kernel, scc_kernel):
         f.cache_clear()

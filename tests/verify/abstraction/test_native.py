@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
+from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction import native
 from verify.abstraction.graph import _ranges
@@ -148,3 +149,29 @@ def test_compiled_backward_reach_and_run_tests_equal_the_sparse_graph_ones(solve
         ref = np.logical_or.reduceat(targets[ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]],
                                      np.cumsum(n_e) - n_e)
         assert np.array_equal(runs_meet(ab, h, targets), ref)
+
+
+def test_compiled_sweep_order_equals_the_sparse_graph_one(solved_072):
+    """The sweep order of the unbounded iteration from the compiled Tarjan search (heights in
+    the condensation) equals the one from scipy's components peeled with numpy, on the real
+    closed loop and on random sub-loops (random absorbing and cut cells break its cycles
+    differently)."""
+    mission, model, _, policy = solved_072
+    s = Subject(model, policy, mission)
+    part = s.partition()
+    ab = s.abstraction(part, Scope.RESETS)
+    active = s.active(ab, Scope.RESETS)
+    dec = active & (model.kind[part.action] == ActionKind.DECLARE)
+    prior = np.zeros(part.n_cells, dtype=bool)
+    prior[part.prior_cell] = True
+    rng = np.random.default_rng(4)
+    cases = [(dec, prior), (dec, np.zeros_like(prior))]
+    cases += [(active & (rng.random(part.n_cells) < q), rng.random(part.n_cells) < r)
+              for q, r in ((0.01, 0.0), (0.1, 0.01), (0.3, 0.2))]
+    for absorbing, cut in cases:
+        cells = np.flatnonzero(active & ~absorbing)
+        fast = IV._levels_native(ab, active & ~absorbing, cut, cells)
+        slow = IV._levels_numpy(ab, active, absorbing, cut, cells)
+        assert fast is not None
+        assert len(fast[0]) == len(slow[0]) and fast[1] == slow[1]
+        assert all(np.array_equal(a, b) for a, b in zip(fast[0], slow[0]))
