@@ -159,22 +159,7 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
         degenerate = np.zeros(len(bnd), dtype=np.int64) - 1
         degenerate[np.isin(bnd, bp)] = CellKind.BREAKPOINT
         degenerate[bnd == l_prior] = CellKind.PRIOR
-        # cells: {-inf}, (-inf, bnd0), [point bnd0], (bnd0, bnd1), ..., (bnd_last, inf), {inf}
-        lo = [-np.inf, -np.inf]
-        hi = [-np.inf, bnd[0]]
-        kd = [CellKind.CERTAIN, CellKind.OPEN]
-        for j in range(len(bnd)):
-            if degenerate[j] >= 0:
-                lo.append(bnd[j])
-                hi.append(bnd[j])
-                kd.append(CellKind(int(degenerate[j])))
-            lo.append(bnd[j])
-            hi.append(bnd[j + 1] if j + 1 < len(bnd) else np.inf)
-            kd.append(CellKind.OPEN)
-        lo.append(np.inf)
-        hi.append(np.inf)
-        kd.append(CellKind.CERTAIN)
-        lo, hi, kd = np.array(lo), np.array(hi), np.array(kd, dtype=np.int64)
+        lo, hi, kd = _volume_cells(bnd, degenerate)
         rows.append(_cell_rows(policy, vr, bp, lo, hi, kd, x, pb))
         prior_cells.append(starts[-1] + int(np.flatnonzero(kd == CellKind.PRIOR)[0]))
         los.append(lo)
@@ -187,6 +172,26 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
     return Partition(start=np.array(starts), lo=lo, hi=hi, volume=vol, kind=np.concatenate(kinds),
                      row=row, action=np.asarray(policy.action)[row],
                      prior_cell=np.array(prior_cells), prior_belief=pb, resolution=resolution)
+
+
+def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, kind) of one volume's cells: {-inf}, (-inf, b0), then per boundary b_j its
+    point cell [b_j] if it is degenerate (a breakpoint or the prior) and the open cell
+    (b_j, b_j+1) (the last up to inf), then {inf}."""
+    point = degenerate >= 0
+    count = 1 + point.astype(np.int64)
+    at = 2 + np.cumsum(count) - count  # where boundary j's first cell goes
+    n = 3 + int(count.sum())
+    lo, hi = np.empty(n), np.empty(n)
+    kd = np.full(n, int(CellKind.OPEN), dtype=np.int64)
+    lo[:2], hi[:2], kd[0] = -np.inf, (-np.inf, bnd[0]), CellKind.CERTAIN
+    lo[-1], hi[-1], kd[-1] = np.inf, np.inf, CellKind.CERTAIN
+    p = at[point]
+    lo[p], hi[p], kd[p] = bnd[point], bnd[point], degenerate[point]
+    o = at + point
+    lo[o] = bnd
+    hi[o] = np.append(bnd[1:], np.inf)
+    return lo, hi, kd
 
 
 def _cell_rows(policy, vr, bp, lo, hi, kd, x: int, pb: Fraction) -> np.ndarray:

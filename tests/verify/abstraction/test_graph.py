@@ -215,3 +215,15 @@ def test_another_plume_rate_reuses_the_abstraction_exactly(subject072, abs072):
                                                            fast.next_volume))
     assert not same_but_kernel(s.model, other)
     assert s.with_model(other, s.mission)._kernel_of is None
+
+
+def test_volume_cells_in_order_with_point_cells_where_degenerate():
+    """A volume's cells, written out by hand for three boundaries (the middle one a point)."""
+    from verify.abstraction.cells import _volume_cells
+
+    inf = np.inf
+    lo, hi, kd = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, int(CellKind.PRIOR), -1]))
+    assert lo.tolist() == [-inf, -inf, -1.0, 0.5, 0.5, 2.0, inf]
+    assert hi.tolist() == [-inf, -1.0, 0.5, 0.5, 2.0, inf, inf]
+    O, C, P = int(CellKind.OPEN), int(CellKind.CERTAIN), int(CellKind.PRIOR)
+    assert kd.tolist() == [C, O, O, P, O, O, C]
