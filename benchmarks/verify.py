@@ -6,7 +6,10 @@ two, measured in the same run — then time and peak memory per property in proc
 Targets (issue 12, warm cache, this 2-core machine): λ = 0.72 ≤ 4 s; λ = 0.935 ≤ 10 s and
 ≤ 400 MB peak.
 
-    python benchmarks/verify.py [--lambdas 0.72 0.935] [--skip-numpy] [--per-property]
+    python benchmarks/verify.py [--lambdas 0.72 0.935] [--skip-numpy] [--per-property] [--repeat 3]
+
+The whole command is timed --repeat times (median decides the target, best and worst shown);
+the numpy path once, for the ratio.
 """
 from __future__ import annotations
 
@@ -19,6 +22,8 @@ import tempfile
 import time
 import tracemalloc
 from pathlib import Path
+
+import numpy as np
 
 # this file is called verify.py: keep its folder off the path so `import verify` finds the package
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
@@ -82,6 +87,8 @@ def main() -> int:
     ap.add_argument("--lambdas", type=float, nargs="+", default=[0.72, 0.935])
     ap.add_argument("--skip-numpy", action="store_true", help="do not time the numpy path")
     ap.add_argument("--per-property", action="store_true", help="also time each property in process")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per measurement; the "
+                    "median decides the target (default 3: this machine's noise is ±20 %%)")
     args = ap.parse_args()
     from lifedet import mission as M
     from lifedet import solvers
@@ -97,8 +104,11 @@ def main() -> int:
         pol = tmp / f"policy-{lam:g}.npz"
         sol.to_policy(model, mission.text, lam).save(pol)
         _command(pol, {})  # warm the model cache and the compiled kernel
-        wall, rss, rc = _command(pol, {})
-        line = f"λ = {lam:g} ({len(sol.alpha)} vectors): lifedet verify {wall:.2f} s, peak {rss:.0f} MiB, exit {rc}"
+        runs = [_command(pol, {}) for _ in range(max(1, args.repeat))]
+        walls = sorted(r[0] for r in runs)
+        wall, rss, rc = float(np.median(walls)), max(r[1] for r in runs), runs[0][2]
+        line = (f"λ = {lam:g} ({len(sol.alpha)} vectors): lifedet verify {wall:.2f} s median of "
+                f"{len(runs)} (best {walls[0]:.2f}, worst {walls[-1]:.2f}), peak {rss:.0f} MiB, exit {rc}")
         if not args.skip_numpy:
             w2, r2, rc2 = _command(pol, {"LIFEDET_NO_NATIVE": "1"})
             line += f"; numpy path {w2:.2f} s, peak {r2:.0f} MiB (compiled kernel {w2 / wall:.1f}× faster)"

@@ -430,7 +430,9 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, eps, weights) 
             c = cells[~info]
             f, l = _image(part, c, xn[~info], 0.0, eps)
             out.append(_pack(c, EdgeKind.SILENT, -1, 1.0, 1.0, f, l))
-        if np.any(info):
+        if np.any(info) and _expand_native(part, groups[ai], cells[info], xn[info], eps, weights, out):
+            pass  # the compiled loop wrote the outcome hyperedges (same arrays, same order)
+        elif np.any(info):
             g = groups[ai]
             S0, S1 = g.lik[None, :, 0], g.lik[None, :, 1]
             # cells × groups tables, a block of cells at a time (the largest instrument has
@@ -451,6 +453,35 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, eps, weights) 
                 f, l = _image(part, c[ci], xi[ci], g.llr[gi], eps)
                 out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo, phi, f, l))
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def _expand_native(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: float, weights,
+                   out: list) -> bool:
+    """The outcome hyperedges of `cells` by the compiled loop (`native.expand_outcomes`: the
+    numpy block below, operation for operation, without its cells × groups tables); False
+    where it is not available (then numpy runs)."""
+    from verify.abstraction import native
+
+    fn = native.expand_kernel()
+    if fn is None:
+        return False
+    f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (part.lo, part.hi, *weights)]
+    lik = np.ascontiguousarray(g.lik, dtype=np.float64)
+    S0, S1 = np.ascontiguousarray(lik[:, 0]), np.ascontiguousarray(lik[:, 1])
+    llr = np.ascontiguousarray(g.llr, dtype=np.float64)
+    cells = np.ascontiguousarray(cells, dtype=np.int64)
+    xn = np.ascontiguousarray(xn, dtype=np.int64)
+    start = np.ascontiguousarray(part.start, dtype=np.int64)
+    args = (len(cells), cells, xn, f64[0], f64[1], start, *f64[2:], len(llr), S0, S1, llr, float(eps))
+    z32, zf, z64 = np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int64)
+    n = int(fn(*args, 0, z32, z32, zf, zf, z64, z64))
+    src, label = np.empty(n, dtype=IDX), np.empty(n, dtype=IDX)
+    plo, phi = np.empty(n), np.empty(n)
+    first, last = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    fn(*args, n, src, label, plo, phi, first, last)
+    out.append({"src": src, "kind": np.full(n, int(EdgeKind.OUTCOME), dtype=np.int8), "label": label,
+                "p_lo": plo, "p_hi": phi, "first": first, "last": last})
+    return True
 
 
 def _pack(src, kind, label, p_lo, p_hi, first, last) -> dict:

@@ -1,13 +1,23 @@
-"""An optional compiled kernel for one application of the interval operators (a speed-up only).
+"""Optional compiled kernels for the verifier's hot loops (a speed-up only: same numbers).
 
-The numpy path of `verify.abstraction.iteration` walks every hyperedge through sparse-table
-lookups and sparse products; for the λ = 0.935 policy that is 2.7 million hyperedges per
-application, 200 applications per bounded property. This module compiles the same loop — per
-source cell, per hyperedge, min/max over its target run, the two end sums, then the same
-outward rounding — from the C source below with the system compiler (`cc -O2`), once per
-source text, into the user cache folder, and calls it through ctypes. Where no compiler is
-found (or `LIFEDET_NO_NATIVE=1`) the numpy path runs instead; tests check that the two agree
-to rounding and that both are sound. The C code uses only `nextafter` from the C library.
+The numpy paths of `verify.abstraction` walk millions of hyperedges with array temporaries;
+for the λ = 0.935 policy that is 2.7 million hyperedges per application of the interval
+operators, tens of applications per property. This module compiles, from the C source below
+with the system compiler (`cc -O2 -ffp-contract=off`), once per source text and flags into the
+user cache folder, and calls through ctypes:
+
+* the interval operators (a block of copied hyperedges, cells read in place, the nodes of a
+  counter product read from its base) — per source cell, per hyperedge, min/max over its
+  target run, the two end sums, then the same outward rounding;
+* an instrument's outcome hyperedges when the abstraction is built (`expand_outcomes`);
+* forward reachability (of an abstraction or its counter product), backward reachability,
+  "does a hyperedge's run meet a cell set", and Tarjan's components with their heights in the
+  condensation (the sweep order of the unbounded iteration).
+
+Each computes what its numpy twin computes, operation for operation (tests compare them array
+for array). Where no compiler is found (or `LIFEDET_NO_NATIVE=1`) the numpy paths run. The C
+code calls only `nextafter` and `isinf` from the C library; the calls release the interpreter
+lock (ctypes), so z3's background queries run beside them.
 """
 from __future__ import annotations
 
@@ -198,6 +208,64 @@ int64_t scc_heights(int64_t C, const int64_t *hstart, const int32_t *tstart, con
     return n_comp;
 }
 
+/* First index i of the sorted a[0..n-1] with a[i] >= v (right = 0) or a[i] > v (right = 1):
+   numpy's searchsorted, side "left" / "right". */
+static int64_t bsearch_side(const double *a, int64_t n, double v, int right)
+{
+    int64_t lo = 0, hi = n;
+    while (lo < hi) {
+        int64_t mid = lo + (hi - lo) / 2;
+        if (right ? a[mid] <= v : a[mid] < v) lo = mid + 1; else hi = mid;
+    }
+    return lo;
+}
+
+/* The outcome hyperedges of an informative instrument from cells[0..n-1] (successor volumes
+   xn[i]): for every cell and every outcome group g with positive probability somewhere in the
+   cell (weights w0/w1 at both ends, group likelihoods S0/S1), the end probabilities and the run
+   of cells of volume xn that the shifted, widened cell (lo + llr - eps, hi + llr + eps)
+   overlaps, an infinite shift or a certainty cell going to the certainty cell of its side:
+   `verify.abstraction.graph._expand` and `_image` operation for operation. Writes at most cap
+   hyperedges (cap = 0: count only) and returns how many there are. */
+int64_t expand_outcomes(int64_t n, const int64_t *cells, const int64_t *xn, const double *lo,
+                        const double *hi, const int64_t *start, const double *w0l, const double *w1l,
+                        const double *w0h, const double *w1h, int64_t G, const double *S0,
+                        const double *S1, const double *llr, double eps, int64_t cap,
+                        int32_t *src, int32_t *label, double *plo, double *phi, int64_t *first,
+                        int64_t *last)
+{
+    const double FMAX = 1.7976931348623157e308;
+    int64_t k = 0;
+    for (int64_t i = 0; i < n; i++) {
+        int64_t c = cells[i], x = xn[i], a = start[x], e = start[x + 1];
+        int on0 = w0l[c] > 0.0 || w0h[c] > 0.0, on1 = w1l[c] > 0.0 || w1h[c] > 0.0;
+        int certain = lo[c] == hi[c] && isinf(lo[c]);
+        for (int64_t g = 0; g < G; g++) {
+            if (!((on0 && S0[g] > 0.0) || (on1 && S1[g] > 0.0))) continue;
+            if (k < cap) {
+                double s = llr[g];
+                double to_inf = isinf(s) ? (s > 0 ? 1.0 : -1.0) : (certain ? (lo[c] > 0 ? 1.0 : -1.0) : 0.0);
+                int64_t f, l;
+                if (to_inf < 0) { f = l = a; }
+                else if (to_inf > 0) { f = l = e - 1; }
+                else {
+                    double u = lo[c] + s - eps, v = hi[c] + s + eps;
+                    u = u < -FMAX ? -FMAX : (u > FMAX ? FMAX : u);
+                    v = v < -FMAX ? -FMAX : (v > FMAX ? FMAX : v);
+                    f = a + bsearch_side(hi + a, e - a, u, 0);
+                    l = a + bsearch_side(lo + a, e - a, v, 1) - 1;
+                }
+                src[k] = (int32_t)c; label[k] = (int32_t)g;
+                plo[k] = w0l[c] * S0[g] + w1l[c] * S1[g];
+                phi[k] = w0h[c] * S0[g] + w1h[c] * S1[g];
+                first[k] = f; last[k] = l;
+            }
+            k++;
+        }
+    }
+    return k;
+}
+
 /* hit[i] = 1 if some target of hyperedge h[i] has R = 1 (the runs tgt[tstart[h]..]). */
 void runs_any(int64_t n, const int64_t *h, const int32_t *tstart, const int32_t *tgt,
               const uint8_t *R, uint8_t *hit)
@@ -227,6 +295,8 @@ void interval_apply_product(int64_t n, const int64_t *nodes, int64_t C, int64_t 
 }
 """
 
+# -ffp-contract=off: no fused multiply-adds, so every sum and product is numpy's to the bit
+FLAGS = ("-O2", "-ffp-contract=off", "-shared", "-fPIC", "-std=c99")
 _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _I8 = np.ctypeslib.ndpointer(dtype=np.int8, flags="C_CONTIGUOUS")
@@ -254,7 +324,7 @@ def _library():
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         return None
-    digest = hashlib.sha256(SOURCE.encode()).hexdigest()[:16]
+    digest = hashlib.sha256((SOURCE + " ".join(FLAGS)).encode()).hexdigest()[:16]
     folder = _cache_dir()
     lib = folder / f"interval-{digest}.so"
     if not lib.exists():
@@ -263,7 +333,7 @@ def _library():
             with tempfile.TemporaryDirectory(dir=folder) as d:
                 src, out = Path(d) / "interval.c", Path(d) / "interval.so"
                 src.write_text(SOURCE)
-                r = subprocess.run([cc, "-O2", "-shared", "-fPIC", "-std=c99", "-o", str(out), str(src), "-lm"],
+                r = subprocess.run([cc, *FLAGS, "-o", str(out), str(src), "-lm"],
                                    capture_output=True, text=True, timeout=60)
                 if r.returncode != 0:
                     return None
@@ -365,8 +435,22 @@ def scc_kernel():
     return fn
 
 
+@lru_cache(maxsize=1)
+def expand_kernel():
+    """The compiled `expand_outcomes` (an instrument's outcome hyperedges), or None."""
+    so = _library()
+    if so is None:
+        return None
+    fn = so.expand_outcomes
+    fn.restype = ctypes.c_int64
+    fn.argtypes = [ctypes.c_int64, _I64, _I64, _F64, _F64, _I64, _F64, _F64, _F64, _F64,
+                   ctypes.c_int64, _F64, _F64, _F64, ctypes.c_double, ctypes.c_int64,
+                   _I32, _I32, _F64, _F64, _I64, _I64]
+    return fn
+
+
 def reset() -> None:
     """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
     for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel, reach_back_kernel,
-              runs_any_kernel, scc_kernel):
+              runs_any_kernel, scc_kernel, expand_kernel):
         f.cache_clear()

@@ -175,3 +175,21 @@ def test_compiled_sweep_order_equals_the_sparse_graph_one(solved_072):
         assert fast is not None
         assert len(fast[0]) == len(slow[0]) and fast[1] == slow[1]
         assert all(np.array_equal(a, b) for a, b in zip(fast[0], slow[0]))
+
+
+def test_compiled_expansion_builds_the_numpy_abstraction(solved_072, monkeypatch):
+    """The outcome hyperedges written by the compiled loop make the same abstraction, array for
+    array and dtype for dtype, as the numpy cells × groups tables."""
+    from verify.abstraction.graph import build_abstraction
+
+    mission, model, _, policy = solved_072
+    s = Subject(model, policy, mission, thresholds=(0.05, 0.95))
+    part = s.partition()
+    for starts in (part.prior_cell, np.arange(0, part.n_cells, 9)):
+        fast = build_abstraction(model, policy, part, starts, s.groups)
+        with monkeypatch.context() as mp:
+            mp.setattr(native, "expand_kernel", lambda: None)
+            slow = build_abstraction(model, policy, part, starts, s.groups)
+        for f in ("reached", "src", "kind", "label", "p_lo", "p_hi", "tstart", "tgt", "hstart"):
+            a, b = getattr(fast, f), getattr(slow, f)
+            assert a.dtype == b.dtype and np.array_equal(a, b), f
