@@ -285,3 +285,27 @@ def test_robust_to_another_mission_and_a_faster_accumulation(base):
         assert v.status == Status.PROVED, v.reason
         assert [d["id"] for d in v.evidence["verdicts"]] == ["f", "e"]
         assert v.evidence["fingerprint"] != model.fingerprint
+
+
+def test_z3_run_ahead_gives_the_verdicts_of_z3_on_the_spot(base):
+    """The z3 second opinion started in a background thread (`run` does, for scope `all`)
+    yields what checking on the spot yields — here on a policy with a defect, so z3 must find
+    the witness in the thread — and an error in the thread reaches the checker."""
+    mission, model, policy = base
+    vols = _volumes(policy)
+    vols[27] = _island_volume(0.3)
+    props = [Property("t", "threshold_structure", Scope.ALL, Severity.MAJOR, "", {}),
+             Property("f", "feasible_actions", Scope.ALL, Severity.MAJOR, "", {})]
+    ahead = _subject(base, vols)
+    for p in props:
+        KINDS[p.kind].ahead(ahead, p)
+    assert len(ahead._ahead) == 2
+    got = [KINDS[p.kind].check(ahead, p, {}) for p in props]
+    assert not ahead._ahead  # both results were collected
+    spot = [KINDS[p.kind].check(_subject(base, vols), p, {}) for p in props]
+    assert [v.as_dict() for v in got] == [v.as_dict() for v in spot]
+    assert got[0].status == Status.VIOLATED and got[0].evidence["smt_checked_volumes"] > 0
+    s = _subject(base, vols)
+    s.ahead("boom", lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        s.result_ahead("boom", lambda: 0)
