@@ -196,7 +196,8 @@ class Subject:
     def with_model(self, model: Model, mission=None) -> "Subject":
         """The same policy against another model (robustness checks). The cells depend only on
         the policy, the prior and the thresholds, so the same prior shares this run's
-        partitions (and exact regions); abstractions are rebuilt for the new dynamics."""
+        partitions (and exact regions); abstractions are rebuilt for the new dynamics, or, when
+        only the plume kernel differs, derived from this run's (`graph.with_kernel`)."""
         other = Subject(model, self.policy, mission, self.budget, self.thresholds)
         if np.array_equal(model.prior, self.model.prior):
             other._partitions = self._partitions
