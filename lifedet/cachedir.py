@@ -10,7 +10,11 @@
   digest of lifedet source files (an editable install changes code without changing its
   version).
 
-Layer 0: nothing of lifedet is imported here.
+* **Entries**: both caches keep `.npz` files, read without pickles after a magic-byte check
+  (`open_npz`), used only if their reader accepts them (`read_entry`: otherwise a warning and a
+  miss), written atomically (`write_entry`), listed and cleared by their file-name patterns.
+
+Layer 0: only `lifedet.fileio` (layer 0) is imported here.
 """
 from __future__ import annotations
 
@@ -18,11 +22,18 @@ import contextlib
 import contextvars
 import functools
 import hashlib
+import io
 import json
 import os
-from collections.abc import Iterable, Iterator
+import re
+import warnings
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from lifedet.fileio import InputFileError, atomic_path, read_input_bytes
 
 ENV_DIR = "LIFEDET_CACHE_DIR"
 ENV_OFF = "LIFEDET_NO_CACHE"
@@ -117,3 +128,87 @@ def prune(entries: list[Path], keep: Path, limit: int) -> None:
     for p in sorted((e for e in entries if e != keep), key=age)[: len(entries) - limit]:
         with contextlib.suppress(OSError):
             p.unlink()
+
+
+# ---------------------------------------------------------------------------------------------
+# entries: .npz files of one sub-folder
+
+
+class Unusable(Exception):
+    """Why an entry cannot be used (becomes the warning's text)."""
+
+
+def open_npz(path: Path, what: str, max_bytes: int) -> np.lib.npyio.NpzFile:
+    """The entry as an open `.npz` (read whole, regular files only, `allow_pickle=False`);
+    `Unusable` for anything that is not a zip archive (np.load would call it a pickle)."""
+    data = read_input_bytes(path, what, max_bytes)
+    if not data.startswith(b"PK"):
+        raise Unusable("not an .npz archive (empty, truncated or foreign)" if data[:6] != b"\x93NUMPY"
+                       else "a single .npy array, not a lifedet cache entry")
+    z = np.load(io.BytesIO(data), allow_pickle=False)
+    if not isinstance(z, np.lib.npyio.NpzFile):  # pragma: no cover - PK is a zip
+        raise Unusable("a single .npy array, not a lifedet cache entry")
+    return z
+
+
+def read_entry(path: Path, what: str, redo: str, read: Callable[[Path], Any],
+               category: type[Warning]) -> Any:
+    """`read(path)` if the entry exists and its reader accepts it (then it counts as recently
+    used), else None: a missing entry silently, an unusable one with a `category` warning
+    ("<what> <path> is unusable (<why>); <redo> it"). Anything wrong with an entry means a
+    miss, never an error and never a use."""
+    if not os.path.lexists(path):
+        return None
+    try:
+        hit = read(path)
+    except InputFileError as e:
+        if e.reason != "file not found":  # not deleted meanwhile (`cache clear`, pruning)
+            warnings.warn(f"{what} {path} is unusable ({e.reason}); {redo} it", category, stacklevel=3)
+        return None
+    except Exception as e:
+        reason = str(e) if isinstance(e, Unusable) else f"{type(e).__name__}: {e}"
+        warnings.warn(f"{what} {path} is unusable ({reason}); {redo} it", category, stacklevel=3)
+        return None
+    with contextlib.suppress(OSError):
+        os.utime(path)  # recently used: kept by `prune`
+    return hit
+
+
+def write_entry(path: Path, arrays: dict[str, Any], what: str, category: type[Warning]) -> bool:
+    """Write the entry atomically (or replace it); False with a `category` warning if the
+    folder is not writable or the path is not a regular file."""
+    try:
+        if os.path.lexists(path) and not path.is_file():
+            raise OSError(f"{path} exists and is not a regular file")
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **arrays)
+    except OSError as e:
+        warnings.warn(f"cannot write {what} {path} ({e}); continuing without it "
+                      f"(set {ENV_DIR} to a writable folder, or use --no-cache)", category, stacklevel=3)
+        return False
+    return True
+
+
+def entry_files(folder: Path, entry: re.Pattern, temp: re.Pattern) -> tuple[list[Path], list[Path]]:
+    """(entries, leftover temporary files) of a cache sub-folder, by their name patterns."""
+    if not folder.is_dir():
+        return [], []
+    names = sorted(os.listdir(folder))
+    return [folder / n for n in names if entry.match(n)], [folder / n for n in names if temp.match(n)]
+
+
+def clear_files(folder: Path, entry: re.Pattern, temp: re.Pattern) -> tuple[int, int]:
+    """Delete the entries and leftover temporary files of a sub-folder, nothing else in it
+    (then the folder, if now empty); returns (files removed, bytes freed)."""
+    entries, temps = entry_files(folder, entry, temp)
+    n = freed = 0
+    for p in entries + temps:
+        try:
+            size = p.lstat().st_size
+            p.unlink()
+        except FileNotFoundError:  # removed concurrently
+            continue
+        n, freed = n + 1, freed + size
+    with contextlib.suppress(OSError):
+        folder.rmdir()
+    return n, freed

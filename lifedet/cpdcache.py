@@ -29,19 +29,15 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import io
 import json
-import os
 import re
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from lifedet import cachedir
-from lifedet.cachedir import CacheWarning, enabled
-from lifedet.fileio import InputFileError, atomic_path, read_input_bytes
+from lifedet.cachedir import CacheWarning, Unusable, enabled
 
 FORMAT = "lifedet-cpd-memo-1"
 SUBDIR = "cpds"
@@ -74,14 +70,6 @@ def entry_path(k: str) -> Path:
     return entries_dir() / f"{k[:24]}.npz"
 
 
-def _warn(message: str) -> None:
-    warnings.warn(message, CpdCacheWarning, stacklevel=4)
-
-
-class _Unusable(Exception):
-    """Why an entry cannot be used (becomes the warning's text)."""
-
-
 def problem(what: str, a: np.ndarray, shape: tuple[int, ...]) -> str | None:
     """Why `a` is not a CPD of this shape (last axis the child), or None; `what` names it."""
     if a.dtype != np.float64 or a.shape != shape:
@@ -94,34 +82,29 @@ def problem(what: str, a: np.ndarray, shape: tuple[int, ...]) -> str | None:
 
 
 def _read_entry(path: Path, k: str, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
-    data = read_input_bytes(path, "CPD memo entry", MAX_ENTRY_BYTES)
-    if not data.startswith(b"PK"):  # np.load would call anything else a pickle
-        raise _Unusable("not an .npz archive (empty, truncated or foreign)")
-    z = np.load(io.BytesIO(data), allow_pickle=False)
-    if not isinstance(z, np.lib.npyio.NpzFile):  # pragma: no cover - PK is a zip
-        raise _Unusable("not an .npz archive")
+    z = cachedir.open_npz(path, "CPD memo entry", MAX_ENTRY_BYTES)
     with z:
         files = set(z.files)
         for req in ("format", "key", "names"):
             if req not in files:
-                raise _Unusable(f"not a lifedet CPD memo entry (no '{req}' array)")
+                raise Unusable(f"not a lifedet CPD memo entry (no '{req}' array)")
         fmt, stored_key, names = z["format"], z["key"], z["names"]
         if fmt.shape != () or str(fmt) != FORMAT:
-            raise _Unusable(f"format {fmt!r}, expected '{FORMAT}'")
+            raise Unusable(f"format {fmt!r}, expected '{FORMAT}'")
         if stored_key.shape != () or str(stored_key) != k:
-            raise _Unusable("an entry of other nodes or library versions (key differs)")
+            raise Unusable("an entry of other nodes or library versions (key differs)")
         want = sorted(shapes)
         if names.dtype.kind != "U" or names.ndim != 1 or names.tolist() != want:
-            raise _Unusable(f"names {names.tolist()!r}, expected {want}")
+            raise Unusable(f"names {names.tolist()!r}, expected {want}")
         out = {}
         for i, name in enumerate(want):
             arr = f"cpd_{i}"
             if arr not in files:
-                raise _Unusable(f"no '{arr}' array")
+                raise Unusable(f"no '{arr}' array")
             a = z[arr]
             why = problem(f"'{arr}' (node '{name}')", a, shapes[name])
             if why:
-                raise _Unusable(why)
+                raise Unusable(why)
             out[name] = np.ascontiguousarray(a)
     return out
 
@@ -131,23 +114,8 @@ def load(k: str, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray] | 
     `shapes`; None if there is none, the memo is off or (with a CpdCacheWarning) unusable."""
     if not enabled():
         return None
-    path = entry_path(k)
-    if not os.path.lexists(path):
-        return None
-    try:
-        hit = _read_entry(path, k, shapes)
-    except InputFileError as e:
-        if e.reason == "file not found":  # deleted meanwhile (`cache clear`, pruning): a miss
-            return None
-        _warn(f"CPD memo entry {path} is unusable ({e.reason}); recomputing it")
-        return None
-    except Exception as e:  # anything wrong with an entry means: rebuild it, never use it
-        reason = str(e) if isinstance(e, _Unusable) else f"{type(e).__name__}: {e}"
-        _warn(f"CPD memo entry {path} is unusable ({reason}); recomputing it")
-        return None
-    with contextlib.suppress(OSError):
-        os.utime(path)  # recently used: kept by the pruning in `store`
-    return hit
+    return cachedir.read_entry(entry_path(k), "CPD memo entry", "recomputing",
+                               lambda path: _read_entry(path, k, shapes), CpdCacheWarning)
 
 
 def store(k: str, cpds: dict[str, np.ndarray]) -> Path | None:
@@ -164,14 +132,7 @@ def store(k: str, cpds: dict[str, np.ndarray]) -> Path | None:
             return None  # never written: the loader accepted it, the memo would not
         arrays[f"cpd_{i}"] = np.ascontiguousarray(a)
     path = entry_path(k)
-    try:
-        if os.path.lexists(path) and not path.is_file():
-            raise OSError(f"{path} exists and is not a regular file")
-        with atomic_path(path) as tmp:
-            np.savez(tmp, **arrays)
-    except OSError as e:
-        _warn(f"cannot write CPD memo entry {path} ({e}); continuing without it "
-              f"(set {cachedir.ENV_DIR} to a writable folder, or use --no-cache)")
+    if not cachedir.write_entry(path, arrays, "CPD memo entry", CpdCacheWarning):
         return None
     cachedir.prune(_files(path.parent)[0], path, MAX_ENTRIES)
     return path
@@ -182,11 +143,7 @@ def store(k: str, cpds: dict[str, np.ndarray]) -> Path | None:
 
 
 def _files(folder: Path) -> tuple[list[Path], list[Path]]:
-    if not folder.is_dir():
-        return [], []
-    names = sorted(os.listdir(folder))
-    return ([folder / n for n in names if _ENTRY.match(n)],
-            [folder / n for n in names if _TEMP.match(n)])
+    return cachedir.entry_files(folder, _ENTRY, _TEMP)
 
 
 def info() -> dict[str, Any]:
@@ -204,16 +161,4 @@ def info() -> dict[str, Any]:
 def clear() -> tuple[int, int]:
     """Delete every memo entry (and leftover temporary file), nothing else in the folder;
     returns (files removed, bytes freed)."""
-    folder = entries_dir()
-    entries, temps = _files(folder)
-    n = freed = 0
-    for p in entries + temps:
-        try:
-            size = p.lstat().st_size
-            p.unlink()
-        except FileNotFoundError:  # removed concurrently
-            continue
-        n, freed = n + 1, freed + size
-    with contextlib.suppress(OSError):
-        folder.rmdir()  # only if now empty
-    return n, freed
+    return cachedir.clear_files(entries_dir(), _ENTRY, _TEMP)

@@ -35,10 +35,8 @@ report and clear both.
 """
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
-import io
 import json
 import os
 import re
@@ -54,8 +52,7 @@ import numpy as np
 # the folder and the off switch live in lifedet.cachedir (layer 0), shared with the CPD memo
 # (lifedet.cpdcache), and are re-exported: modelcache.disabled(), .enabled(), .cache_dir(), ...
 from lifedet import cachedir, cpdcache
-from lifedet.cachedir import ENV_DIR, ENV_OFF, CacheWarning, cache_dir, disabled, enabled  # noqa: F401
-from lifedet.fileio import InputFileError, atomic_path, read_input_bytes
+from lifedet.cachedir import ENV_DIR, ENV_OFF, CacheWarning, Unusable, cache_dir, disabled, enabled  # noqa: F401
 
 if TYPE_CHECKING:  # pragma: no cover
     from lifedet.mission import Mission
@@ -155,46 +152,36 @@ def _warn(message: str) -> None:
     warnings.warn(message, ModelCacheWarning, stacklevel=3)
 
 
-class _Unusable(Exception):
-    """Why an entry cannot be used (becomes the warning's text)."""
-
-
 def _read_entry(path: Path, k: str, mission: "Mission") -> tuple[tuple[np.ndarray, ...], str]:
     from lifedet.bayesnet import outcome_cards
 
-    data = read_input_bytes(path, "model cache entry", MAX_ENTRY_BYTES)
-    if not data.startswith(b"PK"):  # np.load would call anything else a pickle
-        raise _Unusable("not an .npz archive (empty, truncated or foreign)" if data[:6] != b"\x93NUMPY"
-                        else "a single .npy array, not a lifedet cache entry")
-    z = np.load(io.BytesIO(data), allow_pickle=False)
-    if not isinstance(z, np.lib.npyio.NpzFile):
-        raise _Unusable("a single .npy array, not a lifedet cache entry")
+    z = cachedir.open_npz(path, "model cache entry", MAX_ENTRY_BYTES)
     with z:
         names = set(z.files)
         for req in ("format", "key", "fingerprint", "n_tables"):
             if req not in names:
-                raise _Unusable(f"not a lifedet cache entry (no '{req}' array)")
+                raise Unusable(f"not a lifedet cache entry (no '{req}' array)")
         fmt, stored_key, fp, n = (z[req] for req in ("format", "key", "fingerprint", "n_tables"))
         if fmt.shape != () or str(fmt) != FORMAT:
-            raise _Unusable(f"format {fmt!r}, expected '{FORMAT}'")
+            raise Unusable(f"format {fmt!r}, expected '{FORMAT}'")
         if stored_key.shape != () or str(stored_key) != k:
-            raise _Unusable("an entry of another mission or library version (key differs)")
+            raise Unusable("an entry of another mission or library version (key differs)")
         if fp.shape != () or fp.dtype.kind != "U" or not re.fullmatch(r"[0-9a-f]{64}", str(fp)):
-            raise _Unusable("no valid model fingerprint")
+            raise Unusable("no valid model fingerprint")
         ni = len(mission.instruments)
         if n.shape != () or n.dtype.kind not in "iu" or int(n) != ni:
-            raise _Unusable(f"{n!r} likelihood tables, the mission has {ni} instruments")
+            raise Unusable(f"{n!r} likelihood tables, the mission has {ni} instruments")
         tables = []
         for i in range(ni):
             name = f"likelihood_{i}"
             if name not in names:
-                raise _Unusable(f"no '{name}' array")
+                raise Unusable(f"no '{name}' array")
             t = z[name]
             want = (int(np.prod(outcome_cards(mission, i))), len(mission.hidden_states))
             if t.dtype != np.float64 or t.shape != want:
-                raise _Unusable(f"'{name}' is {t.dtype} {t.shape}, expected float64 {want}")
+                raise Unusable(f"'{name}' is {t.dtype} {t.shape}, expected float64 {want}")
             if not (np.all(np.isfinite(t)) and np.all(t >= 0)):
-                raise _Unusable(f"'{name}' holds values that are not probabilities")
+                raise Unusable(f"'{name}' holds values that are not probabilities")
             tables.append(np.ascontiguousarray(t))
     return tuple(tables), str(fp)
 
@@ -203,23 +190,8 @@ def load(mission: "Mission", k: str | None = None) -> tuple[tuple[np.ndarray, ..
     """(likelihood tables, recorded model fingerprint) of the mission's entry; None if there is
     none, or (with a ModelCacheWarning) if it is unusable."""
     k = key(mission) if k is None else k
-    path = entry_path(mission, k)
-    if not os.path.lexists(path):
-        return None
-    try:
-        hit = _read_entry(path, k, mission)
-    except InputFileError as e:
-        if e.reason == "file not found":  # deleted meanwhile (`cache clear`, pruning): a miss
-            return None
-        _warn(f"model cache entry {path} is unusable ({e.reason}); rebuilding it")
-        return None
-    except Exception as e:  # anything wrong with an entry means: rebuild it, never use it
-        reason = str(e) if isinstance(e, _Unusable) else f"{type(e).__name__}: {e}"
-        _warn(f"model cache entry {path} is unusable ({reason}); rebuilding it")
-        return None
-    with contextlib.suppress(OSError):
-        os.utime(path)  # recently used: kept by the pruning in `store`
-    return hit
+    return cachedir.read_entry(entry_path(mission, k), "model cache entry", "rebuilding",
+                               lambda path: _read_entry(path, k, mission), ModelCacheWarning)
 
 
 def store(mission: "Mission", likelihoods: tuple[np.ndarray, ...], fingerprint: str,
@@ -235,14 +207,7 @@ def store(mission: "Mission", likelihoods: tuple[np.ndarray, ...], fingerprint: 
     }
     for i, t in enumerate(likelihoods):
         arrays[f"likelihood_{i}"] = np.ascontiguousarray(t, dtype=np.float64)
-    try:
-        if os.path.lexists(path) and not path.is_file():
-            raise OSError(f"{path} exists and is not a regular file")
-        with atomic_path(path) as tmp:
-            np.savez(tmp, **arrays)
-    except OSError as e:
-        _warn(f"cannot write model cache entry {path} ({e}); continuing without it "
-              f"(set {ENV_DIR} to a writable folder, or use --no-cache)")
+    if not cachedir.write_entry(path, arrays, "model cache entry", ModelCacheWarning):
         return None
     _prune(path.parent, keep=path)
     return path
@@ -284,11 +249,7 @@ def cached_model(mission: "Mission", assemble: Callable[["Mission", tuple[np.nda
 
 
 def _files(folder: Path) -> tuple[list[Path], list[Path]]:
-    if not folder.is_dir():
-        return [], []
-    names = sorted(os.listdir(folder))
-    return ([folder / n for n in names if _ENTRY.match(n)],
-            [folder / n for n in names if _TEMP.match(n)])
+    return cachedir.entry_files(folder, _ENTRY, _TEMP)
 
 
 def _describe(path: Path) -> dict[str, Any]:
@@ -297,8 +258,7 @@ def _describe(path: Path) -> dict[str, Any]:
         st = path.stat()
         out["bytes"] = st.st_size
         out["modified"] = time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(st.st_mtime))
-        with np.load(io.BytesIO(read_input_bytes(path, "model cache entry", MAX_ENTRY_BYTES)),
-                     allow_pickle=False) as z:
+        with cachedir.open_npz(path, "model cache entry", MAX_ENTRY_BYTES) as z:
             if str(z["format"]) != FORMAT:
                 raise ValueError(f"format {str(z['format'])!r}")
             out["mission"] = str(z["mission"])
@@ -333,15 +293,4 @@ def info() -> dict[str, Any]:
 def clear() -> tuple[int, int]:
     """Delete every entry (and leftover temporary file) of the models folder, nothing else in
     it; returns (files removed, bytes freed). The CPD memo: `cpdcache.clear()`."""
-    entries, temps = _files(entries_dir())
-    n = freed = 0
-    for p in entries + temps:
-        try:
-            size = p.lstat().st_size
-            p.unlink()
-        except FileNotFoundError:  # removed concurrently
-            continue
-        n, freed = n + 1, freed + size
-    with contextlib.suppress(OSError):
-        entries_dir().rmdir()  # only if now empty
-    return n, freed
+    return cachedir.clear_files(entries_dir(), _ENTRY, _TEMP)
