@@ -31,6 +31,15 @@ def _private_model_cache(tmp_path_factory):
         yield
 
 
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """An empty cache folder of this test's own (LIFEDET_CACHE_DIR; the cache tests)."""
+    d = tmp_path / "cache"
+    monkeypatch.setenv("LIFEDET_CACHE_DIR", str(d))
+    monkeypatch.delenv("LIFEDET_NO_CACHE", raising=False)
+    return d
+
+
 @pytest.fixture(scope="session")
 def default_mission() -> M.Mission:
     return M.load()

@@ -21,15 +21,6 @@ from lifedet.cpdcache import CpdCacheWarning
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    """An empty cache folder of this test's own."""
-    d = tmp_path / "cache"
-    monkeypatch.setenv("LIFEDET_CACHE_DIR", str(d))
-    monkeypatch.delenv("LIFEDET_NO_CACHE", raising=False)
-    return d
-
-
-@pytest.fixture
 def computed(monkeypatch):
     """Counts the loader's discretisations of a Beta or Gaussian (the calls that need scipy;
     `probs` and `weights` rows are read directly, memo or not)."""

@@ -24,15 +24,6 @@ from lifedet.modelcache import ModelCacheWarning
 
 
 @pytest.fixture
-def cache(tmp_path, monkeypatch):
-    """An empty cache folder of this test's own."""
-    d = tmp_path / "cache"
-    monkeypatch.setenv("LIFEDET_CACHE_DIR", str(d))
-    monkeypatch.delenv("LIFEDET_NO_CACHE", raising=False)
-    return d
-
-
-@pytest.fixture
 def inference(monkeypatch, default_model):
     """Counts pgmpy runs; returns the session model's likelihood tables (copies)."""
     calls = []
