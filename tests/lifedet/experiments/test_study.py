@@ -188,13 +188,20 @@ def _pool_workers(pid: int) -> list[int]:
             if "spawn_main" in " ".join(p.cmdline())]
 
 
-def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_path):
-    out = tmp_path / "killed-local"
-    proc = subprocess.Popen(_cli(setup, out, "--draws", "3", "--jobs", "2"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _study_with_a_pool(setup, out, draws: int):
+    """`lifedet study` on a local pool of 2, once its first draw is written: (process, the
+    pool's worker pids), at least one worker."""
+    proc = subprocess.Popen(_cli(setup, out, "--draws", str(draws), "--jobs", "2"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_rows(out / ST.ROWS_JSONL, 1, proc)
     workers = _pool_workers(proc.pid)
     assert workers
+    return proc, workers
+
+
+def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_path):
+    out = tmp_path / "killed-local"
+    proc, workers = _study_with_a_pool(setup, out, draws=3)
     os.kill(max(workers), signal.SIGKILL)
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
@@ -202,16 +209,11 @@ def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_p
     assert (out / ST.ROWS_JSONL).read_text().splitlines() == three
 
 
-
 def test_pool_workers_end_with_a_killed_parent(setup, tmp_path):
     """SIGKILL on the study itself (no chance to stop its pool): its workers exit on their own
     instead of finishing their draw and blocking on the dead pipe forever."""
     out = tmp_path / "parent-killed"
-    proc = subprocess.Popen(_cli(setup, out, "--draws", "6", "--jobs", "2"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
-    workers = _pool_workers(proc.pid)
-    assert workers
+    proc, workers = _study_with_a_pool(setup, out, draws=6)
     proc.kill()
     proc.communicate(timeout=60)
     deadline = time.monotonic() + 20
