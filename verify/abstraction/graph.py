@@ -169,7 +169,7 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
     there (the numpy search runs instead)."""
     from verify.abstraction import native
 
-    fn = native.reach_kernel()
+    fn = native.function("reach")
     if fn is None or not isinstance(base, Abstraction):
         return None
     arrays = (base.hstart, base.tstart, base.tgt, base.kind)
@@ -195,7 +195,7 @@ def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
     search over a reversed index of one 32-bit entry per edge where available."""
     from verify.abstraction import native
 
-    fn = native.reach_back_kernel()
+    fn = native.function("reach_back")
     if fn is None or not _native_ok(ab):
         return reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
             else np.zeros(len(targets), dtype=bool)
@@ -210,7 +210,7 @@ def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
     """For each hyperedge h[i]: does its target run contain a cell of the mask R."""
     from verify.abstraction import native
 
-    fn = native.runs_any_kernel()
+    fn = native.function("runs_any")
     h = np.ascontiguousarray(h, dtype=np.int64)
     if fn is None or not _native_ok(ab):
         if not len(h):
@@ -462,7 +462,7 @@ def _expand_native(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: f
     where it is not available (then numpy runs)."""
     from verify.abstraction import native
 
-    fn = native.expand_kernel()
+    fn = native.function("expand_outcomes")
     if fn is None:
         return False
     f64 = [np.ascontiguousarray(a, dtype=np.float64) for a in (part.lo, part.hi, *weights)]

@@ -98,7 +98,7 @@ class _Block:
     def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One application of the lower and upper operators to the block's sources, rounded
         outward (module docstring)."""
-        fn = native.kernel()
+        fn = native.function("interval_apply")
         if fn is not None:
             lo, hi = np.empty(self.n_src), np.empty(self.n_src)
             fn(self.n_src, self.hptr, self.ts, self.flat, self.plo, self.phi,
@@ -219,13 +219,13 @@ def _operator(ab, cells: np.ndarray):
     """One application of the interval operators to `cells`: the compiled kernel on the
     abstraction's arrays where it is available, else a `_Block` of copied hyperedges."""
     cells = _c64(cells, np.int64)
-    if isinstance(ab, CounterProduct) and native.product_kernel() is not None:
+    if isinstance(ab, CounterProduct) and native.function("interval_apply_product") is not None:
         b, C = ab.base, ab.base.n_cells
         if _native_arrays(b):
             per = b.hstart[cells % C + 1] - b.hstart[cells % C]
-            return _ProductCells(fn=native.product_kernel(), nodes=cells, C=C, k=ab.k, base=b,
+            return _ProductCells(fn=native.function("interval_apply_product"), nodes=cells, C=C, k=ab.k, base=b,
                                  n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
-    fn = native.cells_kernel()
+    fn = native.function("interval_apply_cells")
     if fn is None:
         h, pos = _cell_hyperedges(ab, cells)
         return _block(ab, h, pos, len(cells))
@@ -329,7 +329,7 @@ def _levels_native(ab, inner: np.ndarray, cut: np.ndarray, cells: np.ndarray):
     """`levels` by the compiled Tarjan search with heights (no per-edge arrays), or None."""
     from verify.abstraction.graph import _native_ok
 
-    fn = native.scc_kernel()
+    fn = native.function("scc_heights")
     if fn is None or not _native_ok(ab):
         return None
     C = ab.n_cells

@@ -27,10 +27,12 @@ import os
 import shutil
 import subprocess
 import tempfile
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import numpy as np
+
+from lifedet.cachedir import cache_dir
 
 SOURCE = r"""
 #include <math.h>
@@ -304,18 +306,6 @@ _I32 = np.ctypeslib.ndpointer(dtype=np.int32, flags="C_CONTIGUOUS")
 _U8 = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get("LIFEDET_CACHE_DIR")
-    if env:
-        return Path(env) / "native"
-    try:
-        import platformdirs
-
-        return Path(platformdirs.user_cache_dir("lifedet")) / "native"
-    except ImportError:  # pragma: no cover - platformdirs is a dependency
-        return Path(tempfile.gettempdir()) / "lifedet-native"
-
-
 @lru_cache(maxsize=1)
 def _library():
     """The compiled library, or None (no compiler, a failed build, or disabled)."""
@@ -325,7 +315,7 @@ def _library():
     if cc is None:
         return None
     digest = hashlib.sha256((SOURCE + " ".join(FLAGS)).encode()).hexdigest()[:16]
-    folder = _cache_dir()
+    folder = cache_dir() / "native"
     lib = folder / f"interval-{digest}.so"
     if not lib.exists():
         try:
@@ -346,111 +336,36 @@ def _library():
         return None
 
 
-@lru_cache(maxsize=1)
-def kernel():
-    """The compiled `interval_apply` (hyperedges copied into a block), or None."""
+_D, _N = ctypes.c_double, ctypes.c_int64
+_APPLY_TAIL = [_F64, _F64, _F64, _F64, _D, _D, _D, _F64, _F64]  # plo, phi, L, U, rounding, out
+# (result type, argument types) of every function of SOURCE that Python calls
+SIGNATURES: dict[str, tuple] = {
+    "interval_apply": (None, [_N, _I64, _I32, _I32] + _APPLY_TAIL),
+    "interval_apply_cells": (None, [_N, _I64, _I64, _I32, _I32] + _APPLY_TAIL),
+    "interval_apply_product": (None, [_N, _I64, _N, _N, _I64, _I8, _I32, _I32] + _APPLY_TAIL),
+    "reach": (_N, [_N, _I64, _N, _N, _I64, ctypes.c_void_p, _I32, _I32, _U8, _I64]),
+    "reach_back": (None, [_N, _I64, _I32, _I32, _I64, _I32, _U8, _I64]),
+    "runs_any": (None, [_N, _I64, _I32, _I32, _U8, _U8]),
+    "scc_heights": (_N, [_N, _I64, _I32, _I32, _U8, _U8, _I32, _I32, _U8, _I32, _I32, _I32, _I32,
+                         _I64, _I64, _U8]),
+    "expand_outcomes": (_N, [_N, _I64, _I64, _F64, _F64, _I64, _F64, _F64, _F64, _F64, _N, _F64,
+                             _F64, _F64, _D, _N, _I32, _I32, _F64, _F64, _I64, _I64]),
+}
+
+
+@cache
+def function(name: str):
+    """The compiled function `name` of SOURCE with its ctypes signature, or None where there is
+    no library (no compiler, a failed build, or LIFEDET_NO_NATIVE=1): the numpy path runs."""
     so = _library()
     if so is None:
         return None
-    fn = so.interval_apply
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _F64, _F64, _F64, _F64,
-                   ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def cells_kernel():
-    """The compiled `interval_apply_cells` (the abstraction's arrays read in place), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.interval_apply_cells
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _I32, _I32, _F64, _F64, _F64, _F64,
-                   ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def product_kernel():
-    """The compiled `interval_apply_product` (a counter product read from its base), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.interval_apply_product
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, _I8, _I32, _I32,
-                   _F64, _F64, _F64, _F64, ctypes.c_double, ctypes.c_double, ctypes.c_double, _F64, _F64]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def reach_kernel():
-    """The compiled breadth-first `reach` (an abstraction or its counter product), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.reach
-    fn.restype = ctypes.c_int64
-    fn.argtypes = [ctypes.c_int64, _I64, ctypes.c_int64, ctypes.c_int64, _I64, ctypes.c_void_p,
-                   _I32, _I32, _U8, _I64]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def reach_back_kernel():
-    """The compiled backward reachability `reach_back`, or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.reach_back
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _I64, _I32, _U8, _I64]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def runs_any_kernel():
-    """The compiled `runs_any` (does a hyperedge's target run meet a cell set), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.runs_any
-    fn.restype = None
-    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _U8, _U8]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def scc_kernel():
-    """The compiled `scc_heights` (the sweep order of the unbounded iteration), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.scc_heights
-    fn.restype = ctypes.c_int64
-    fn.argtypes = [ctypes.c_int64, _I64, _I32, _I32, _U8, _U8, _I32, _I32, _U8, _I32, _I32, _I32,
-                   _I32, _I64, _I64, _U8]
-    return fn
-
-
-@lru_cache(maxsize=1)
-def expand_kernel():
-    """The compiled `expand_outcomes` (an instrument's outcome hyperedges), or None."""
-    so = _library()
-    if so is None:
-        return None
-    fn = so.expand_outcomes
-    fn.restype = ctypes.c_int64
-    fn.argtypes = [ctypes.c_int64, _I64, _I64, _F64, _F64, _I64, _F64, _F64, _F64, _F64,
-                   ctypes.c_int64, _F64, _F64, _F64, ctypes.c_double, ctypes.c_int64,
-                   _I32, _I32, _F64, _F64, _I64, _I64]
+    fn = getattr(so, name)
+    fn.restype, fn.argtypes = SIGNATURES[name]
     return fn
 
 
 def reset() -> None:
     """Forget the loaded library (tests switch LIFEDET_NO_NATIVE)."""
-    for f in (_library, kernel, cells_kernel, product_kernel, reach_kernel, reach_back_kernel,
-              runs_any_kernel, scc_kernel, expand_kernel):
-        f.cache_clear()
+    _library.cache_clear()
+    function.cache_clear()

@@ -41,7 +41,7 @@ def _compare(blk, L, U):
 
 @pytest.mark.parametrize("seed", range(5))
 def test_kernel_equals_numpy_on_random_hypergraphs(seed):
-    assert native.kernel() is not None
+    assert native.function("interval_apply") is not None
     rng = np.random.default_rng(seed)
     g = _G(rng)
     cells = np.unique(g.src)
@@ -92,13 +92,13 @@ def test_disabled_by_the_environment(monkeypatch):
     native.reset()
     monkeypatch.setenv("LIFEDET_NO_NATIVE", "1")
     try:
-        assert native.kernel() is None and native.cells_kernel() is None
+        assert native.function("interval_apply") is None and native.function("interval_apply_cells") is None
         ab = _G(np.random.default_rng(0))
         assert isinstance(IV._operator(ab, np.unique(ab.src)), IV._Block)  # the numpy path
     finally:
         monkeypatch.delenv("LIFEDET_NO_NATIVE")
         native.reset()
-    assert native.kernel() is not None
+    assert native.function("interval_apply") is not None
 
 
 @pytest.mark.parametrize("k", [1, 2])
@@ -188,7 +188,8 @@ def test_compiled_expansion_builds_the_numpy_abstraction(solved_072, monkeypatch
     for starts in (part.prior_cell, np.arange(0, part.n_cells, 9)):
         fast = build_abstraction(model, policy, part, starts, s.groups)
         with monkeypatch.context() as mp:
-            mp.setattr(native, "expand_kernel", lambda: None)
+            real = native.function
+            mp.setattr(native, "function", lambda name: None if name == "expand_outcomes" else real(name))
             slow = build_abstraction(model, policy, part, starts, s.groups)
         for f in ("reached", "src", "kind", "label", "p_lo", "p_hi", "tstart", "tgt", "hstart"):
             a, b = getattr(fast, f), getattr(slow, f)
