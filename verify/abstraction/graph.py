@@ -90,46 +90,22 @@ class Abstraction:
     def n_edges(self) -> int:
         return len(self.tgt)
 
-    @property
-    def edge_src(self) -> np.ndarray:
-        """Source cell of every edge (computed on each use: kept, it was the largest array)."""
-        return np.repeat(self.src, np.diff(self.tstart))
-
-    @property
-    def edge_h(self) -> np.ndarray:
-        return np.repeat(np.arange(self.n_hyperedges), np.diff(self.tstart))
-
     @cached_property
     def adjacency(self) -> sp.csr_matrix:
-        """Cell graph (an edge for every hyperedge target, repeats kept), C × C, assembled as
-        CSR from the sorted hyperedges directly (no per-edge source array)."""
-        n = self.n_cells
-        per_cell = np.bincount(self.src, weights=np.diff(self.tstart), minlength=n)
-        indptr = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(per_cell.astype(np.int64), out=indptr[1:])
-        return sp.csr_matrix((np.ones(self.n_edges, dtype=np.int8), self.tgt, indptr), shape=(n, n))
-
-    @cached_property
-    def weighted(self) -> sp.csr_matrix:
-        """Cell graph weighted by −log of an upper bound on P(c → t) (the larger end
-        probabilities of the hyperedges from c that overlap t, summed), plus 1e-9 since sparse
-        graphs drop zero weights: shortest paths are the most probable ones. Used only to
-        choose which abstract counterexample to replay first."""
-        p = np.maximum(self.p_lo, self.p_hi)[self.edge_h]
-        g = sp.csr_matrix((p, (self.edge_src, self.tgt)), shape=(self.n_cells, self.n_cells))
-        g.sum_duplicates()
-        g.data = -np.log(np.clip(g.data, 1e-300, 1.0)) + 1e-9
-        return g
+        """Cell graph (an edge for every hyperedge target, repeats kept), C × C."""
+        return _cell_graph(self.n_cells, self.hstart, self.tstart, self.tgt)
 
     def weighted_from(self, active: np.ndarray) -> sp.csr_matrix:
-        """`weighted` with only the rows of the `active` cells (the others empty): every path
-        from a scope's start cells stays among its active cells, so shortest paths and
-        reachability from them are the same, for a fraction of the memory. Assembled as CSR
-        directly (hyperedges are sorted by source cell; 32-bit indices where they fit)."""
+        """The cell graph from the `active` cells (other rows empty), weighted by −log of an
+        upper bound on P(c → t) (the larger end probabilities of the hyperedges from c that
+        overlap t, summed), plus 1e-9 since sparse graphs drop zero weights: shortest paths are
+        the most probable ones (used only to choose which abstract counterexample to replay
+        first). Every path from a scope's start cells stays among its active cells, so the
+        other rows are not needed. Assembled as CSR directly, 32-bit indices where they fit."""
         h = np.flatnonzero(active[self.src])
         n_e = self.tstart[h + 1] - self.tstart[h]
         idx = np.int32 if self.n_cells < 2 ** 31 and len(self.tgt) < 2 ** 31 else np.int64
-        per_cell = np.bincount(self.src[h], weights=n_e, minlength=self.n_cells).astype(idx)
+        per_cell = np.where(active, self.tstart[self.hstart[1:]] - self.tstart[self.hstart[:-1]], 0)
         indptr = np.zeros(self.n_cells + 1, dtype=idx)
         np.cumsum(per_cell, out=indptr[1:])
         del per_cell
@@ -143,6 +119,13 @@ class Abstraction:
 
     def targets(self, h: int) -> np.ndarray:
         return self.tgt[self.tstart[h]:self.tstart[h + 1]]
+
+
+def _cell_graph(n: int, hstart: np.ndarray, tstart: np.ndarray, tgt: np.ndarray) -> sp.csr_matrix:
+    """The n × n graph with an edge for every hyperedge target (repeats kept): hyperedges are
+    sorted by source, so node c's edges are tgt[tstart[hstart[c]]:tstart[hstart[c+1]]]."""
+    indptr = np.asarray(tstart[hstart], dtype=np.int64)
+    return sp.csr_matrix((np.ones(len(tgt), dtype=np.int8), tgt, indptr), shape=(n, n))
 
 
 def reach_mask(adj: sp.csr_matrix, starts: np.ndarray) -> np.ndarray:
@@ -627,14 +610,8 @@ class CounterProduct:
         return self._flat["tgt"]
 
     @cached_property
-    def edge_src(self) -> np.ndarray:
-        return np.repeat(self.src, np.diff(self.tstart))
-
-    @cached_property
     def adjacency(self) -> sp.csr_matrix:
-        n = self.n_cells
-        return sp.csr_matrix((np.ones(len(self.tgt), dtype=np.int8), (self.edge_src, self.tgt)),
-                             shape=(n, n))
+        return _cell_graph(self.n_cells, self.hstart, self.tstart, self.tgt)
 
     @cached_property
     def hstart(self) -> np.ndarray:

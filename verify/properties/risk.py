@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from verify.abstraction import iteration as IV
-from verify.abstraction.graph import Abstraction, reach_mask
+from verify.abstraction.graph import Abstraction, reach_backward
 from verify.arithmetic import down
 from verify.properties.common import need_two_classes, per_start
 from verify.properties.search import Candidates, search, summary
@@ -86,8 +86,7 @@ def event_bounds(ev: Event, horizon: int | str, max_sweeps: int) -> IV.Bounds:
         return IV.Bounds(lo, hi, 0, True)
     if horizon == SAMPLE:
         stop = ev.possibly | (ev.declaring & ev.active)
-        can = reach_mask(ev.graph.adjacency.T.tocsr(), np.flatnonzero(ev.possibly & ev.active)) \
-            if (ev.possibly & ev.active).any() else np.zeros_like(ev.possibly)  # (graph: maybe a product)
+        can = reach_backward(ev.graph, ev.possibly & ev.active)
         cut = np.zeros(len(ev.active), dtype=bool)
         cut[ev.starts] = True
         return IV.unbounded(ev.graph, ev.active, stop, ev.surely.astype(float),
