@@ -7,6 +7,7 @@ belief), `resets` = the prior at every volume level, `all` = every cell of every
 """
 from __future__ import annotations
 
+import hashlib
 import threading
 import time
 from collections.abc import Callable
@@ -28,13 +29,12 @@ from verify.abstraction.graph import (
     same_but_kernel,
     with_kernel,
 )
+from verify.abstraction.iteration import levels as sweep_order
 from verify.regions.exact import ExactRegions, certify
 
 
 def mask_digest(mask: np.ndarray) -> str:
     """A short key for a cell mask (results computed for a mask are shared by that key)."""
-    import hashlib
-
     return hashlib.sha256(np.packbits(mask).tobytes()).hexdigest()
 
 
@@ -160,10 +160,8 @@ class Subject:
     def levels(self, ab: Abstraction, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray):
         """The sweep order of `unbounded` (`verify.abstraction.iteration.levels`), shared by
         the expected-value checks on the same closed loop."""
-        from verify.abstraction.iteration import levels
-
         return self.cached(("levels", id(ab), mask_digest(active), mask_digest(absorbing), mask_digest(cut)),
-                           lambda: levels(ab, active, absorbing, cut))
+                           lambda: sweep_order(ab, active, absorbing, cut))
 
     def cached(self, key, compute):
         """A result shared by the checkers of this run (e.g. the probability of one event,

@@ -153,11 +153,7 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
     from verify.abstraction import native
 
     fn = native.function("reach")
-    if fn is None or not isinstance(base, Abstraction):
-        return None
-    arrays = (base.hstart, base.tstart, base.tgt, base.kind)
-    if not all(a.flags.c_contiguous for a in arrays) or base.hstart.dtype != np.int64 or \
-            base.tstart.dtype != np.int32 or base.tgt.dtype != np.int32 or base.kind.dtype != np.int8:
+    if fn is None or not native_ready(base):
         return None
     mask = np.zeros(n_nodes, dtype=np.uint8)
     queue = np.empty(n_nodes, dtype=np.int64)
@@ -167,9 +163,15 @@ def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
     return mask.view(bool)
 
 
-def _native_ok(ab) -> bool:
-    return (isinstance(ab, Abstraction) and ab.hstart.dtype == np.int64 and ab.tstart.dtype == np.int32
-            and ab.tgt.dtype == np.int32 and all(a.flags.c_contiguous for a in (ab.hstart, ab.tstart, ab.tgt)))
+def native_ready(ab) -> bool:
+    """Whether the compiled kernels may read `ab`'s arrays in place: an Abstraction whose
+    arrays have the dtypes the C code declares (int64 hstart, 32-bit tstart and tgt, int8
+    kind, float64 probabilities), each contiguous."""
+    if not isinstance(ab, Abstraction):
+        return False
+    want = {"hstart": np.int64, "tstart": np.int32, "tgt": np.int32, "kind": np.int8,
+            "p_lo": np.float64, "p_hi": np.float64}
+    return all(getattr(ab, f).dtype == t and getattr(ab, f).flags.c_contiguous for f, t in want.items())
 
 
 def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
@@ -179,7 +181,7 @@ def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
     from verify.abstraction import native
 
     fn = native.function("reach_back")
-    if fn is None or not _native_ok(ab):
+    if fn is None or not native_ready(ab):
         return reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
             else np.zeros(len(targets), dtype=bool)
     C = ab.n_cells
@@ -195,7 +197,7 @@ def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
 
     fn = native.function("runs_any")
     h = np.ascontiguousarray(h, dtype=np.int64)
-    if fn is None or not _native_ok(ab):
+    if fn is None or not native_ready(ab):
         if not len(h):
             return np.zeros(0, dtype=bool)
         n_e = ab.tstart[h + 1] - ab.tstart[h]

@@ -37,7 +37,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from verify.abstraction import native
-from verify.abstraction.graph import CounterProduct, _ranges
+from verify.abstraction.graph import CounterProduct, _ranges, native_ready
 from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
 
@@ -221,7 +221,7 @@ def _operator(ab, cells: np.ndarray):
     cells = _c64(cells, np.int64)
     if isinstance(ab, CounterProduct) and native.function("interval_apply_product") is not None:
         b, C = ab.base, ab.base.n_cells
-        if _native_arrays(b):
+        if native_ready(b):
             per = b.hstart[cells % C + 1] - b.hstart[cells % C]
             return _ProductCells(fn=native.function("interval_apply_product"), nodes=cells, C=C, k=ab.k, base=b,
                                  n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
@@ -234,14 +234,6 @@ def _operator(ab, cells: np.ndarray):
     return _Cells(fn=fn, cells=cells, hstart=hstart, tstart=_c64(ab.tstart, np.int32),
                   tgt=_c64(ab.tgt, np.int32), plo=_c64(ab.p_lo, np.float64), phi=_c64(ab.p_hi, np.float64),
                   n_hyperedges=int(per.sum()), **_rounding(ab, int(per.max(initial=0))))
-
-
-def _native_arrays(b) -> bool:
-    """Whether an abstraction's arrays have the dtypes and layout the product kernel reads."""
-    ok = b.hstart.dtype == np.int64 and all(getattr(b, f).flags.c_contiguous for f in ("hstart", "tstart", "tgt"))
-    ok = ok and b.tstart.dtype == np.int32 and b.tgt.dtype == np.int32
-    return ok and b.kind.dtype == np.int8 and b.kind.flags.c_contiguous and all(
-        getattr(b, f).dtype == np.float64 and getattr(b, f).flags.c_contiguous for f in ("p_lo", "p_hi"))
 
 
 def _cell_hyperedges(ab, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -327,10 +319,8 @@ def levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray) -> tu
 
 def _levels_native(ab, inner: np.ndarray, cut: np.ndarray, cells: np.ndarray):
     """`levels` by the compiled Tarjan search with heights (no per-edge arrays), or None."""
-    from verify.abstraction.graph import _native_ok
-
     fn = native.function("scc_heights")
-    if fn is None or not _native_ok(ab):
+    if fn is None or not native_ready(ab):
         return None
     C = ab.n_cells
     comp = np.empty(C, dtype=np.int32)
