@@ -128,3 +128,35 @@ def read_input_text(path: str | os.PathLike, what: str = "input file",
 
 def _mib(n: int) -> str:
     return f"{n / 2**20:.4g} MiB"
+
+
+# ---------------------------------------------------------------------------------------------
+# outputs never replace inputs
+
+
+def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name the same file (symlinks and hard links included); a path that
+    does not exist yet is the same as another only if both resolve to the same place."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def refuse_overwrite(outputs: dict[str, str | os.PathLike | None],
+                     inputs: dict[str, str | os.PathLike | None]) -> None:
+    """An `InputError` naming both flags if an output path is the same file as an input (or as
+    another output): a command must never replace what it reads. `outputs` and `inputs` map a
+    flag (or a positional's name) to its path; None entries are skipped. Call it after parsing,
+    before any work, so nothing is lost."""
+    outs = [(f, p) for f, p in outputs.items() if p is not None]
+    ins = [(f, p) for f, p in inputs.items() if p is not None]
+    for i, (fo, po) in enumerate(outs):
+        for fi, pi in ins:
+            if _same_file(po, pi):
+                raise InputError(f"{fo} {os.fspath(po)} is the same file as {fi} {os.fspath(pi)}: "
+                                 f"an output never replaces an input; choose another {fo}")
+        for fo2, po2 in outs[i + 1:]:
+            if _same_file(po, po2):
+                raise InputError(f"{fo} and {fo2} name the same file {os.fspath(po)}; give each "
+                                 "output its own path")
