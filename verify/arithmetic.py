@@ -15,6 +15,7 @@ random beliefs and outcomes.
 """
 from __future__ import annotations
 
+import decimal
 import math
 from fractions import Fraction
 
@@ -29,6 +30,76 @@ def logit(p: Fraction) -> float:
         return math.inf
     n, d = p.numerator, p.denominator
     return math.log(n) - math.log(d - n)
+
+
+def _logit_decimal(p: Fraction, prec: int) -> tuple[decimal.Decimal, decimal.Decimal, decimal.Context]:
+    """(L, err, ctx): logit(p) = ln(n / (d − n)) in decimal arithmetic at `prec` digits and a
+    bound err ≥ |L − logit(p)|. `decimal` rounds division and ln correctly, so the quotient has
+    relative error ≤ ½·10^(1−prec) (an absolute error of at most that in its ln) and L one more
+    half-unit of its own; err = 10^(2−prec)·(1 + |L|) is ten times both."""
+    ctx = decimal.Context(prec=prec, Emax=10 ** 9, Emin=-(10 ** 9))
+    n, m = p.numerator, p.denominator - p.numerator
+    L = ctx.divide(decimal.Decimal(n), decimal.Decimal(m)).ln(ctx)
+    err = ctx.multiply(ctx.add(abs(L), 1), decimal.Decimal(10) ** (2 - prec))
+    return L, err, ctx
+
+
+def compare_logit(d: float, p: Fraction) -> int:
+    """The sign of d − logit(p) for a finite double d and a rational 0 < p < 1, decided exactly:
+    the double is compared with a decimal logit (`_logit_decimal`) whose error bound is below
+    half their distance, the precision doubled until it is. logit(p) is a double only for
+    p = 1/2 (ln of a rational ≠ 1 is irrational: Lindemann–Weierstrass), decided first, so the
+    loop ends."""
+    if not (0 < p < 1) or not math.isfinite(d):
+        raise ValueError(f"compare_logit needs a finite double and 0 < p < 1, got {d!r}, {p}")
+    if p == Fraction(1, 2):
+        return (d > 0) - (d < 0)
+    prec = 30
+    while prec <= 20_000:
+        L, err, ctx = _logit_decimal(p, prec)
+        diff = ctx.subtract(decimal.Decimal(d), L)  # rounding never flips the sign of a difference
+        if abs(diff) > 2 * err:
+            return 1 if diff > 0 else -1
+        prec *= 2
+    raise ArithmeticError(f"compare_logit: cannot separate {d!r} from logit({p})")  # pragma: no cover
+
+
+def logit_bracket(p: Fraction) -> tuple[float, float]:
+    """(d_lo, d_hi): the doubles on either side of the real log-odds of a rational 0 < p < 1.
+    d_lo = d_hi when logit(p) is itself a double (only p = 1/2, logit 0); otherwise they are
+    adjacent doubles with d_lo < logit(p) < d_hi, decided exactly. A cell boundary that stands
+    for an exact region breakpoint is placed at these, never at a float guess of logit(p), so
+    no real belief lies on the wrong side of a cut (`verify.abstraction.cells`)."""
+    if not 0 < p < 1:
+        raise ValueError(f"logit_bracket needs 0 < p < 1, got {p}")
+    if p == Fraction(1, 2):
+        return 0.0, 0.0
+    prec = 30
+    while prec <= 20_000:
+        L, err, ctx = _logit_decimal(p, prec)
+        g = float(L)  # the double nearest L
+        for d in (g, math.nextafter(g, -math.inf)):
+            below = ctx.subtract(L, decimal.Decimal(d))
+            above = ctx.subtract(decimal.Decimal(math.nextafter(d, math.inf)), L)
+            if below > 2 * err and above > 2 * err:
+                return d, math.nextafter(d, math.inf)
+        prec *= 2
+    raise ArithmeticError(f"logit_bracket: cannot place logit({p}) between doubles")  # pragma: no cover
+
+
+def sliver_witness(p: Fraction, d: float, side: int) -> Fraction:
+    """An exact rational belief between the double d and the breakpoint p, in log-odds: for
+    side = −1 (d below logit(p)) some b < p with d < logit(b); for side = +1 some b > p with
+    logit(b) < d. The witness of a sliver cell, which holds no double: b = p ∓ p(1 − p)·u·2^-k
+    with u the spacing of doubles at d (logit moves by about u·2^-k), k increased until the
+    exact comparison confirms it."""
+    u = math.ulp(d)
+    w = p * (1 - p) * Fraction(u)
+    for k in range(1, 2000):
+        b = p + side * w / 2 ** k
+        if 0 < b < 1 and compare_logit(d, b) == side:
+            return b
+    raise ArithmeticError(f"sliver_witness: no belief found between {d!r} and logit({p})")  # pragma: no cover
 
 
 def expit(l: np.ndarray) -> np.ndarray:

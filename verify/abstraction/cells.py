@@ -1,15 +1,27 @@
 """The cells of the sound abstraction: per volume level, a partition of the belief line.
 
 Two hidden classes; a belief is its log-odds l = log(b / (1 − b)) ∈ [−∞, +∞]. Per volume the
-line is cut at a base grid, at every exact region breakpoint (each also a degenerate cell of its
-own, since the tie rule may pick another row exactly there), refined geometrically around
+line is cut at a base grid, around every exact region breakpoint, refined geometrically around
 each breakpoint, at property thresholds, and at the prior (a degenerate cell: accumulation
 and resets land exactly there). The certainty beliefs b = 0 and b = 1 (l = ∓∞, reached by
-outcomes impossible under one class) are cells of their own. Every cell therefore lies inside
-one exact region and carries one policy row and one action.
+outcomes impossible under one class) are cells of their own.
+
+**Breakpoints are cut exactly.** A region breakpoint b* is an exact rational whose log-odds l*
+is irrational (but at b* = 1/2), so no double is the cut. It is bracketed by the adjacent
+doubles d_lo < l* < d_hi (`verify.arithmetic.logit_bracket`, decided exactly), and the gap
+between them becomes three cells sharing the closure [d_lo, d_hi]: `SLIVER_BELOW` (the real
+beliefs [d_lo, l*), the region's row left of b*), `BREAKPOINT` ({l*}, the row winning exactly
+at b*) and `SLIVER_ABOVE` ((l*, d_hi], the row right of b*). Each cell stands for a set of
+real beliefs (its *members*) inside its closure on which its action is the policy's exact
+action; the members of all cells cover every real belief. The iteration bounds a cell's value
+over its whole closure with the cell's action (sound for its members), and a successor image
+is connected to every cell whose closure it meets (so to the member's cell), which is all
+soundness needs. Cutting at the float logit instead (the first version) left real beliefs
+between the float and the exact breakpoint in a cell with the other side's action: a false
+PROVED of 2.8e-17 in `misclassification_bound`, scope `all` (tests/verify/abstraction).
 
 Cells are stored concatenated over volumes, sorted by (volume, lo); `lo` and `hi` are the
-closure's ends (equal for a degenerate cell).
+closure's ends (equal for a degenerate cell); both ends are non-decreasing along a volume.
 """
 from __future__ import annotations
 
@@ -20,15 +32,27 @@ from fractions import Fraction
 import numpy as np
 
 from lifedet.policy import AlphaVectorPolicy
-from verify.arithmetic import class_weights, down, expit, logit, prior_belief, two_class, up
+from verify.arithmetic import (
+    class_weights,
+    down,
+    expit,
+    logit,
+    logit_bracket,
+    prior_belief,
+    sliver_witness,
+    two_class,
+    up,
+)
 from verify.regions.exact import ExactRegions, exact_action
 
 
 class CellKind(IntEnum):
     OPEN = 0  # an open interval between boundaries
-    BREAKPOINT = 1  # an exact region breakpoint
+    BREAKPOINT = 1  # an exact region breakpoint (closure: the two doubles around it)
     PRIOR = 2  # the prior belief (sample starts)
     CERTAIN = 3  # b = 0 or b = 1
+    SLIVER_BELOW = 4  # real beliefs from the double below a breakpoint up to it (no double)
+    SLIVER_ABOVE = 5  # real beliefs from a breakpoint up to the double above it
 
 
 @dataclass(frozen=True)
@@ -67,6 +91,7 @@ class Partition:
     prior_cell: np.ndarray  # (X,) index of the prior's cell at each volume
     prior_belief: Fraction = field(repr=False)  # exact P(class 1) at a sample start
     resolution: Resolution = field(default_factory=Resolution)
+    exact_points: dict[int, Fraction] = field(default_factory=dict, repr=False)  # BREAKPOINT cell -> b*
 
     @property
     def n_cells(self) -> int:
@@ -118,6 +143,28 @@ class Partition:
         a, e = int(self.start[x]), int(self.start[x + 1])
         return a + np.flatnonzero((self.lo[a:e] <= l + tol) & (l - tol <= self.hi[a:e]))
 
+    def witness(self, c: int) -> Fraction:
+        """An exact belief among the members of cell c (what a replay starts from): the prior
+        for a prior cell, 0 or 1 for certainty, the exact breakpoint, a rational inside a
+        sliver (which holds no double), else the belief at the midpoint of the cell."""
+        c = int(c)
+        kind = int(self.kind[c])
+        lo, hi = float(self.lo[c]), float(self.hi[c])
+        if kind == CellKind.PRIOR:
+            return self.prior_belief
+        if kind == CellKind.CERTAIN:
+            return Fraction(0) if lo == -np.inf else Fraction(1)
+        if kind == CellKind.BREAKPOINT:
+            return self.exact_points[c]
+        if kind == CellKind.SLIVER_BELOW:
+            return sliver_witness(self.exact_points[c + 1], lo, -1) if lo < hi else self.exact_points[c + 1]
+        if kind == CellKind.SLIVER_ABOVE:
+            return sliver_witness(self.exact_points[c - 1], hi, +1) if lo < hi else self.exact_points[c - 1]
+        if lo == hi:
+            return Fraction(float(expit(lo)))
+        mid = hi - 1.0 if np.isinf(lo) else lo + 1.0 if np.isinf(hi) else 0.5 * (lo + hi)
+        return Fraction(float(expit(mid)))
+
     def describe(self, c: int) -> dict:
         return {"cell": int(c), "volume": int(self.volume[c]), "kind": CellKind(int(self.kind[c])).name,
                 "logodds": [float(self.lo[c]), float(self.hi[c])],
@@ -143,24 +190,37 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
     l_prior = logit(pb)
     thr = np.array([], dtype=float) if thresholds is None else np.asarray(thresholds, dtype=float)
     los, his, kinds, rows, starts, prior_cells = [], [], [], [], [0], []
+    exact_points: dict[int, Fraction] = {}
     for x in range(len(er.volumes)):
         vr = er.volumes[x]
-        bp = er.logit_breakpoints(x)
-        if len(bp) > 1 and np.any(np.diff(bp) <= 0):
-            raise PartitionError(f"volume {x}: two region breakpoints share a float log-odds value")
-        fine = [grid, thr, bp, [l_prior]]
-        if len(bp) and resolution.refine_levels > 0:
+        bpx = vr.points[1:-1]  # interior breakpoints, exact
+        br = np.array([logit_bracket(p) for p in bpx], dtype=float).reshape(-1, 2)
+        d_lo, d_hi = br[:, 0], br[:, 1]
+        if len(bpx) > 1 and np.any(d_lo[1:] < d_hi[:-1]):
+            raise PartitionError(f"volume {x}: two region breakpoints lie between the same two "
+                                 "adjacent doubles in log-odds")
+        fine = [grid, thr, d_lo, d_hi, [l_prior]]
+        if len(bpx) and resolution.refine_levels > 0:
             off = resolution.spacing * 2.0 ** -np.arange(1, resolution.refine_levels + 1)
-            fine.append((bp[:, None] + np.concatenate([off, -off])[None, :]).ravel())
+            fine.append((d_lo[:, None] + np.concatenate([off, -off])[None, :]).ravel())
         if splits and x in splits:
             fine.append(np.asarray(splits[x], dtype=float))
         bnd = np.unique(np.concatenate([np.asarray(f, dtype=float).ravel() for f in fine]))
         bnd = bnd[np.isfinite(bnd)]
         degenerate = np.zeros(len(bnd), dtype=np.int64) - 1
-        degenerate[np.isin(bnd, bp)] = CellKind.BREAKPOINT
+        exact_double = d_lo == d_hi  # a breakpoint whose log-odds is a double (b* = 1/2)
+        degenerate[np.isin(bnd, d_lo[exact_double])] = CellKind.BREAKPOINT
         degenerate[bnd == l_prior] = CellKind.PRIOR
-        lo, hi, kd = _volume_cells(bnd, degenerate)
-        rows.append(_cell_rows(policy, vr, bp, lo, hi, kd, x, pb))
+        # the gap after boundary j is a sliver when it runs from some d_lo to its d_hi
+        sliver_of = np.full(len(bnd), -1, dtype=np.int64)
+        k = np.flatnonzero(~exact_double)
+        sliver_of[np.searchsorted(bnd, d_lo[k])] = k
+        lo, hi, kd, bp_of = _volume_cells(bnd, degenerate, sliver_of)
+        for c in np.flatnonzero(kd == CellKind.BREAKPOINT):
+            j = int(bp_of[c]) if bp_of[c] >= 0 else int(np.flatnonzero(exact_double & (d_lo == lo[c]))[0])
+            bp_of[c] = j
+            exact_points[starts[-1] + int(c)] = bpx[j]
+        rows.append(_cell_rows(policy, vr, d_hi, lo, hi, kd, bp_of, x, pb))
         prior_cells.append(starts[-1] + int(np.flatnonzero(kd == CellKind.PRIOR)[0]))
         los.append(lo)
         his.append(hi)
@@ -171,41 +231,58 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
     vol = np.repeat(np.arange(len(er.volumes)), np.diff(starts))
     return Partition(start=np.array(starts), lo=lo, hi=hi, volume=vol, kind=np.concatenate(kinds),
                      row=row, action=np.asarray(policy.action)[row],
-                     prior_cell=np.array(prior_cells), prior_belief=pb, resolution=resolution)
+                     prior_cell=np.array(prior_cells), prior_belief=pb, resolution=resolution,
+                     exact_points=exact_points)
 
 
-def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lo, hi, kind) of one volume's cells: {-inf}, (-inf, b0), then per boundary b_j its
-    point cell [b_j] if it is degenerate (a breakpoint or the prior) and the open cell
-    (b_j, b_j+1) (the last up to inf), then {inf}."""
+def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray,
+                  sliver_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, kind, breakpoint index) of one volume's cells: {-inf}, (-inf, b0), then per
+    boundary b_j its point cell [b_j] if it is degenerate (an exact-double breakpoint or the
+    prior), and the gap (b_j, b_j+1) (the last up to inf): one open cell, or — when
+    sliver_of[j] = k ≥ 0, the gap around breakpoint k — the three cells SLIVER_BELOW,
+    BREAKPOINT, SLIVER_ABOVE with the closure [b_j, b_j+1]; then {inf}. The breakpoint index is
+    k for those three cells, −1 elsewhere."""
     point = degenerate >= 0
-    count = 1 + point.astype(np.int64)
+    sliver = sliver_of >= 0
+    count = 1 + point.astype(np.int64) + 2 * sliver.astype(np.int64)
     at = 2 + np.cumsum(count) - count  # where boundary j's first cell goes
     n = 3 + int(count.sum())
     lo, hi = np.empty(n), np.empty(n)
     kd = np.full(n, int(CellKind.OPEN), dtype=np.int64)
+    bp_of = np.full(n, -1, dtype=np.int64)
     lo[:2], hi[:2], kd[0] = -np.inf, (-np.inf, bnd[0]), CellKind.CERTAIN
     lo[-1], hi[-1], kd[-1] = np.inf, np.inf, CellKind.CERTAIN
     p = at[point]
     lo[p], hi[p], kd[p] = bnd[point], bnd[point], degenerate[point]
-    o = at + point
-    lo[o] = bnd
-    hi[o] = np.append(bnd[1:], np.inf)
-    return lo, hi, kd
+    o = at + point  # the gap's first cell
+    nxt = np.append(bnd[1:], np.inf)
+    for off in (0, 1, 2):  # the open cell, or the three cells of a sliver gap
+        m = np.ones(len(bnd), dtype=bool) if off == 0 else sliver
+        lo[o[m] + off] = bnd[m]
+        hi[o[m] + off] = nxt[m]
+    s = o[sliver]
+    kd[s], kd[s + 1], kd[s + 2] = CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE
+    for off in (0, 1, 2):
+        bp_of[s + off] = sliver_of[sliver]
+    return lo, hi, kd, bp_of
 
 
-def _cell_rows(policy, vr, bp, lo, hi, kd, x: int, pb: Fraction) -> np.ndarray:
-    """The exact region row of every cell of one volume: open cells take the open row of the
-    region containing their midpoint, breakpoint cells the row winning exactly there, the
-    prior cell the exact onboard rule at the exact prior, certainty cells the rows at 0 and 1."""
+def _cell_rows(policy, vr, d_hi, lo, hi, kd, bp_of, x: int, pb: Fraction) -> np.ndarray:
+    """The exact region row of every cell of one volume: an open cell holds no breakpoint
+    (every bracket lies wholly below or above it), so the brackets with d_hi ≤ its lower end
+    count the breakpoints below it and name its region's open row; a breakpoint cell takes the
+    row winning exactly there, the slivers the open rows on either side of their breakpoint,
+    the prior cell the exact onboard rule at the exact prior, certainty cells the rows at 0
+    and 1."""
     point_row, open_row = np.array(vr.point_row), np.array(vr.open_row)
-    with np.errstate(invalid="ignore"):
-        rep = np.where(np.isinf(lo) & np.isfinite(hi), hi - 1.0,
-                       np.where(np.isinf(hi) & np.isfinite(lo), lo + 1.0, 0.5 * (lo + hi)))
-    k = np.searchsorted(bp, rep, side="left")  # interior breakpoints strictly below rep
+    k = np.searchsorted(d_hi, lo, side="right")  # breakpoints wholly at or below the cell
     rows = open_row[np.minimum(k, len(open_row) - 1)]
-    brk = np.flatnonzero(kd == CellKind.BREAKPOINT)
-    rows[brk] = point_row[k[brk] + 1]
+    j = bp_of
+    below, brk, above = kd == CellKind.SLIVER_BELOW, kd == CellKind.BREAKPOINT, kd == CellKind.SLIVER_ABOVE
+    rows[below] = open_row[j[below]]
+    rows[brk] = point_row[j[brk] + 1]
+    rows[above] = open_row[j[above] + 1]
     rows[(lo == -np.inf) & (hi == -np.inf)] = point_row[0]
     rows[(lo == np.inf) & (hi == np.inf)] = point_row[-1]
     rows[kd == CellKind.PRIOR] = exact_action(policy, x, two_class(pb))[0]  # the exact prior decides

@@ -46,14 +46,10 @@ class _Node:
 
 def start_belief(part: Partition, c: int) -> Fraction:
     """The exact concrete belief a replay starts from in cell c: the prior for a prior cell,
-    else an exact rational inside the cell (its end for a degenerate or certainty cell)."""
+    else an exact rational among the cell's members (`Partition.witness`)."""
     if c in set(part.prior_cell.tolist()):
         return part.prior_belief
-    lo, hi = float(part.lo[c]), float(part.hi[c])
-    if lo == hi:
-        return Fraction(0) if lo == -np.inf else Fraction(1) if lo == np.inf else Fraction(float(expit(lo)))
-    mid = hi - 1.0 if np.isinf(lo) else lo + 1.0 if np.isinf(hi) else 0.5 * (lo + hi)
-    return Fraction(float(expit(mid)))
+    return part.witness(c)
 
 
 def replay_cells(model: Model, policy: AlphaVectorPolicy, part: Partition, groups, cells: list[int],

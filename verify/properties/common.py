@@ -17,7 +17,7 @@ import numpy as np
 
 from lifedet.errors import InputError
 from verify.abstraction import iteration as IV
-from verify.abstraction.cells import Partition
+from verify.abstraction.cells import CellKind, Partition
 from verify.abstraction.graph import Abstraction
 from verify.properties.search import summary
 from verify.subject import Scope, Subject
@@ -74,6 +74,13 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
                       start_points=int(len(starts)),
                       worst_start=part.describe(int(starts[kb if bad else k])),
                       per_start=per_start(part, starts, L, U))
+        if not (ok or bad) and _at_breakpoint(part, int(starts[k])):
+            c = int(starts[k])
+            return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g} "
+                           f"at the exact region breakpoint of volume {int(part.volume[c])} (P(class 1) = "
+                           f"{float(_breakpoint_of(part, c)):.17g}): the cells around it hold no double and "
+                           "cannot be refined; the limit is approached there, not separated from it",
+                           lower=lo, upper=hi, evidence=ev, engine="interval value iteration")
         if not (ok or bad) and 2 * int(active[ab.src].sum()) > s.budget.max_hyperedges:
             return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g}; "
                            f"a finer grid would exceed {s.budget.max_hyperedges} abstract transitions",
@@ -89,6 +96,20 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
     return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g} after "
                    f"{s.budget.refinements} grid refinements", lower=lo, upper=hi, evidence=ev,
                    engine="interval value iteration")
+
+_AT_BREAKPOINT = (CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE)
+
+
+def _at_breakpoint(part: Partition, c: int) -> bool:
+    """Whether cell c is one of the three cells of an exact breakpoint's gap (no refinement
+    can split them: they hold no double)."""
+    return int(part.kind[c]) in _AT_BREAKPOINT and part.lo[c] < part.hi[c]
+
+
+def _breakpoint_of(part: Partition, c: int):
+    kind = int(part.kind[c])
+    return part.exact_points[c + (kind == CellKind.SLIVER_BELOW) - (kind == CellKind.SLIVER_ABOVE)]
+
 
 def per_start(part: Partition, starts: np.ndarray, L: np.ndarray, U: np.ndarray) -> list[dict]:
     if len(starts) > 200:

@@ -70,9 +70,8 @@ def _representing_cells(s: Subject, part: Partition, x: int, b: Fraction, a: int
     if b in (0, 1):
         return np.array([a0 if b == 0 else e0 - 1])
     l = RG.logit(b)
-    if b in s.regions.volumes[x].points:
-        deg = np.flatnonzero((part.lo[a0:e0] == part.hi[a0:e0]) & (part.lo[a0:e0] == l))
-        return a0 + deg
+    if b in s.regions.volumes[x].points:  # the breakpoint's own cell
+        return np.array([c for c in range(a0, e0) if part.exact_points.get(c) == b], dtype=np.int64)
     c = part.near(x, l, 1e-9)
     return c[(part.lo[c] < part.hi[c]) & (part.action[c] == a)]
 

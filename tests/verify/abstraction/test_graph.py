@@ -16,8 +16,9 @@ from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import CellKind
 from verify.abstraction.enumeration import enumerate_beliefs
-from verify.arithmetic import expit
+from verify.arithmetic import compare_logit, expit, two_class
 from verify.properties import KINDS
+from verify.regions.exact import exact_action
 from verify.specs import Property, Severity
 from verify.subject import Scope, Subject
 from verify.verdict import Status
@@ -44,17 +45,30 @@ def test_partition_covers_every_volume_with_single_action_cells(subject072, abs0
         a, e = part.start[x], part.start[x + 1]
         lo, hi, kind = part.lo[a:e], part.hi[a:e], part.kind[a:e]
         assert lo[0] == hi[0] == -np.inf and lo[-1] == hi[-1] == np.inf
-        assert np.all(lo[1:] == hi[:-1])  # contiguous, no gaps, sorted
-        assert np.all(lo <= hi)
-        bp = er.logit_breakpoints(x)
-        assert set(bp) <= set(lo[kind == CellKind.BREAKPOINT])
+        # contiguous, no gaps, sorted: each cell starts where the last ends, but the three
+        # cells of a breakpoint's gap, which share one closure
+        inner = np.isin(kind[1:], [CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE]) & (lo[1:] < hi[1:])
+        assert np.all(np.where(inner, (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1]), lo[1:] == hi[:-1]))
+        assert np.all(lo <= hi) and np.all(lo[1:] >= lo[:-1]) and np.all(hi[1:] >= hi[:-1])
+        # every exact breakpoint has its cell, whose closure brackets it exactly
+        brk = a + np.flatnonzero(kind == CellKind.BREAKPOINT)
+        assert sorted(part.exact_points[int(c)] for c in brk) == list(er.volumes[x].points[1:-1])
+        for c in brk:
+            b = part.exact_points[int(c)]
+            if part.lo[c] == part.hi[c]:  # log-odds 0 is the only exact double (b = 1/2)
+                assert b == Fraction(1, 2) and part.lo[c] == 0.0
+                continue
+            assert compare_logit(float(part.lo[c]), b) < 0 < compare_logit(float(part.hi[c]), b)
+            assert part.kind[c - 1] == CellKind.SLIVER_BELOW and part.kind[c + 1] == CellKind.SLIVER_ABOVE
         assert np.sum(kind == CellKind.PRIOR) == 1
+        # the cells around each breakpoint carry the exact action of their members
+        for c in brk[:30]:
+            for d in ((c - 1, c, c + 1) if part.lo[c] < part.hi[c] else (c,)):
+                assert exact_action(s.policy, x, two_class(part.witness(int(d))))[1] == part.action[d]
         # each open cell carries the exact action of its interior
         rng = np.random.default_rng(x)
         for c in rng.choice(np.flatnonzero((kind == CellKind.OPEN) & np.isfinite(lo) & np.isfinite(hi)), 40):
             b = Fraction(float(expit(0.5 * (lo[c] + hi[c]))))
-            from verify.arithmetic import two_class
-            from verify.regions.exact import exact_action
             assert exact_action(s.policy, x, two_class(b))[1] == part.action[a + c]
 
 
@@ -222,8 +236,15 @@ def test_volume_cells_in_order_with_point_cells_where_degenerate():
     from verify.abstraction.cells import _volume_cells
 
     inf = np.inf
-    lo, hi, kd = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, int(CellKind.PRIOR), -1]))
+    lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, int(CellKind.PRIOR), -1]),
+                                   np.array([-1, -1, -1]))
     assert lo.tolist() == [-inf, -inf, -1.0, 0.5, 0.5, 2.0, inf]
     assert hi.tolist() == [-inf, -1.0, 0.5, 0.5, 2.0, inf, inf]
     O, C, P = int(CellKind.OPEN), int(CellKind.CERTAIN), int(CellKind.PRIOR)
-    assert kd.tolist() == [C, O, O, P, O, O, C]
+    assert kd.tolist() == [C, O, O, P, O, O, C] and bp.tolist() == [-1] * 7
+    # the gap (0.5, 2.0) around breakpoint 0: three cells with that closure
+    lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, -1, -1]), np.array([-1, 0, -1]))
+    B, SB, SA = int(CellKind.BREAKPOINT), int(CellKind.SLIVER_BELOW), int(CellKind.SLIVER_ABOVE)
+    assert lo.tolist() == [-inf, -inf, -1.0, 0.5, 0.5, 0.5, 2.0, inf]
+    assert hi.tolist() == [-inf, -1.0, 0.5, 2.0, 2.0, 2.0, inf, inf]
+    assert kd.tolist() == [C, O, O, SB, B, SA, O, C] and bp.tolist() == [-1, -1, -1, 0, 0, 0, -1, -1]
