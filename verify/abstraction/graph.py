@@ -32,6 +32,7 @@ from scipy.sparse import csgraph
 from lifedet.belief import OutcomeGroups, group_outcomes
 from lifedet.model import ActionKind, Model
 from lifedet.policy import AlphaVectorPolicy
+from verify.abstraction import checks
 from verify.abstraction.cells import Partition
 from verify.arithmetic import ULP
 
@@ -182,13 +183,17 @@ def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
 
     fn = native.function("reach_back")
     if fn is None or not native_ready(ab):
-        return reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
+        out = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
             else np.zeros(len(targets), dtype=bool)
+        checks.check_backward(_hstart_of(ab), ab.tstart, ab.tgt, targets, out, "backward reachability")
+        return out
     C = ab.n_cells
     mask = np.ascontiguousarray(targets, dtype=np.uint8).copy()
     fn(C, ab.hstart, ab.tstart, ab.tgt, np.empty(C + 1, dtype=np.int64), np.empty(ab.n_edges, dtype=np.int32),
        mask, np.empty(C, dtype=np.int64))
-    return mask.view(bool)
+    out = mask.view(bool)
+    checks.check_backward(ab.hstart, ab.tstart, ab.tgt, targets, out, "backward reachability")
+    return out
 
 
 def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -205,6 +210,7 @@ def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
                                       np.cumsum(n_e) - n_e)
     out = np.empty(len(h), dtype=np.uint8)
     fn(len(h), h, ab.tstart, ab.tgt, np.ascontiguousarray(R, dtype=np.uint8), out)
+    checks.check_runs_meet(h, ab.tstart, ab.tgt, R, out.view(bool), "run test")
     return out.view(bool)
 
 
@@ -214,10 +220,21 @@ def reach_forward(ab, starts: np.ndarray) -> np.ndarray:
     available, else one breadth-first layer at a time over the hyperedge arrays — no cell
     graph is built either way (at λ 0.935 that graph, and scipy's float64 copy of it, are the
     largest arrays a run holds)."""
-    fast = _native_reach(ab, starts, ab.n_cells, 0, False)
-    if fast is not None:
-        return fast
-    return _reach_numpy(ab, starts)
+    mask = _native_reach(ab, starts, ab.n_cells, 0, False)
+    if mask is None:
+        mask = _reach_numpy(ab, starts)
+    if isinstance(ab, CounterProduct):
+        b = ab.base
+        checks.check_forward(b.hstart, b.tstart, b.tgt, starts, mask, "counter-product reachability", b.kind, ab.k)
+    else:
+        checks.check_forward(_hstart_of(ab), ab.tstart, ab.tgt, starts, mask, "forward reachability")
+    return mask
+
+
+def _hstart_of(ab) -> np.ndarray:
+    """hstart of an abstraction-like graph (test graphs may carry only `src`)."""
+    h = getattr(ab, "hstart", None)
+    return np.searchsorted(ab.src, np.arange(ab.n_cells + 1), side="left") if h is None else h
 
 
 def _reach_numpy(ab, starts: np.ndarray) -> np.ndarray:
@@ -418,26 +435,32 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, eps, weights) 
         if np.any(info) and _expand_native(part, groups[ai], cells[info], xn[info], eps, weights, out):
             pass  # the compiled loop wrote the outcome hyperedges (same arrays, same order)
         elif np.any(info):
-            g = groups[ai]
-            S0, S1 = g.lik[None, :, 0], g.lik[None, :, 1]
-            # cells × groups tables, a block of cells at a time (the largest instrument has
-            # thousands of groups): memory stays bounded, the hyperedges and their order are
-            # those of one block (np.nonzero is row-major)
-            step = max(1, CELL_GROUP_BLOCK // max(len(g.llr), 1))
-            for b0 in range(0, int(info.sum()), step):
-                c, xi = cells[info][b0:b0 + step], xn[info][b0:b0 + step]
-                # P(group | b) = (1 − b)·S0 + b·S1 at both ends, (1 − b) and b each computed
-                # directly (accurate where b is within 1e-17 of 0 or 1); a group is kept
-                # exactly where it has positive probability somewhere in the cell, whatever
-                # floats say
-                w0l, w1l, w0h, w1h = (w[c][:, None] for w in weights)
-                keep = (((w0l > 0) | (w0h > 0)) & (S0 > 0)) | (((w1l > 0) | (w1h > 0)) & (S1 > 0))
-                ci, gi = np.nonzero(keep)
-                plo = w0l[ci, 0] * S0[0, gi] + w1l[ci, 0] * S1[0, gi]
-                phi = w0h[ci, 0] * S0[0, gi] + w1h[ci, 0] * S1[0, gi]
-                f, l = _image(part, c[ci], xi[ci], g.llr[gi], eps)
-                out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo, phi, f, l))
+            out.append(_outcomes_numpy(part, groups[ai], cells[info], xn[info], eps, weights))
     return {k: np.concatenate([o[k] for o in out]) for k in out[0]}
+
+
+def _outcomes_numpy(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: float, weights) -> dict:
+    """The outcome hyperedges of an informative instrument from `cells` (successor volumes
+    `xn`), by numpy: cells × groups tables, a block of cells at a time (the largest instrument
+    has thousands of groups), so memory stays bounded; the hyperedges and their order are those
+    of one block (np.nonzero is row-major)."""
+    S0, S1 = g.lik[None, :, 0], g.lik[None, :, 1]
+    step = max(1, CELL_GROUP_BLOCK // max(len(g.llr), 1))
+    out = []
+    for b0 in range(0, len(cells), step):
+        c, xi = cells[b0:b0 + step], xn[b0:b0 + step]
+        # P(group | b) = (1 − b)·S0 + b·S1 at both ends, (1 − b) and b each computed directly
+        # (accurate where b is within 1e-17 of 0 or 1); a group is kept exactly where it has
+        # positive probability somewhere in the cell, whatever floats say
+        w0l, w1l, w0h, w1h = (w[c][:, None] for w in weights)
+        keep = (((w0l > 0) | (w0h > 0)) & (S0 > 0)) | (((w1l > 0) | (w1h > 0)) & (S1 > 0))
+        ci, gi = np.nonzero(keep)
+        plo = w0l[ci, 0] * S0[0, gi] + w1l[ci, 0] * S1[0, gi]
+        phi = w0h[ci, 0] * S0[0, gi] + w1h[ci, 0] * S1[0, gi]
+        f, l = _image(part, c[ci], xi[ci], g.llr[gi], eps)
+        out.append(_pack(c[ci], EdgeKind.OUTCOME, gi, plo, phi, f, l))
+    return {k: np.concatenate([o[k] for o in out]) for k in out[0]} if out else \
+        _pack(np.zeros(0, dtype=np.int64), EdgeKind.OUTCOME, -1, 0.0, 0.0, np.zeros(0, np.int64), np.zeros(0, np.int64))
 
 
 def _expand_native(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: float, weights,
@@ -464,9 +487,30 @@ def _expand_native(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: f
     plo, phi = np.empty(n), np.empty(n)
     first, last = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
     fn(*args, n, src, label, plo, phi, first, last)
-    out.append({"src": src, "kind": np.full(n, int(EdgeKind.OUTCOME), dtype=np.int8), "label": label,
-                "p_lo": plo, "p_hi": phi, "first": first, "last": last})
+    got = {"src": src, "kind": np.full(n, int(EdgeKind.OUTCOME), dtype=np.int8), "label": label,
+           "p_lo": plo, "p_hi": phi, "first": first, "last": last}
+    _check_expansion(part, g, cells, xn, eps, weights, got)
+    out.append(got)
     return True
+
+
+def _check_expansion(part: Partition, g, cells: np.ndarray, xn: np.ndarray, eps: float, weights,
+                     got: dict) -> None:
+    """The compiled outcome hyperedges of a sample of `cells` (sorted) recomputed by the numpy
+    path (`verify.abstraction.checks`): the same arrays, or the tool check fails."""
+    if len(cells) and np.any(np.diff(cells) <= 0):
+        raise ValueError("_check_expansion needs the cells sorted")
+    pos = checks.sample(len(cells), len(cells), size=8)
+    want = _outcomes_numpy(part, g, cells[pos], xn[pos], eps, weights)
+    # the kernel writes cell after cell in the order of `cells` (sorted): each cell's rows are
+    # one run of `src`
+    lo = np.searchsorted(got["src"], cells[pos], side="left")
+    hi = np.searchsorted(got["src"], cells[pos], side="right")
+    rows = _ranges(lo, hi - 1)
+    for k, v in want.items():
+        if not np.array_equal(got[k][rows], v):
+            raise checks.ToolCheckFailed(f"outcome hyperedges of cells {cells[pos].tolist()}: "
+                                         f"'{k}' differs from the numpy recomputation")
 
 
 def _pack(src, kind, label, p_lo, p_hi, first, last) -> dict:
@@ -551,9 +595,14 @@ class CounterProduct:
         """Product nodes reachable from `starts` (the same mask as `reach_forward` on the flat
         arrays), over the base abstraction's arrays: the compiled search where available,
         else one breadth-first layer at a time."""
-        fast = _native_reach(self.base, starts, self.n_cells, self.k, True)
-        if fast is not None:
-            return fast
+        mask = _native_reach(self.base, starts, self.n_cells, self.k, True)
+        if mask is None:
+            mask = self._reach_numpy(starts)
+        b = self.base
+        checks.check_forward(b.hstart, b.tstart, b.tgt, starts, mask, "counter-product reachability", b.kind, self.k)
+        return mask
+
+    def _reach_numpy(self, starts: np.ndarray) -> np.ndarray:
         ab, C = self.base, self.base.n_cells
         mask = np.zeros(self.n_cells, dtype=bool)
         frontier = np.unique(np.asarray(starts, dtype=np.int64))

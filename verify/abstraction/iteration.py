@@ -37,6 +37,14 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from verify.abstraction import native
+from verify.abstraction.checks import (
+    ToolCheckFailed,
+    check_application,
+    check_bounds,
+    check_levels,
+    reference_apply,
+    sample,
+)
 from verify.abstraction.graph import CounterProduct, _ranges, native_ready
 from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
@@ -215,10 +223,53 @@ def _c64(a: np.ndarray, dtype) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=dtype)
 
 
-def _operator(ab, cells: np.ndarray):
-    """One application of the interval operators to `cells`: the compiled kernel on the
-    abstraction's arrays where it is available, else a `_Block` of copied hyperedges."""
+@dataclass
+class _Checked:
+    """An operator whose every application is checked (`verify.abstraction.checks`): the
+    invariants of any correct application, and a rotating sample of its cells recomputed by
+    the plain-Python reference from the abstraction's own arrays."""
+
+    op: Any
+    cells: np.ndarray
+    ref: dict
+    applied: int = 0
+
+    @property
+    def n_hyperedges(self) -> int:
+        return self.op.n_hyperedges
+
+    def apply(self, L: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.op.apply(L, U)
+        what = f"interval operator ({type(self.op).__name__}, {len(self.cells)} cells)"
+        check_application(lo, hi, what)
+        pos = sample(len(self.cells), self.applied)
+        rlo, rhi = reference_apply(self.cells[pos], L=L, U=U, **self.ref)
+        if not (np.array_equal(lo[pos], rlo) and np.array_equal(hi[pos], rhi)):
+            i = int(np.flatnonzero((lo[pos] != rlo) | (hi[pos] != rhi))[0])
+            raise ToolCheckFailed(f"{what}: cell {int(self.cells[pos[i]])} gives [{float(lo[pos[i]])!r}, "
+                                  f"{float(hi[pos[i]])!r}], the reference [{rlo[i]!r}, {rhi[i]!r}]")
+        self.applied += 1
+        return lo, hi
+
+
+def _operator(ab, cells: np.ndarray) -> _Checked:
+    """One application of the interval operators to `cells` (checked): the compiled kernel on
+    the abstraction's arrays where it is available, else a `_Block` of copied hyperedges."""
     cells = _c64(cells, np.int64)
+    op = _unchecked_operator(ab, cells)
+    if isinstance(ab, CounterProduct):
+        b = ab.base
+        ref = {"hstart": b.hstart, "tstart": b.tstart, "tgt": b.tgt, "kind": b.kind, "k": ab.k,
+               "C": b.n_cells, "plo": b.p_lo, "phi": b.p_hi}
+    else:
+        ref = {"hstart": _hstart(ab), "tstart": ab.tstart, "tgt": ab.tgt, "kind": None, "k": 0,
+               "C": ab.n_cells, "plo": ab.p_lo, "phi": ab.p_hi}
+    ref.update({k: op.__dict__[k] if k in op.__dict__ else getattr(op, k) for k in ("rel_lo", "rel_hi", "absolute")})
+    return _Checked(op, cells, ref)
+
+
+def _unchecked_operator(ab, cells: np.ndarray):
+    """The kernel (or numpy block) of `_operator`, without its checks."""
     if isinstance(ab, CounterProduct) and native.function("interval_apply_product") is not None:
         b, C = ab.base, ab.base.n_cells
         if native_ready(b):
@@ -263,9 +314,14 @@ def bounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarray
             break
         lo, hi = blk.apply(L, U)
         hi = np.minimum(hi, cap)
+        # the operators are monotone and the iterates start below the values: no step may
+        # lower a bound (a kernel that does is wrong, whatever it returned)
+        if (lo < L[cells]).any() or (hi < U[cells]).any():
+            raise ToolCheckFailed(f"bounded iteration step {done}: a bound decreased")
         if np.all(lo <= L[cells]) and np.all(hi <= U[cells]):
             break  # neither bound can move any more (see above)
         L[cells], U[cells] = np.maximum(L[cells], lo), hi
+    check_bounds(L, U, "bounded iteration", cap=max(cap, float(np.max(absorb_hi, initial=0.0))))
     return Bounds(L, U, done + 1 if steps > 0 else 0, True)
 
 
@@ -301,6 +357,7 @@ def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarr
         if delta <= tol:
             converged = True
             break
+    check_bounds(L, U, "unbounded iteration")
     return Bounds(L, U, sweeps, converged)
 
 
@@ -311,10 +368,11 @@ def levels(ab, active: np.ndarray, absorbing: np.ndarray, cut: np.ndarray) -> tu
     cells = np.flatnonzero(active & ~absorbing)
     if not len(cells):
         return [], []
-    fast = _levels_native(ab, active & ~absorbing, cut, cells)
-    if fast is not None:
-        return fast
-    return _levels_numpy(ab, active, absorbing, cut, cells)
+    order = _levels_native(ab, active & ~absorbing, cut, cells)
+    if order is None:
+        order = _levels_numpy(ab, active, absorbing, cut, cells)
+    check_levels(order[0], cells, "sweep order")
+    return order
 
 
 def _levels_native(ab, inner: np.ndarray, cut: np.ndarray, cells: np.ndarray):

@@ -18,6 +18,7 @@ import numpy as np
 from lifedet.errors import InputError
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import CellKind, Partition
+from verify.abstraction.checks import check_bounds
 from verify.abstraction.graph import Abstraction
 from verify.properties.search import summary
 from verify.subject import Scope, Subject
@@ -57,8 +58,9 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
     for rnd in range(s.budget.refinements + 1):
         part, ab, active, starts = s.closed_loop(prop.scope, rnd)
         bd = compute(ab, active, starts)
-        L = np.clip(bd.lower[starts], 0.0, 1.0)
-        U = np.clip(bd.upper[starts], 0.0, 1.0)
+        # probabilities: a bound outside [0, 1] or crossed is a tool failure, never clipped
+        L, U = bd.lower[starts], bd.upper[starts]
+        check_bounds(L, U, f"property '{prop.id}'", cap=1.0)
         if worst == "min":
             k = int(np.argmin(L))
             lo, hi = float(L.min()), float(U.min())

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from verify.abstraction import iteration as IV
+from verify.abstraction.checks import check_bounds
 from verify.abstraction.graph import Abstraction, reach_backward
 from verify.arithmetic import down
 from verify.properties.common import need_two_classes, per_start
@@ -132,8 +133,9 @@ def check_event(s: Subject, prop, what: str,
         ev = event_of(ab, active, starts)
         key = ("event", id(ab), prop.scope, risk.horizon, mask_digest(ev.surely), mask_digest(ev.possibly))
         bd = s.cached(key, lambda: event_bounds(ev, risk.horizon, s.budget.max_sweeps))
-        L = np.clip(bd.lower[ev.starts], 0.0, 1.0)
-        U = np.clip(bd.upper[ev.starts], 0.0, 1.0)
+        # probabilities: a bound outside [0, 1] or crossed is a tool failure, never clipped
+        L, U = bd.lower[ev.starts], bd.upper[ev.starts]
+        check_bounds(L, U, f"property '{prop.id}'", cap=1.0)
         info = summary(ab, active, rnd, iterations=bd.iterations, converged=bd.converged,
                        quantity=f"max over start points of {risk.describe()}",
                        start_points=int(len(starts)), per_start=per_start(part, starts, L, U))

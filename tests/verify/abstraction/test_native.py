@@ -78,7 +78,7 @@ def test_in_place_kernel_equals_the_block_kernel_to_the_bit(solved_072):
     rng = np.random.default_rng(2)
     for sub in (cells, cells[::7], cells[:1]):
         op = IV._operator(ab, sub)
-        assert isinstance(op, IV._Cells)
+        assert isinstance(op.op, IV._Cells)
         h, pos = IV._cell_hyperedges(ab, sub)
         blk = IV._block(ab, h, pos, len(sub))
         assert op.n_hyperedges == blk.n_hyperedges == len(h)
@@ -94,7 +94,7 @@ def test_disabled_by_the_environment(monkeypatch):
     try:
         assert native.function("interval_apply") is None and native.function("interval_apply_cells") is None
         ab = _G(np.random.default_rng(0))
-        assert isinstance(IV._operator(ab, np.unique(ab.src)), IV._Block)  # the numpy path
+        assert isinstance(IV._operator(ab, np.unique(ab.src)).op, IV._Block)  # the numpy path
     finally:
         monkeypatch.delenv("LIFEDET_NO_NATIVE")
         native.reset()
@@ -120,7 +120,7 @@ def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
         assert np.array_equal(reach_forward(ab, st), _reach_numpy(ab, st))
     nodes = np.flatnonzero(reach)
     op = IV._operator(prod, nodes)
-    assert isinstance(op, IV._ProductCells)
+    assert isinstance(op.op, IV._ProductCells)
     h, pos = IV._cell_hyperedges(prod, nodes)
     blk = IV._block(prod, h, pos, len(nodes))
     rng = np.random.default_rng(k)
