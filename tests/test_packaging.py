@@ -52,6 +52,10 @@ def test_wheel_ships_every_data_file_and_no_phantom(wheel):
     specs = {n for n in names if n.startswith("verify/default_specs/")}
     assert specs == {f"verify/default_specs/{f.name}" for f in (ROOT / "specs").glob("*.toml")}
     assert "lifedet/experiments/templates/index.html.j2" in names
+    # the verifier's kernels, built with the package (their source ships for the digest check)
+    assert "verify/abstraction/kernels.c" in names
+    if shutil.which("cc"):
+        assert any(n.startswith("verify/abstraction/_kernels.") and n.endswith(".so") for n in names)
     assert not any(n.startswith(("tests/", "benchmarks/", "scripts/")) for n in names)
 
 
@@ -75,6 +79,10 @@ def test_installed_wheel_runs_demo_and_verify(wheel, tmp_path):
     where = subprocess.run([str(py), "-c", "import lifedet, verify; print(lifedet.__file__); print(verify.__file__)"],
                            cwd=work, capture_output=True, text=True, check=True).stdout.split()
     assert all(str(env_dir) in w for w in where), where  # the wheel, not the checkout
+    if shutil.which("cc"):  # the installed kernels load (their digest matches the shipped source)
+        r = subprocess.run([str(py), "-c", "from verify.abstraction import native; print(native.available())"],
+                           cwd=work, capture_output=True, text=True, check=True)
+        assert r.stdout.strip() == "True", r.stderr
     exe = env_dir / "bin" / "lifedet"
     demo = subprocess.run([str(exe), "demo", "--out", "out", "--precision", "1e-3"], cwd=work,
                           capture_output=True, text=True, timeout=600)
