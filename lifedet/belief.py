@@ -50,12 +50,34 @@ def logit(b):
         return np.log(b / (1.0 - b))
 
 
-def expit(l):
-    """1 / (1 + e^−l): exactly 0 and 1 at ∓inf, no overflow (scipy's ufunc, imported on first
-    use: `import scipy.special` costs ~0.5 s, which commands that never update a belief skip)."""
-    from scipy.special import expit as _expit
+def _exp(v: float) -> float:
+    try:
+        return math.exp(v)
+    except OverflowError:
+        return math.inf
 
-    return _expit(l)
+
+_EXP = np.frompyfunc(_exp, 1, 1)
+SCIPY_FROM = 20_000  # arrays at least this long go to scipy's ufunc (its import pays off there)
+
+
+def expit(l):
+    """1 / (1 + e^−l), bit for bit `scipy.special.expit` (exactly 0 and 1 at ∓inf, no overflow).
+
+    scipy computes 1 / (1 + exp(−l)) with the C library's exp; numpy's own (SIMD) exp differs
+    from it in the last bit on ~4 % of inputs, so short arrays and scalars use the same formula
+    with `math.exp` (the C library's), element by element — no `import scipy.special` (0.3 s)
+    for `solve` — and long arrays call scipy's ufunc, which gives the same bits faster
+    (tests/lifedet/test_belief.py checks both on every belief the committed policies visit)."""
+    if np.ndim(l) == 0:
+        return np.float64(1.0 / (1.0 + _exp(-float(l))))
+    a = np.asarray(l, dtype=float)
+    if a.size >= SCIPY_FROM:
+        from scipy.special import expit as _expit
+
+        return _expit(a)
+    with np.errstate(over="ignore", invalid="ignore"):
+        return 1.0 / (1.0 + _EXP(-a).astype(float))
 
 
 def prior_logodds(prior: np.ndarray) -> float:

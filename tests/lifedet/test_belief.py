@@ -114,3 +114,42 @@ def test_zero_likelihood_rule_is_read_from_the_mission(default_mission, default_
                 break
         assert hits > 0
     assert B.ZERO_LIKELIHOOD_RULES == ("keep_belief", "reset_prior")
+
+
+def test_expit_is_scipys_to_the_bit_on_every_belief_the_committed_policies_visit(monkeypatch, default_model,
+                                                                                   default_mission):
+    """`belief.expit` computes short arrays with the C library's exp (no scipy import for
+    `solve`); scipy's ufunc is the reference. Every log-odds the solver and the simulator pass
+    to it — solving at λ 0.72 and rolling out both committed policies — gives scipy's bits,
+    and so do extreme and random values."""
+    from pathlib import Path
+
+    from scipy.special import expit as scipy_expit
+
+    from lifedet import solvers
+    from lifedet.policy import AlphaVectorPolicy
+
+    seen: list[np.ndarray] = []
+    plain = B.expit
+
+    def spy(l):
+        seen.append(np.array(l, dtype=float).ravel())
+        return plain(l)
+
+    monkeypatch.setattr(B, "expit", spy)
+    solvers.run(default_model, "sarsop", precision=1e-3, timeout=60)
+    root = Path(__file__).resolve().parents[2] / "reports" / "policies"
+    for lam in ("0.72", "0.935"):
+        env = S.environment(default_model, default_mission)
+        S.simulate(env, S.PolicyController(AlphaVectorPolicy.load(root / f"orbilander-lambda-{lam}.npz")),
+                   episodes=300, steps=200, seed=0)
+    monkeypatch.setattr(B, "expit", plain)
+    rng = np.random.default_rng(0)
+    extremes = np.array([0.0, -0.0, np.inf, -np.inf, 709.78, -709.78, 709.79, -709.79, 745.0, -746.0, 5e-324])
+    values = np.concatenate(seen + [extremes, rng.normal(0, 40, 50_000)])
+    assert len(values) > 100_000
+    step = B.SCIPY_FROM - 1
+    for a in range(0, len(values), step):  # the short-array path
+        chunk = values[a:a + step]
+        assert np.array_equal(B.expit(chunk), scipy_expit(chunk))
+    assert all(B.expit(v) == scipy_expit(v) for v in values[:2000].tolist())  # scalars

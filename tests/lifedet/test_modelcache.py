@@ -353,3 +353,8 @@ def test_warm_model_command_imports_neither_pgmpy_nor_scipy(cache, default_missi
         runs.append(r.stdout.strip().splitlines()[-1])
     assert "'scipy.special'" in runs[0] and "pgmpy" not in runs[0], runs[0]  # the check can see it
     assert runs[1] == "0 []", runs[1][-500:]
+    # and a warm `lifedet solve` (beliefs through belief.expit's short-array path) neither
+    solve = code.replace("main(['model'])", f"main(['solve', '--precision', '1e-3', '--quiet', '-o', {str(cache / 'p.npz')!r}])")
+    r = subprocess.run([sys.executable, "-W", "error", "-c", solve], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "0 []", (r.stdout[-500:], r.stderr[-500:])
