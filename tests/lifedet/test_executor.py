@@ -3,9 +3,12 @@ reproduce the regions and the update, deterministic output, provenance, input er
 compiled module is proved equal to the verified policy in tests/verify/test_executor.py."""
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import random
 from fractions import Fraction
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -216,3 +219,100 @@ def test_cli_export_and_input_errors(solved_072, tmp_path, capsys):
     assert main(["export-executor", str(path), "-o", str(tmp_path / "file")]) == ExitCode.INPUT
     with pytest.raises(InputError, match="no lifedet executor"):
         E.find_module(tmp_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# byte-identical output: the generator's text, pinned by digests of what it wrote before its C
+# moved into jinja2 templates (tests/data/executor-golden.json, written once by the old code).
+# The cases run in a child with PYTHONHASHSEED=0 and an empty model cache: pgmpy's elimination
+# order follows set iteration, so a model built from scratch can differ in a last bit of one
+# likelihood between processes (the fingerprint rounds it away; the executor's LLRs do not).
+
+GOLDEN = Path(__file__).resolve().parents[1] / "data" / "executor-golden.json"
+ROOT = Path(__file__).resolve().parents[2]
+COMMITTED = ROOT / "reports" / "policies"
+HOSTILE = 'Micro*/scope??="\u00e9'  # closes a comment, a trigraph, a quote, non-ASCII
+
+
+def golden_cases(tmp: Path) -> dict[str, dict[str, str]]:
+    """case -> {file name: text}: both committed policies as `export_executor` writes them
+    (default prefix and `probe_`), and rendered hand policies covering point regions, ties,
+    certainty-adjacent regions, the reset_prior rule and hostile mission/action names."""
+    import conftest
+
+    from lifedet import mission as M
+    from lifedet.model import build_model
+
+    out: dict[str, dict[str, str]] = {}
+    for lam, prefix in (("0.72", E.DEFAULT_PREFIX), ("0.935", E.DEFAULT_PREFIX), ("0.72", "probe_")):
+        f = E.export_executor(COMMITTED / f"orbilander-lambda-{lam}.npz", tmp / f"{lam}-{prefix}", prefix=prefix)
+        out[f"committed-{lam}-{prefix}"] = {p.name: p.read_text(encoding="utf-8") for p in (f.header, f.source)}
+    special = {
+        0: [([1.0, 0.0], "declare-abiotic"), ([1.0, 2.0], "HRMS")],
+        1: [([0.0, 1.0], "declare-biotic"), ([2.0, 1.0], "accumulate")],
+        2: [([0.5, 0.5], "SMS"), ([1.0, 0.0], "declare-abiotic"), ([0.0, 1.0], "declare-biotic")],
+        3: [([0.75, 0.75], "ESA"), ([1.0, 0.0], "declare-abiotic"), ([0.0, 3.0], "declare-biotic")],
+        4: [([1.0, 0.0], "declare-abiotic"), ([0.2, 0.9], "Microscope"), ([0.2, 0.9], "Nanopore"),
+            ([0.0, 1.0], "declare-biotic")],
+        5: [([1.0, 0.0], "declare-abiotic"), ([0.0, 1e-300], "declare-biotic")],
+        6: [([1e-300, 0.0], "declare-abiotic"), ([0.0, 1.0], "declare-biotic")],
+    }
+    default = M.load()
+    likelihoods = build_model(default).likelihoods
+    reset = M.loads(default.text.replace('zero_likelihood = "keep_belief"', 'zero_likelihood = "reset_prior"'))
+    hostile = M.loads(default.text.replace('name = "Microscope"', f'name = "{HOSTILE[:-2]}\\"{HOSTILE[-1]}"')
+                      .replace('name = "orbilander"', 'name = "orbi*/lander??/"'), source="<hostile>")
+    prov = E.Provenance("p*/q??=.npz", "0" * 64, "f" * 64, "m */ n", "sarsop */ x, lambda 0.72", "9.9*/", "c */ d")
+    for name, mission in (("hand-keep", default), ("hand-reset", reset), ("hand-hostile", hostile)):
+        model = build_model(mission, likelihoods=likelihoods)
+        spec = special if name != "hand-hostile" else {
+            x: [(a, HOSTILE if n == "Microscope" else n) for a, n in rows] for x, rows in special.items()}
+        pol = conftest._hand_policy(model, mission, spec)
+        for prefix in (E.DEFAULT_PREFIX, "Zz_9"):
+            out[f"{name}-{prefix}"] = E.render(E.build_tables(pol, model), prov, model, prefix)
+    return out
+
+
+def golden_digests(tmp: Path, keep: Path | None = None) -> dict[str, dict[str, str]]:
+    """sha256 of every file of every case (and the files themselves into `keep`)."""
+    E.lifedet_version = lambda: "0.1.0"  # the version the digests were taken with (a child process)
+    out = {}
+    for c, files in sorted(golden_cases(tmp).items()):
+        out[c] = {n: hashlib.sha256(t.encode("utf-8")).hexdigest() for n, t in files.items()}
+        if keep is not None:
+            (keep / c).mkdir(parents=True, exist_ok=True)
+            for n, t in files.items():
+                (keep / c / n).write_text(t, encoding="utf-8")
+    return out
+
+
+_CHILD = """
+import importlib.util, json, sys
+from pathlib import Path
+sys.path[:0] = [sys.argv[1], sys.argv[1] + "/tests"]
+spec = importlib.util.spec_from_file_location("golden", sys.argv[1] + "/tests/lifedet/test_executor.py")
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+print(json.dumps(mod.golden_digests(Path(sys.argv[2]), Path(sys.argv[3]) if len(sys.argv) > 3 else None)))
+"""
+
+
+def run_golden(tmp: Path, keep: Path | None = None) -> dict[str, dict[str, str]]:
+    """`golden_digests` in a child with a fixed hash seed and a model cache of its own."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONHASHSEED": "0", "LIFEDET_CACHE_DIR": str(tmp / "cache"),
+           "PYTHONPATH": str(ROOT)}
+    env.pop("LIFEDET_NO_CACHE", None)
+    args = [sys.executable, "-c", _CHILD, str(ROOT), str(tmp)] + ([str(keep)] if keep else [])
+    r = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_generated_files_are_byte_identical_to_the_pre_template_generator(tmp_path):
+    want = json.loads(GOLDEN.read_text(encoding="utf-8"))
+    del want["harness"]  # the checker's harness: tests/verify/test_executor.py
+    assert run_golden(tmp_path) == want

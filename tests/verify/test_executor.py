@@ -205,3 +205,12 @@ def test_unusable_input_exits_2(exported_072, tmp_path, capsys):
     assert "no C compiler" in capsys.readouterr().err
     with pytest.raises(InputError):
         check_executor(tmp_path / "missing", path)
+
+
+def test_the_harness_is_byte_identical_to_the_pre_template_one():
+    import hashlib
+
+    from verify.executor import _harness
+
+    want = json.loads((Path(__file__).resolve().parents[1] / "data" / "executor-golden.json").read_text())["harness"]
+    assert {p: hashlib.sha256(_harness(p).encode()).hexdigest() for p in want} == want
