@@ -341,11 +341,6 @@ def _macro_names(names: tuple[str, ...]) -> list[str]:
     return out
 
 
-def _rows_of(values, per_line: int, indent: str = "    ") -> list[str]:
-    vals = [str(v) for v in values]
-    return [indent + ", ".join(vals[i:i + per_line]) + "," for i in range(0, len(vals), per_line)]
-
-
 def _rows_text(rows: tuple[int, ...]) -> str:
     """'row 4', 'rows 4-22', 'rows 3, 7-9': the policy rows of merged regions."""
     if len(rows) == 1:
@@ -390,261 +385,108 @@ def lifedet_version() -> str:
         return "unknown"
 
 
-def _header_comment(prov: Provenance, prefix: str, t: Tables, model: Model) -> list[str]:
-    P = prefix.upper()
-    c = _comment_text
-    lines = [
-        f"/* {MARKER} {FORMAT_VERSION} prefix={prefix}",
-        " *",
-        " * Onboard executor of a lifedet policy. Generated C99: do not edit, regenerate with the",
-        " * command below and check with `lifedet check-executor DIR POLICY.npz`.",
-        " *",
-        f" *   policy             {c(prov.policy_name)}",
-        f" *   policy sha256      {prov.policy_sha256}",
-        f" *   model fingerprint  {prov.model_fingerprint}",
-        f" *   mission            {c(prov.mission_name)} (zero likelihood: {t.zero_likelihood}; "
-        f"declarations: {c(model.declaration)})",
-        f" *   solver             {c(prov.solver)}",
-        f" *   generator          lifedet {c(prov.lifedet_version)}",
-        f" *   command            {c(prov.command)}",
-        " *",
-        " * The belief is carried as log-odds l = log(P(class 1) / P(class 0)) (classes: "
-        f"{c(', '.join(model.hidden_states))}).",
-        f" *   {prefix}action(x, l)           the policy's action at volume x, belief l",
-        f" *   {prefix}update(a, x, k, &l)    the belief after action a at volume x with outcome k;",
-        f" *                                  returns {P}UPDATED, {P}UNINFORMATIVE, {P}RESET,",
-        f" *                                  {P}ZERO_LIKELIHOOD or {P}BAD_INPUT (l unchanged)",
-        f" *   {prefix}prior_logodds          the belief of a new sample",
-        " * No dynamic memory, no recursion, no library calls; double arithmetic must be IEEE-754",
-        " * in double precision with round-to-nearest (the default; never change the rounding mode).",
-        " */",
-    ]
-    return lines
+# ---------------------------------------------------------------------------------------------
+# the C templates (lifedet/templates/executor/*.c.j2)
 
 
-def render(t: Tables, prov: Provenance, model: Model, prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
-    """The two files, name -> text."""
-    P = prefix.upper()
-    hname, cname = f"{prefix}executor.h", f"{prefix}executor.c"
+class CText(str):
+    """Text a C filter made fit for its place in C: a literal, an identifier, comment text."""
+
+
+_IDENT_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def c_ident(text: str) -> CText:
+    """An identifier (or a fragment of one, e.g. a type or a prefix), checked, not escaped."""
+    if not _IDENT_RE.fullmatch(str(text)):
+        raise ValueError(f"not a C identifier: {text!r}")
+    return CText(text)
+
+
+def _c_value(v) -> CText:
+    """A value as printed by a template: filtered text as is, an integer in decimal; anything
+    else (a str, a float) is a template bug — it must name its place in C through a filter."""
+    if isinstance(v, CText):
+        return v
+    if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)):
+        return CText(str(int(v)))
+    raise TypeError(f"a C template printed {v!r} without a C filter (c_double, c_string, c_comment, c_ident)")
+
+
+def _c_rows(values, per_line: int, indent: str = "    ") -> list[CText]:
+    """Initialiser lines of `per_line` values each, every value followed by a comma."""
+    vals = [_c_value(v) for v in values]
+    return [CText(indent + ", ".join(vals[i:i + per_line]) + ",") for i in range(0, len(vals), per_line)]
+
+
+def _c_item(literal: CText, width: int) -> CText:
+    """One initialiser value and its comma, padded to `width` (the comment column)."""
+    return CText((_c_value(literal) + ",").ljust(width))
+
+
+def c_environment(package: str, folder: str):
+    """A jinja2 environment for C templates: no HTML autoescape (this is C), but every `{{ }}`
+    must pass a C filter — `c_double` (exact hexadecimal literal), `c_string` (escaped string
+    literal), `c_comment` (text that cannot end the comment or form a trigraph), `c_ident`
+    (a checked identifier) — or be an integer; a bare string or float is refused
+    (`_c_value`), so a hostile mission or action name can only ever land escaped."""
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader(package, folder), autoescape=False,
+                             undefined=jinja2.StrictUndefined, finalize=_c_value, trim_blocks=True,
+                             lstrip_blocks=True, keep_trailing_newline=True)
+    env.filters.update(c_double=lambda v: CText(hexlit(float(v))), c_string=lambda v: CText(_c_string(str(v))),
+                       c_comment=lambda v: CText(_comment_text(str(v))), c_ident=c_ident, c_rows=_c_rows,
+                       c_item=_c_item, c_list=lambda vs: CText(", ".join(_c_value(v) for v in vs)))
+    return env
+
+
+def _view(t: Tables, prov: Provenance, model: Model, prefix: str) -> dict:
+    """What the templates print, every table sliced per volume and per action."""
     A, X = len(t.action_names), t.n_volumes
     n_entries, n_outcomes, n_groups = len(t.threshold), int(t.outcome_start[-1]), len(t.group_llr)
     max_k = int(np.max(np.diff(t.outcome_start))) if A else 0
-    action_t = _ctype(max(A - 1, 0))
-    start_t = _ctype(n_entries)
-    ostart_t = _ctype(n_outcomes)
     group_t = _ctype(n_groups)  # the largest value of the type is the impossible marker
-    impossible = {"uint8_t": 0xFF, "uint16_t": 0xFFFF, "uint32_t": 0xFFFFFFFF}[group_t]  # > every index
-    macros = _macro_names(t.action_names)
-    head = _header_comment(prov, prefix, t, model)
-    guard = f"{P}EXECUTOR_H"
-
-    h = head + [
-        f"#ifndef {guard}",
-        f"#define {guard}",
-        "",
-        "#include <stdint.h>",
-        "",
-        "#ifdef __cplusplus",
-        'extern "C" {',
-        "#endif",
-        "",
-        f"#define {P}FORMAT_VERSION {FORMAT_VERSION}",
-        f"#define {P}N_VOLUMES {X}  /* volume levels 0 .. {X - 1} */",
-        f"#define {P}N_ACTIONS {A}",
-        f"#define {P}N_REGION_ENTRIES {n_entries}",
-        f"#define {P}N_OUTCOMES {n_outcomes}  /* over all instruments */",
-        f"#define {P}N_GROUPS {n_groups}  /* distinct log-likelihood ratios over all instruments */",
-        f"#define {P}MAX_OUTCOMES {max_k}  /* of one instrument */",
-        f"#define {P}IMPOSSIBLE {impossible}u  /* group of an outcome impossible under both classes */",
-        f"#define {P}ZERO_LIKELIHOOD_RULE {_c_string(t.zero_likelihood)}",
-        "",
-        "/* action kinds */",
-        f"#define {P}KIND_INSTRUMENT {int(ActionKind.INSTRUMENT)}",
-        f"#define {P}KIND_ACCUMULATE {int(ActionKind.ACCUMULATE)}",
-        f"#define {P}KIND_DECLARE {int(ActionKind.DECLARE)}",
-        "",
-        "/* actions */",
-    ]
-    h += [f"#define {P}ACTION_{m} {i}  /* {_comment_text(n)} */" for i, (m, n) in enumerate(zip(macros, t.action_names))]
-    h += [
-        "",
-        f"/* status of {prefix}update */",
-        f"#define {P}UPDATED {UPDATED}  /* informative outcome: l += llr(outcome) */",
-        f"#define {P}UNINFORMATIVE {UNINFORMATIVE}  /* instrument not informative at this volume: l unchanged */",
-        f"#define {P}RESET {RESET}  /* accumulation or declaration: l = the prior (a new sample) */",
-        f"#define {P}ZERO_LIKELIHOOD {ZERO_LIKELIHOOD}  /* outcome of probability 0 under l: "
-        f"{t.zero_likelihood.replace('_', ' ')} */",
-        f"#define {P}BAD_INPUT ({BAD_INPUT})  /* out-of-range argument, NaN or null belief: l unchanged */",
-        "",
-        f"extern const char {prefix}identity[];  /* provenance, readable in the binary */",
-        f"extern const double {prefix}prior_logodds;",
-        f"extern const char *const {prefix}action_names[{P}N_ACTIONS];",
-        f"extern const uint8_t {prefix}action_kind[{P}N_ACTIONS];",
-        "",
-        "/* action regions: entries region_start[x] .. region_start[x+1]-1 of volume x */",
-        f"extern const {start_t} {prefix}region_start[{P}N_VOLUMES + 1];",
-        f"extern const double {prefix}threshold[{P}N_REGION_ENTRIES];",
-        f"extern const {action_t} {prefix}at_action[{P}N_REGION_ENTRIES];",
-        f"extern const {action_t} {prefix}above_action[{P}N_REGION_ENTRIES];",
-        "",
-        "/* belief update */",
-        f"extern const uint8_t {prefix}informative[{P}N_ACTIONS][{P}N_VOLUMES];",
-        f"extern const {ostart_t} {prefix}outcome_start[{P}N_ACTIONS + 1];",
-        f"extern const {group_t} {prefix}outcome_group[{P}N_OUTCOMES + 1];",
-        f"extern const double {prefix}group_llr[{P}N_GROUPS + 1];",
-        "",
-        f"int {prefix}action(int volume, double logodds);",
-        f"int {prefix}update(int action, int volume, int outcome, double *logodds);",
-        "",
-        "#ifdef __cplusplus",
-        "}",
-        "#endif",
-        "",
-        f"#endif /* {guard} */",
-        "",
-    ]
-
-    cl = head + [
-        f'#include "{hname}"',
-        "",
-        "#include <float.h>",
-        "#include <limits.h>",
-        "#include <math.h> /* the constant INFINITY only: no libm function is called */",
-        "",
-        "#if !defined(FLT_EVAL_METHOD) || FLT_EVAL_METHOD != 0",
-        f'#error "{prefix}executor: needs double arithmetic evaluated in double precision '
-        '(FLT_EVAL_METHOD == 0) for belief updates bit-identical to the verified reference"',
-        "#endif",
-        f"#if INT_MAX < {max(max_k, X, A)}",
-        f'#error "{prefix}executor: int is too narrow for the outcome, volume and action indices"',
-        "#endif",
-        "",
-        f"const char {prefix}identity[] = {_c_string(prov.identity())};",
-        "",
-        f"const double {prefix}prior_logodds = {hexlit(t.prior_logodds)};  /* {t.prior_logodds!r} */",
-        "",
-        f"const char *const {prefix}action_names[{P}N_ACTIONS] = {{",
-    ]
-    cl += [f"    {_c_string(n)}," for n in t.action_names]
-    cl += ["};", "", f"const uint8_t {prefix}action_kind[{P}N_ACTIONS] = {{"]
-    cl += _rows_of([int(k) for k in t.kind], 20)
-    cl += ["};", "",
-           "/* ---- action regions -------------------------------------------------------------------",
-           " * Volume x: entries k = region_start[x] .. region_start[x+1]-1 with thresholds t_k in",
-           " * log-odds, t_first = -INFINITY (b = 0) and t_last = INFINITY (b = 1). t_k is the least",
-           " * double at or above the log-odds of the exact breakpoint b_k, so l < t_k iff l lies below",
-           " * it. At l == t_k the action is at_action[k] (the exact tie rule where a double lies on the",
-           " * breakpoint: b = 0, 1/2, 1; otherwise the region to the right); on t_k < l < t_k+1 it is",
-           " * above_action[k]. */",
-           f"const {start_t} {prefix}region_start[{P}N_VOLUMES + 1] = {{"]
-    cl += _rows_of([int(v) for v in t.region_start], 16)
-    cl += ["};", "", f"const double {prefix}threshold[{P}N_REGION_ENTRIES] = {{"]
+    impossible = CText({"uint8_t": "255u", "uint16_t": "65535u", "uint32_t": "4294967295u"}[group_t])  # > every index
     names = t.action_names
+    volumes = []
     for x in range(X):
         s, e = int(t.region_start[x]), int(t.region_start[x + 1])
-        cl.append(f"    /* volume {x}: {e - s} entries */")
-        for k in range(s, e):
-            lit = hexlit(float(t.threshold[k])) + ","
-            note = (f"[{k}] {_b_text(t.breakpoint[k])}; at: {_comment_text(names[t.at_action[k]])}"
-                    f" (row {t.at_row[k]})")
-            if k < e - 1:
-                rows_txt = _rows_text(t.above_rows[k])
-                note += f"; above: {_comment_text(names[t.above_action[k]])} ({rows_txt})"
-            cl.append(f"    {lit:<26} /* {note} */")
-    cl += ["};", ""]
-    for arr, name in ((t.at_action, "at_action"), (t.above_action, "above_action")):
-        cl.append(f"const {action_t} {prefix}{name}[{P}N_REGION_ENTRIES] = {{")
-        for x in range(X):
-            s, e = int(t.region_start[x]), int(t.region_start[x + 1])
-            cl.append(f"    /* x={x} */ " + ", ".join(str(int(v)) for v in arr[s:e]) + ",")
-        cl += ["};", ""]
+        volumes.append({"x": x, "at_action": t.at_action[s:e].tolist(), "above_action": t.above_action[s:e].tolist(),
+                        "entries": [{"k": k, "threshold": float(t.threshold[k]), "b_text": _b_text(t.breakpoint[k]),
+                                     "at_name": names[t.at_action[k]], "at_row": int(t.at_row[k]),
+                                     "above_name": names[t.above_action[k]], "above_rows": _rows_text(t.above_rows[k])}
+                                    for k in range(s, e)]})
+    actions = []
+    for i, (macro, name) in enumerate(zip(_macro_names(names), names)):
+        s, e = int(t.outcome_start[i]), int(t.outcome_start[i + 1])
+        gs, ge = int(t.group_start[i]), int(t.group_start[i + 1])
+        actions.append({"index": i, "name": name, "macro": macro, "informative": t.informative[i].astype(int).tolist(),
+                        "groups": [impossible if v < 0 else int(v) for v in t.outcome_group[s:e]],
+                        "group_first": gs, "llr": t.group_llr[gs:ge].tolist()})
+    return {
+        "p": c_ident(prefix), "P": c_ident(prefix.upper()), "marker": MARKER, "format_version": FORMAT_VERSION,
+        "prov": prov, "identity": prov.identity(), "declaration": model.declaration,
+        "classes": ", ".join(model.hidden_states), "zero_likelihood": t.zero_likelihood,
+        "zero_likelihood_words": t.zero_likelihood.replace("_", " "),
+        "n_volumes": X, "n_actions": A, "n_entries": n_entries, "n_outcomes": n_outcomes, "n_groups": n_groups,
+        "max_outcomes": max_k, "max_index": max(max_k, X, A), "impossible": impossible,
+        "kinds": {k.name: int(k) for k in ActionKind}, "status": {v: k for k, v in STATUS_NAMES.items()},
+        "types": {k: c_ident(v) for k, v in (("action", _ctype(max(A - 1, 0))), ("start", _ctype(n_entries)),
+                                             ("ostart", _ctype(n_outcomes)), ("group", group_t))},
+        "prior_logodds": t.prior_logodds, "prior_logodds_repr": repr(t.prior_logodds),
+        "action_kind": [int(k) for k in t.kind], "region_start": t.region_start.tolist(),
+        "outcome_start": t.outcome_start.tolist(), "volumes": volumes, "actions": actions,
+    }
 
-    cl += ["/* ---- belief update -------------------------------------------------------------------",
-           " * Instrument a used at volume x is informative iff informative[a][x]. Its outcome k has",
-           " * the log-likelihood ratio group_llr[outcome_group[outcome_start[a] + k]] = log P(k | 1)",
-           f" * - log P(k | 0) (+-INFINITY if impossible under one class); {P}IMPOSSIBLE marks an",
-           " * outcome impossible under both. The last entries of outcome_group and group_llr are",
-           " * padding (C99 has no empty arrays). */",
-           f"const uint8_t {prefix}informative[{P}N_ACTIONS][{P}N_VOLUMES] = {{"]
-    for a in range(A):
-        cl.append(f"    /* {_comment_text(names[a])} */ {{")
-        cl += _rows_of([int(v) for v in t.informative[a]], 40, "        ")
-        cl.append("    },")
-    cl += ["};", "", f"const {ostart_t} {prefix}outcome_start[{P}N_ACTIONS + 1] = {{"]
-    cl += _rows_of([int(v) for v in t.outcome_start], 16)
-    cl += ["};", "", f"const {group_t} {prefix}outcome_group[{P}N_OUTCOMES + 1] = {{"]
-    for a in range(A):
-        s, e = int(t.outcome_start[a]), int(t.outcome_start[a + 1])
-        if e > s:
-            cl.append(f"    /* {_comment_text(names[a])}: outcomes 0 .. {e - s - 1} */")
-            g = t.outcome_group[s:e]
-            cl += _rows_of([f"{impossible}u" if v < 0 else int(v) for v in g], 16)
-    cl += ["    0  /* padding */", "};", "", f"const double {prefix}group_llr[{P}N_GROUPS + 1] = {{"]
-    for a in range(A):
-        s, e = int(t.group_start[a]), int(t.group_start[a + 1])
-        if e > s:
-            cl.append(f"    /* {_comment_text(names[a])}: groups {s} .. {e - 1} */")
-            cl += _rows_of([hexlit(float(v)) for v in t.group_llr[s:e]], 4)
-    cl += ["    0x0p+0  /* padding */", "};", ""]
 
-    zero_rule = (f"    return {P}ZERO_LIKELIHOOD;  /* keep_belief: the outcome is ignored */"
-                 if t.zero_likelihood == "keep_belief" else
-                 f"    *logodds = {prefix}prior_logodds;  /* reset_prior: the sample's evidence is discarded */\n"
-                 f"    return {P}ZERO_LIKELIHOOD;")
+def render(t: Tables, prov: Provenance, model: Model, prefix: str = DEFAULT_PREFIX) -> dict[str, str]:
+    """The two files, name -> text (templates `executor.h.j2` and `executor.c.j2`)."""
     if t.zero_likelihood not in B.ZERO_LIKELIHOOD_RULES:
         raise InputError(f"model: unknown zero-likelihood rule '{t.zero_likelihood}'")
-    cl += [
-        "/* ---- the executor ---------------------------------------------------------------------- */",
-        "",
-        f"int {prefix}action(int volume, double logodds)",
-        "{",
-        "    unsigned long lo, hi, mid;",
-        f"    if (volume < 0 || volume >= {P}N_VOLUMES || logodds != logodds) /* NaN */",
-        f"        return {P}BAD_INPUT;",
-        f"    lo = {prefix}region_start[volume];      /* threshold[lo] = -INFINITY <= logodds */",
-        f"    hi = {prefix}region_start[volume + 1];  /* one past the volume's last entry */",
-        "    while (hi - lo > 1u) { /* threshold[lo] <= logodds < threshold[hi] (or hi is the end) */",
-        "        mid = lo + (hi - lo) / 2u;",
-        f"        if ({prefix}threshold[mid] <= logodds)",
-        "            lo = mid;",
-        "        else",
-        "            hi = mid;",
-        "    }",
-        f"    return logodds == {prefix}threshold[lo] ? (int){prefix}at_action[lo] : (int){prefix}above_action[lo];",
-        "}",
-        "",
-        f"int {prefix}update(int action, int volume, int outcome, double *logodds)",
-        "{",
-        "    double l, s;",
-        "    unsigned long n, g;",
-        f"    if (!logodds || action < 0 || action >= {P}N_ACTIONS || volume < 0 || volume >= {P}N_VOLUMES)",
-        f"        return {P}BAD_INPUT;",
-        "    l = *logodds;",
-        "    if (l != l) /* NaN */",
-        f"        return {P}BAD_INPUT;",
-        f"    if ({prefix}action_kind[action] != {P}KIND_INSTRUMENT) {{ /* accumulation, declaration */",
-        f"        *logodds = {prefix}prior_logodds;",
-        f"        return {P}RESET;",
-        "    }",
-        f"    if (!{prefix}informative[action][volume])",
-        f"        return {P}UNINFORMATIVE;",
-        f"    n = (unsigned long){prefix}outcome_start[action + 1] - (unsigned long){prefix}outcome_start[action];",
-        "    if (outcome < 0 || (unsigned long)outcome >= n)",
-        f"        return {P}BAD_INPUT;",
-        f"    g = {prefix}outcome_group[(unsigned long){prefix}outcome_start[action] + (unsigned long)outcome];",
-        f"    if (g != {P}IMPOSSIBLE) {{",
-        f"        s = {prefix}group_llr[g];",
-        "        if (!((s == INFINITY && l == -INFINITY) || (s == -INFINITY && l == INFINITY))) {",
-        "            *logodds = l + s;",
-        f"            return {P}UPDATED;",
-        "        }",
-        "    }",
-        "    /* probability 0 under the belief (impossible under both classes, or certainty refuted) */",
-        zero_rule,
-        "}",
-        "",
-    ]
-    return {hname: "\n".join(h), cname: "\n".join(cl)}
+    env = c_environment("lifedet", "templates/executor")
+    view = _view(t, prov, model, check_prefix(prefix))
+    return {f"{prefix}executor.{ext}": env.get_template(f"executor.{ext}.j2").render(view) for ext in ("h", "c")}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -273,95 +273,10 @@ def _unique_bits(v: np.ndarray) -> np.ndarray:
 
 
 def _harness(prefix: str) -> str:
-    """A C99 driver for the module: modes identity | tables | actions | updates | bulk."""
-    P = prefix.upper()
-    return f"""/* lifedet check-executor harness (generated; reads queries on stdin, answers on stdout) */
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include "{prefix}executor.h"
-
-static char line[1024];
-static double out_l[{P}MAX_OUTCOMES + 1];
-static signed char out_s[{P}MAX_OUTCOMES + 1];
-
-static unsigned long outcomes(int a)
-{{
-    return (unsigned long){prefix}outcome_start[a + 1] - (unsigned long){prefix}outcome_start[a];
-}}
-
-static void tables(void)
-{{
-    int x, a;
-    unsigned long k;
-    printf("prior %a\\n", {prefix}prior_logodds);
-    for (x = 0; x < {P}N_VOLUMES; x++) {{
-        printf("volume %d %lu\\n", x, (unsigned long)({prefix}region_start[x + 1] - {prefix}region_start[x]));
-        for (k = {prefix}region_start[x]; k < (unsigned long){prefix}region_start[x + 1]; k++)
-            printf("%a %d %d\\n", {prefix}threshold[k], (int){prefix}at_action[k], (int){prefix}above_action[k]);
-    }}
-    for (a = 0; a < {P}N_ACTIONS; a++) {{
-        printf("action %d %d %lu ", a, (int){prefix}action_kind[a], outcomes(a));
-        for (x = 0; x < {P}N_VOLUMES; x++)
-            putchar({prefix}informative[a][x] ? '1' : '0');
-        putchar('\\n');
-        for (k = 0; k < outcomes(a); k++) {{
-            unsigned long g = {prefix}outcome_group[(unsigned long){prefix}outcome_start[a] + k];
-            if (g == {P}IMPOSSIBLE)
-                puts("impossible");
-            else
-                printf("%a\\n", {prefix}group_llr[g]);
-        }}
-    }}
-}}
-
-int main(int argc, char **argv)
-{{
-    char *p;
-    long a, x, k;
-    double l;
-    int s;
-    unsigned long n, j;
-    if (argc != 2)
-        return 2;
-    if (!strcmp(argv[1], "identity")) {{
-        fputs({prefix}identity, stdout);
-        return 0;
-    }}
-    if (!strcmp(argv[1], "tables")) {{
-        tables();
-        return 0;
-    }}
-    while (fgets(line, sizeof line, stdin)) {{
-        if (!strcmp(argv[1], "actions")) {{           /* x l -> action */
-            x = strtol(line, &p, 10);
-            l = strtod(p, &p);
-            printf("%d\\n", {prefix}action((int)x, l));
-        }} else if (!strcmp(argv[1], "updates")) {{   /* a x k l -> status l' */
-            a = strtol(line, &p, 10);
-            x = strtol(p, &p, 10);
-            k = strtol(p, &p, 10);
-            l = strtod(p, &p);
-            s = {prefix}update((int)a, (int)x, (int)k, &l);
-            printf("%d %a\\n", s, l);
-        }} else if (!strcmp(argv[1], "bulk")) {{      /* a x l -> every outcome: l' (binary), status */
-            a = strtol(line, &p, 10);
-            x = strtol(p, &p, 10);
-            l = strtod(p, &p);
-            n = outcomes((int)a);
-            for (j = 0; j < n; j++) {{
-                out_l[j] = l;
-                out_s[j] = (signed char){prefix}update((int)a, (int)x, (int)j, &out_l[j]);
-            }}
-            if (fwrite(out_l, sizeof(double), n, stdout) != n || fwrite(out_s, 1, n, stdout) != n)
-                return 3;
-        }} else {{
-            return 2;
-        }}
-    }}
-    return 0;
-}}
-"""
+    """A C99 driver for the module (`verify/templates/harness.c.j2`): modes identity | tables |
+    actions | updates | bulk."""
+    env = E.c_environment("verify", "templates")
+    return env.get_template("harness.c.j2").render(p=E.c_ident(prefix), P=E.c_ident(prefix.upper()))
 
 
 class _Build:
