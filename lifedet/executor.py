@@ -58,6 +58,7 @@ import decimal
 import hashlib
 import importlib.metadata
 import math
+import os
 import re
 from dataclasses import dataclass
 from fractions import Fraction
@@ -67,7 +68,7 @@ import numpy as np
 
 from lifedet import belief as B
 from lifedet.errors import InputError
-from lifedet.fileio import write_text
+from lifedet.fileio import read_input_bytes, refuse_overwrite, write_text
 from lifedet.model import ActionKind, Model
 from lifedet.policy import AlphaVectorPolicy
 
@@ -325,9 +326,10 @@ def _c_string(text: str) -> str:
 
 
 def _comment_text(text: str) -> str:
-    """Text safe inside a C comment: ASCII only, no comment end, no trigraphs."""
+    """Text safe inside a C comment: ASCII only, no comment end, no comment start (`-Wcomment`,
+    an error under -Werror), no trigraphs."""
     t = text.encode("ascii", "backslashreplace").decode("ascii")
-    return t.replace("*/", "* /").replace("??", "? ?")
+    return t.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
 
 
 def _macro_names(names: tuple[str, ...]) -> list[str]:
@@ -376,6 +378,35 @@ class Provenance:
         return (f"{MARKER} {FORMAT_VERSION}; policy {self.policy_name} sha256 {self.policy_sha256}; "
                 f"model fingerprint {self.model_fingerprint}; lifedet {self.lifedet_version}; "
                 f"command: {self.command}")
+
+
+_IDENTITY_RE = re.compile(rf"{MARKER} (\d+); policy (.*) sha256 ([0-9a-f]{{64}}); model fingerprint (\S*); "
+                          r"lifedet (.*?); command: (.*)", re.S)
+
+
+def _c_string_value(literal: str) -> str | None:
+    """The text of a string literal as `_c_string` writes it (None for anything else)."""
+    m = re.fullmatch(r'"((?:[ !#-\[\]-~]|\\[0-7]{3}|\\["\\?])*)"', literal)
+    if m is None:
+        return None
+    raw = re.sub(r"\\([0-7]{3}|.)", lambda e: chr(int(e.group(1), 8)) if len(e.group(1)) == 3 else e.group(1),
+                 m.group(1))
+    try:
+        return raw.encode("latin-1").decode("utf-8")
+    except (UnicodeEncodeError, UnicodeDecodeError):
+        return None
+
+
+def recorded_provenance(source: str, prefix: str) -> dict[str, str] | None:
+    """The provenance a generated source records in its `<prefix>identity` string (policy_name,
+    policy_sha256, model_fingerprint, lifedet_version, command), None if there is none."""
+    m = re.search(rf"^const char {re.escape(prefix)}identity\[\] = (.*);$", source, flags=re.M)
+    text = _c_string_value(m.group(1)) if m else None
+    f = _IDENTITY_RE.fullmatch(text) if text is not None else None
+    if f is None:
+        return None
+    return {"policy_name": f.group(2), "policy_sha256": f.group(3), "model_fingerprint": f.group(4),
+            "lifedet_version": f.group(5), "command": f.group(6)}
 
 
 def lifedet_version() -> str:
@@ -500,18 +531,19 @@ def check_prefix(prefix: str) -> str:
     return prefix
 
 
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+def sha256_file(path: str | Path, what: str = "policy file") -> str:
+    """sha256 of an input file's bytes (read through the guarded reader: a regular file of
+    bounded size)."""
+    return hashlib.sha256(read_input_bytes(path, what)).hexdigest()
 
 
 def module_sha256(header: bytes, source: bytes) -> str:
     """The executor's sha256: of the header's bytes followed by the source's
     (`cat PREFIXexecutor.h PREFIXexecutor.c | sha256sum`)."""
     return hashlib.sha256(header + source).hexdigest()
+
+
+MAX_MODULE_BYTES = 16 * 2**20  # the default mission's module is ~140 kB; tables grow with outcomes
 
 
 @dataclass(frozen=True)
@@ -523,9 +555,22 @@ class ExecutorFiles:
     header: Path
     source: Path
 
+    def read(self) -> tuple[bytes, bytes]:
+        """The bytes of the header and the source, each a regular file inside the folder (a
+        symbolic link out of it is refused: its text is not the module's) of bounded size."""
+        out = []
+        root = os.path.realpath(self.directory)
+        for path, what in ((self.header, "executor header"), (self.source, "executor source")):
+            real = os.path.realpath(path)
+            if os.path.dirname(real) != root:
+                raise InputError(f"{path}: a link to {real}, outside the module folder {self.directory} "
+                                 f"(expected the {what} itself)")
+            out.append(read_input_bytes(path, what, MAX_MODULE_BYTES))
+        return out[0], out[1]
+
     @property
     def sha256(self) -> str:
-        return module_sha256(self.header.read_bytes(), self.source.read_bytes())
+        return module_sha256(*self.read())
 
 
 def find_module(directory: str | Path) -> ExecutorFiles:
@@ -536,9 +581,9 @@ def find_module(directory: str | Path) -> ExecutorFiles:
         raise InputError(f"{d}: not a directory (expected the folder written by lifedet export-executor)")
     found = []
     for h in sorted(d.glob("*executor.h")):
-        first = h.read_text(encoding="utf-8", errors="replace").split("\n", 1)[0]
-        m = re.match(rf"/\* {MARKER} (\d+) prefix=(\S+)", first)
-        if m and h.name == f"{m.group(2)}executor.h":
+        first = read_input_bytes(h, "executor header", MAX_MODULE_BYTES).split(b"\n", 1)[0]
+        m = re.match(rf"/\* {MARKER} (\d+) prefix=(\S+)", first.decode("ascii", "replace"))
+        if m and _PREFIX_RE.fullmatch(m.group(2)) and h.name == f"{m.group(2)}executor.h":
             found.append((m.group(2), h))
     if len(found) != 1:
         what = "no" if not found else f"{len(found)}"
@@ -546,7 +591,7 @@ def find_module(directory: str | Path) -> ExecutorFiles:
                          "PREFIXexecutor.c written by lifedet export-executor)")
     prefix, h = found[0]
     c = d / f"{prefix}executor.c"
-    if not c.is_file():
+    if not c.exists():
         raise InputError(f"{c}: file not found (the module's source beside {h.name})")
     return ExecutorFiles(d, prefix, h, c)
 
@@ -574,24 +619,39 @@ def _solver_text(policy: AlphaVectorPolicy) -> str:
     return ", ".join(out)
 
 
+def provenance(policy: AlphaVectorPolicy, policy_path: str | Path, mission, model: Model,
+               mission_path: str | None, prefix: str, policy_sha256: str | None = None) -> Provenance:
+    """What the generator records for `policy` (read from `policy_path`) on `model`."""
+    p = Path(policy_path)
+    sha = sha256_file(p) if policy_sha256 is None else policy_sha256
+    return Provenance(policy_name=p.name, policy_sha256=sha, model_fingerprint=model.fingerprint,
+                      mission_name=str(mission.name), solver=_solver_text(policy),
+                      lifedet_version=lifedet_version(), command=normalised_command(p, mission_path, prefix))
+
+
 def export_executor(policy_path: str | Path, out_dir: str | Path, mission_path: str | None = None,
                     prefix: str = DEFAULT_PREFIX) -> ExecutorFiles:
-    """Generate the module for the policy file and write both files atomically into `out_dir`."""
+    """Generate the module for the policy file and write both files atomically into `out_dir`.
+    An output folder that cannot be used (a file, read-only, under a file) or an output that
+    would replace an input is an InputError naming -o, before anything is written."""
     from lifedet.policy import rebuild_model
 
     check_prefix(prefix)
     p = str(policy_path)
+    out = Path(out_dir)
+    names = (f"{prefix}executor.h", f"{prefix}executor.c")
+    for n in names:
+        refuse_overwrite({"-o": out / n}, {"POLICY": p, "--mission": mission_path})
     policy = AlphaVectorPolicy.load(p)
     mission, model = rebuild_model(policy, p, mission_path)
     tables = build_tables(policy, model, p)
-    prov = Provenance(policy_name=Path(p).name, policy_sha256=sha256_file(p),
-                      model_fingerprint=model.fingerprint, mission_name=str(mission.name),
-                      solver=_solver_text(policy), lifedet_version=lifedet_version(),
-                      command=normalised_command(p, mission_path, prefix))
-    files = render(tables, prov, model, prefix)
-    out = Path(out_dir)
+    files = render(tables, provenance(policy, p, mission, model, mission_path, prefix), model, prefix)
     if out.exists() and not out.is_dir():
-        raise InputError(f"-o {out}: exists and is not a directory")
-    for name, text in files.items():
-        write_text(out / name, text)
-    return ExecutorFiles(out, prefix, out / f"{prefix}executor.h", out / f"{prefix}executor.c")
+        raise InputError(f"-o {out}: exists and is not a directory (expected a folder for the module)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name, text in files.items():
+            write_text(out / name, text)
+    except OSError as e:
+        raise InputError(f"-o {out}: cannot write the module there ({e.strerror or e}); choose another folder") from None
+    return ExecutorFiles(out, prefix, out / names[0], out / names[1])

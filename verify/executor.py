@@ -1,44 +1,84 @@
 """Proof that a generated C executor (`lifedet.executor`) is the policy that was verified.
 
-`check_executor` compiles the module in a folder with the system C compiler (`cc -std=c99 -O2
--Wall -Wextra -Werror -pedantic`; no `-lm`, and the object must reference no external symbol:
-no libm, no allocator, no library at all), links it with a generated harness, feeds the
-harness its queries in bulk (hexadecimal floats on stdin) and compares:
+`check_executor` proves a module in a folder equal to the policy in two steps.
 
-* **Actions, over every double.** `<prefix>action(x, l)` against the exact regions of
-  `verify.regions.exact` (rationals) at the real belief b = 1/(1 + e^−l), decided exactly here
-  (correctly rounded `decimal` exponentials at growing precision, independent of the
-  generator's logarithms). Queried at the doubles on both sides of every exact breakpoint and
-  their neighbours (`nextafter` below and above; these are the ends of every region), at every
-  threshold of the compiled tables and its neighbours, at ±∞, ±0 and the prior, at every cell
-  boundary of the verifier's abstraction (`Subject(model, policy).partition()`, with the
-  spec thresholds `lifedet verify` cuts at) and inside every cell; at the prior the action must
-  also be the one of the abstraction's prior cell. This is a proof, not a sample: the C lookup is a binary
-  search on per-volume thresholds (checked sorted, −∞ first, +∞ last), so its value changes
-  only at a threshold t or at the double after it; the exact action changes only at the first
-  double above a breakpoint's log-odds (or at 0 and ±∞, where a double lies on a breakpoint).
-  Both sets are queried, so between two consecutive queried doubles neither function changes.
-* **Updates, bit for bit.** `<prefix>update` against `lifedet.belief.update` (the Python
-  reference) on every outcome of every instrument, from beliefs covering every region of
-  every volume (both ends and the middle of each exact region, ±∞, ±0, the prior): the
-  log-odds must be *bit-identical* (ulp bound 0; the verifier's 1e-9 log-odds widening is not
-  needed for the executor) and the status must be the reference's (zero likelihood, the
-  mission's rule). Also every outcome's tabled LLR against `log_likelihood_ratio`, the prior,
-  informativeness at every volume, resets on accumulation and declarations, bad input.
-* **Identity.** The `<prefix>identity` string read from the compiled binary must name the
-  policy file's sha256 and the model's fingerprint.
+1. **The text is the generator's.** The module is regenerated from the policy file (tables by
+   `lifedet.executor.build_tables`, text by its templates) and both files must be *identical*
+   to what the generator writes — byte for byte, except that CRLF line ends (a Windows
+   checkout) count as LF. Three strings are taken from the module's own identity string, the
+   policy's file name, the generating lifedet version and the recorded command: they are
+   provenance only, and the generator escapes them into a comment and a string literal, so
+   no value of them changes a token of the code or of a table. Identity, not token identity
+   after reformatting, because the generator is deterministic (the same policy file writes the
+   same bytes anywhere), so a reviewer can diff and hash the very bytes that fly, and a
+   reformatted module is simply regenerated; a parser that tolerated layout would itself need
+   proving. The first differing line is the finding (`file:line`, expected and found text). A
+   module that differs is **never compiled or run**: the checker executes only code it wrote.
+   Before that, the sources are read through `lifedet.fileio.read_input_bytes` (regular files
+   inside the folder, bounded) and may include only their own header and `<stdint.h>`,
+   `<float.h>`, `<limits.h>`, `<math.h>` (anything else — another file, a computed include,
+   `__has_include`, `_Pragma` — is unusable input naming the file and line).
+2. **The compiled code behaves as the verified policy, at every point.** The regenerated text
+   is compiled in a private folder with the system C compiler (`cc -std=c99 -O2 -Wall -Wextra
+   -Werror -pedantic`; no `-lm`, and the object must reference no external symbol), linked with
+   a harness (`verify/templates/harness.c.j2`) and run under a CPU-time, wall-time and memory
+   limit; compiler output is summarised, never echoed. Because the code is now known, the
+   comparison below covers every input, not only the queried ones:
 
-Any difference makes the result fail (`lifedet check-executor` exits 1) and names the volume,
-the belief, the expected and the actual action or update.
+   * **Actions, over every double.** `<prefix>action(x, l)` against the exact regions of
+     `verify.regions.exact` (rationals) at the real belief b = 1/(1 + e^−l), decided exactly
+     here (correctly rounded `decimal` exponentials at growing precision, independent of the
+     generator's logarithms). Queried at the doubles on both sides of every exact breakpoint
+     and their neighbours, at every threshold of the compiled tables and its neighbours, at
+     ±∞, ±0 and the prior, at every cell boundary of the verifier's abstraction
+     (`Subject(model, policy).partition()`, with the spec thresholds `lifedet verify` cuts at)
+     and inside every cell; at the prior the action must also be the one of the abstraction's
+     prior cell. The generated lookup is a binary search on per-volume thresholds (checked
+     sorted, −∞ first, +∞ last), so its value changes only at a threshold t or at the double
+     after it; the exact action changes only at the first double above a breakpoint's
+     log-odds (or at 0 and ±∞). Both sets are queried, so between two consecutive queried
+     doubles neither function changes.
+   * **Updates, bit for bit, for every outcome, volume and belief.** In the generated code
+     `<prefix>update(a, x, k, &l)` depends on the volume x only through the range check and
+     `informative[a][x]`, and for an informative use computes l + s with s =
+     `group_llr[outcome_group[outcome_start[a] + k]]` — one IEEE-754 addition, the operation
+     `lifedet.belief.update` performs — except where s and l are opposite infinities or the
+     outcome is impossible under both classes (the mission's zero-likelihood rule). So it
+     equals the reference at every (a, x, k, l) once (i) every outcome's s equals
+     `log_likelihood_ratio` bit for bit (the tables are dumped from the binary and compared
+     per outcome), (ii) `informative` and the action kinds equal the model's at every (a, x),
+     and (iii) the compiler translates that addition and those branches faithfully. One volume
+     would thus suffice; the harness nevertheless runs every outcome of every instrument at
+     every volume from ±∞, ±0 and the prior (uninformative volumes must leave l unchanged),
+     and at the last informative volume from both end doubles and the middle of every exact
+     region, the extreme doubles and the prior: the log-odds must be *bit-identical* (ulp
+     bound 0) and the status the reference's. Also resets on accumulation and declarations,
+     and bad input.
+   * **Identity.** The `<prefix>identity` string read from the compiled binary must name the
+     policy file's sha256 and the model's fingerprint.
+
+**Proved**: the module's tables and code are those the generator writes for the verified
+policy, and, compiled by this compiler with these flags, its action equals the exact regions
+at every double log-odds and its update equals `lifedet.belief.update` bit for bit for every
+outcome, volume and belief. **Assumed**: the C compiler translates C99 faithfully — here its
+translation is checked on every query above, not proved — and the flight build uses a C99
+compiler with IEEE-754 doubles, round-to-nearest and `FLT_EVAL_METHOD == 0` (the module
+refuses to compile otherwise); and the checker's own reference code (`lifedet.belief`,
+`verify.regions.exact`), tested elsewhere.
+
+Any difference makes the result fail (`lifedet check-executor` exits 1) and names the line, or
+the volume, the belief, the expected and the actual action or update.
 """
 from __future__ import annotations
 
+import dataclasses
 import decimal
 import math
 import re
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,8 +98,20 @@ CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 ULP_BOUND = 0  # updates must be bit-identical to lifedet.belief.update
 MAX_REPORTED = 25  # differences kept in the result (all are counted)
 BULK_VALUES = 2_000_000  # updates per chunk read back from the harness (bounds the memory)
+STD_HEADERS = ("stdint.h", "float.h", "limits.h", "math.h")  # all the generated module includes
+# limits of every child process: (CPU seconds, wall seconds, address space in bytes)
+COMPILE_LIMITS = (120, 240, 4 * 2**30)
+RUN_LIMITS = (120, 240, 1 * 2**30)
+TOOL_LIMITS = (20, 40, 1 * 2**30)  # cc --version, nm, size
 _TINY = 5e-324
 _DBL_MAX = 1.7976931348623157e308
+
+PROVED = ("the module's tables and code are byte for byte those the generator writes for the verified "
+          "policy", "compiled: its action equals the exact regions at every double log-odds of every "
+          "volume, and its update equals lifedet.belief.update bit for bit for every outcome, volume and belief")
+ASSUMED = ("the C compiler translates C99 faithfully (its translation is checked on every query, not "
+           "proved); the flight build uses IEEE-754 doubles with round-to-nearest and FLT_EVAL_METHOD == 0 "
+           "(the module refuses to compile otherwise)",)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -70,7 +122,7 @@ _DBL_MAX = 1.7976931348623157e308
 class Difference:
     """One place where the C executor differs from what was verified."""
 
-    what: str  # action | abstraction | update | table | identity | build | symbols
+    what: str  # code | action | abstraction | update | table | identity | build | symbols
     message: str
     volume: int | None = None
     logodds: float | None = None
@@ -97,6 +149,8 @@ class ExecutorCheck:
     identity: str  # as read from the compiled binary
     compiler: str
     flags: tuple[str, ...] = CFLAGS
+    code_equal: bool = False  # the text is the generator's (only then is it compiled)
+    code_lines: int = 0  # lines of the two files compared
     action_queries: int = 0
     update_queries: int = 0
     breakpoints: int = 0  # exact interior breakpoints
@@ -111,36 +165,64 @@ class ExecutorCheck:
 
     @property
     def ok(self) -> bool:
-        return self.n_differences == 0
+        return self.n_differences == 0 and self.code_equal
+
+    @property
+    def proved(self) -> tuple[str, ...]:
+        """What this result establishes (nothing when it fails)."""
+        return PROVED if self.ok else ()
+
+    @property
+    def assumed(self) -> tuple[str, ...]:
+        return ASSUMED
 
     def as_dict(self) -> dict[str, Any]:
         return {"ok": self.ok, "directory": self.directory, "files": list(self.files),
                 "sha256": self.sha256, "policy": self.policy, "policy_sha256": self.policy_sha256,
                 "model_fingerprint": self.model_fingerprint, "identity": self.identity,
                 "compiler": self.compiler, "flags": list(self.flags),
+                "code_equal": self.code_equal, "code_lines": self.code_lines,
                 "action_queries": self.action_queries, "update_queries": self.update_queries,
                 "breakpoints": self.breakpoints, "cell_boundaries": self.cell_boundaries,
                 "ulp_bound": self.ulp_bound, "code_bytes": self.code_bytes,
                 "table_bytes": self.table_bytes, "n_differences": self.n_differences,
                 "differences": [d.as_dict() for d in self.differences],
+                "proved": list(self.proved), "assumed": list(self.assumed),
                 "seconds": round(self.seconds, 3), "notes": list(self.notes)}
 
     def render(self) -> str:
+        code = (f"IDENTICAL to the generator's output for this policy ({self.code_lines:,} lines)"
+                if self.code_equal else "DIFFERENT from the generator's output for this policy (not compiled)")
         head = (f"executor {', '.join(self.files)} in {self.directory}\n"
                 f"  sha256 {self.sha256}\n"
                 f"  policy {self.policy} sha256 {self.policy_sha256}\n"
-                f"  compiled with {self.compiler}: {' '.join(self.flags)}\n")
+                f"  code {code}\n"
+                + (f"  compiled with {self.compiler}: {' '.join(self.flags)}\n" if self.code_equal else ""))
+        tail = [f"  note: {n}" for n in self.notes] + [f"  assumed: {a}" for a in self.assumed]
         if self.ok:
-            return head + (f"EQUAL to the verified regions and the reference update: "
-                           f"{self.action_queries:,} action queries ({self.breakpoints:,} exact "
-                           f"breakpoints and their neighbours, {self.cell_boundaries:,} cell "
-                           f"boundaries), {self.update_queries:,} updates bit-identical "
-                           f"({self.seconds:.1f} s)") + "".join(f"\n  note: {n}" for n in self.notes)
+            return "\n".join([head + (f"EQUAL to the verified regions and the reference update: "
+                                      f"{self.action_queries:,} action queries ({self.breakpoints:,} exact "
+                                      f"breakpoints and their neighbours, {self.cell_boundaries:,} cell "
+                                      f"boundaries), {self.update_queries:,} updates bit-identical "
+                                      f"({self.seconds:.1f} s)")]
+                             + [f"  proved: {p}" for p in self.proved] + tail)
         lines = [head + f"DIFFERENT: {self.n_differences:,} difference(s)"
                  + (f", the first {len(self.differences)}:" if self.n_differences > len(self.differences) else ":")]
         lines += [f"  {d.what}: {d.message}" for d in self.differences]
-        lines += [f"  note: {n}" for n in self.notes]
-        return "\n".join(lines)
+        return "\n".join(lines + tail)
+
+    def report_rows(self) -> dict[str, Any]:
+        """The report's 'Onboard executor' table (`lifedet report --executor`)."""
+        return {"equal": "yes" if self.ok else "NO", "module sha256": self.sha256, "files": ", ".join(self.files),
+                "checker": "tables and code identical to the generator's output, compiled behaviour equal to "
+                           "the verified regions and update" if self.ok else
+                           f"{self.n_differences} differences — the module does NOT implement the policy"
+                           + ("" if self.code_equal else " (its text is not the generator's; not compiled)"),
+                "proved": "; ".join(self.proved) or "nothing (the check failed)",
+                "assumed": "; ".join(self.assumed),
+                "action queries": self.action_queries, "update queries": self.update_queries,
+                "compiler": f"{self.compiler} {' '.join(self.flags)}",
+                "identity in the binary": self.identity}
 
 
 class _Found:
@@ -269,7 +351,121 @@ def _unique_bits(v: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# the harness
+# the module's text: what it may include, and whether it is the generator's
+
+
+_TRIGRAPHS = {"=": "#", "(": "[", "/": "\\", ")": "]", "'": "^", "<": "{", "!": "|", ">": "}", "-": "~"}
+_INCLUDES = ("include", "include_next", "import", "embed")  # the directives that read a file
+_FILE_NAMING = re.compile(r"\b(__has_include(?:_next)?|_Pragma)\b")
+_STRINGS = re.compile(r'"(?:\\.|[^"\\])*"' r"|'(?:\\.|[^'\\])*'")
+
+
+def _logical_lines(text: str) -> list[tuple[int, str]]:
+    """(first physical line, text) of each logical line as the preprocessor sees it: trigraphs
+    replaced, backslash-newlines spliced, each comment replaced by one space (so a directive
+    after a comment that spans lines belongs to the line the comment began on)."""
+    text = re.sub(r"\?\?([=(/)'<!>-])", lambda m: _TRIGRAPHS[m.group(1)], text.replace("\r\n", "\n"))
+    out: list[tuple[int, str]] = []
+    cur: list[str] = []
+    line = start = 1
+    state = ""  # "" code, "/*" block comment, "//" line comment, '"' or "'" a literal
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c == "\\" and text.startswith("\n", i + 1):  # splice, in every state
+            i, line = i + 2, line + 1
+            continue
+        if state == "/*":
+            if text.startswith("*/", i):
+                state, i = "", i + 2
+                continue
+            line += c == "\n"
+            i += 1
+            continue
+        if c == "\n":
+            if state in ("", "//", '"', "'"):  # a literal cannot span lines: the compiler refuses it
+                out.append((start, "".join(cur)))
+                cur, state, line, start = [], "", line + 1, line + 1
+            i += 1
+            continue
+        if state == "//":
+            i += 1
+        elif state in ('"', "'"):
+            step = 2 if c == "\\" and i + 1 < n and text[i + 1] != "\n" else 1
+            cur.append(text[i:i + step])
+            state = "" if c == state else state
+            i += step
+        elif text.startswith("/*", i) or text.startswith("//", i):
+            state = text[i:i + 2]
+            cur.append(" ")
+            i += 2
+        else:
+            state = c if c in "\"'" else ""
+            cur.append(c)
+            i += 1
+    out.append((start, "".join(cur)))
+    return out
+
+
+def _printable(text: str, limit: int = 160) -> str:
+    """Module text safe to print on one line (escaped, shortened)."""
+    t = text.encode("ascii", "backslashreplace").decode("ascii")
+    t = "".join(ch if 32 <= ord(ch) < 127 else f"\\x{ord(ch):02x}" for ch in t)
+    return t if len(t) <= limit else t[:limit] + "..."
+
+
+def check_includes(name: str, text: str, prefix: str) -> None:
+    """An InputError naming `name:line` if the text includes anything but the module's own
+    header and the standard headers it needs, or names a file some other way."""
+    allowed = {f'"{prefix}executor.h"'} | {f"<{h}>" for h in STD_HEADERS}
+    for line, t in _logical_lines(text):
+        m = re.match(r"\s*(?:#|%:)\s*([A-Za-z_]\w*)\s*(.*)", t, flags=re.S)
+        if m and m.group(1) in _INCLUDES and (m.group(1) != "include" or m.group(2).strip() not in allowed):
+            raise InputError(f"{name}:{line}: #{m.group(1)} {_printable(m.group(2).strip())}: the module may "
+                             f"include only its own header {prefix}executor.h and <{'>, <'.join(STD_HEADERS)}>")
+        if m and m.group(1) == "pragma":
+            raise InputError(f"{name}:{line}: #pragma: the generated module has none (a pragma can name a file)")
+        f = _FILE_NAMING.search(_STRINGS.sub('""', t))
+        if f:
+            raise InputError(f"{name}:{line}: {f.group(1)}: the generated module has none (it names another file)")
+
+
+def _context(lines: list[str], i: int) -> str:
+    """The declaration a line belongs to: the nearest line above it that starts a definition."""
+    if lines[i][:1].isalpha() or lines[i].startswith("#"):
+        return ""
+    for ln in reversed(lines[:i]):
+        if ln[:1].isalpha() or ln.startswith("#"):
+            return f" (in `{_printable(ln.rstrip(' {'), 80)}`)"
+    return ""
+
+
+def compare_text(name: str, expected: str, actual: bytes) -> Difference | None:
+    """The first line where the module's file differs from the generator's text (CRLF line
+    ends read as LF), or None when they are identical."""
+    try:
+        got = actual.decode("utf-8").replace("\r\n", "\n")
+    except UnicodeDecodeError as e:
+        return Difference("code", f"{name}: not UTF-8 text at byte {e.start} (the generator writes ASCII)")
+    if got == expected:
+        return None
+    exp_l, got_l = expected.split("\n"), got.split("\n")
+    i = next((k for k, (u, v) in enumerate(zip(exp_l, got_l)) if u != v), min(len(exp_l), len(got_l)))
+    if i >= len(got_l):
+        msg = f"{name}:{i + 1}: the file ends here; the generator writes {len(exp_l):,} lines"
+        e_txt, g_txt = exp_l[i], ""
+    elif i >= len(exp_l):
+        msg = f"{name}:{i + 1}: the generator's text ends at line {len(exp_l):,}; the file goes on"
+        e_txt, g_txt = "", got_l[i]
+    else:
+        e_txt, g_txt = exp_l[i], got_l[i]
+        msg = (f"{name}:{i + 1} differs from the generator's output for this policy{_context(exp_l, i)}: "
+               f"expected `{_printable(e_txt)}`, found `{_printable(g_txt)}`")
+    return Difference("code", msg, expected=_printable(e_txt), actual=_printable(g_txt))
+
+
+# ---------------------------------------------------------------------------------------------
+# the harness, and child processes under limits
 
 
 def _harness(prefix: str) -> str:
@@ -279,35 +475,113 @@ def _harness(prefix: str) -> str:
     return env.get_template("harness.c.j2").render(p=E.c_ident(prefix), P=E.c_ident(prefix.upper()))
 
 
-class _Build:
-    """The compiled module and harness in a temporary folder."""
+def _limiter(limits: tuple[int, int, int]):
+    """A preexec function setting the CPU-time and address-space limits (POSIX; elsewhere only
+    the wall-time limit applies). Never above the limits the checker itself runs under."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not POSIX
+        return None
+    cpu, _, memory = limits
+    todo = []
+    for kind, want in ((resource.RLIMIT_CPU, cpu), (resource.RLIMIT_AS, memory), (resource.RLIMIT_CORE, 0)):
+        _, hard = resource.getrlimit(kind)
+        v = want if hard == resource.RLIM_INFINITY else min(want, hard)
+        todo.append((kind, v))
 
-    def __init__(self, cc: str, files: E.ExecutorFiles, tmp: Path, found: _Found, notes: list[str]):
+    def set_limits() -> None:
+        for kind, v in todo:
+            resource.setrlimit(kind, (v, v))
+    return set_limits
+
+
+class _Crash(Exception):
+    def __init__(self, mode: str, code: int, err: str):
+        super().__init__(f"the harness crashed in mode '{mode}' (exit {code}){': ' + err.strip() if err.strip() else ''}")
+
+
+def _run(cmd: list[str], limits: tuple[int, int, int], text: str | None = None,
+         cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """`cmd` with its output captured, under `limits`; a child over its time is killed and
+    reported as exit code -9 with a line saying so on stderr."""
+    try:
+        return subprocess.run(cmd, input=text, capture_output=True, text=True, cwd=cwd, timeout=limits[1],
+                              preexec_fn=_limiter(limits))
+    except subprocess.TimeoutExpired:
+        return subprocess.CompletedProcess(cmd, -9, "", f"killed after the wall-time limit of {limits[1]} s")
+
+
+def _limit_text(code: int, limits: tuple[int, int, int]) -> str:
+    if code in (-9, -24):  # SIGKILL (CPU hard limit, our timeout), SIGXCPU
+        return f" (killed: over the limit of {limits[0]} s CPU / {limits[1]} s wall time)"
+    return ""
+
+
+_DIAG = re.compile(r"^(?P<file>[^:\n]+):(?P<line>\d+):(?:(?P<col>\d+):)? (?P<kind>fatal error|error|warning|note): (?P<msg>.*)$")
+
+
+def compiler_summary(output: str, build: Path, names: tuple[str, ...], shown: int = 8) -> str:
+    """The compiler's diagnostics reduced to those located in the module's (or the harness's)
+    own files, re-labelled with the file name; everything else — lines quoting system headers
+    or any other file — is only counted, never printed."""
+    keep: list[str] = []
+    other, n = 0, {"error": 0, "warning": 0}
+    for ln in output.splitlines():
+        m = _DIAG.match(ln)
+        if m is None:
+            other += bool(ln.strip())
+            continue
+        kind = "error" if m["kind"].endswith("error") else m["kind"]
+        if kind in n:
+            n[kind] += 1
+        p = Path(m["file"])
+        inside = p.name in names and (not p.is_absolute() or p.parent == build)
+        if inside and kind != "note" and len(keep) < shown:
+            keep.append(f"    {p.name}:{m['line']}: {kind}: {_printable(m['msg'])}")
+        elif not inside:
+            other += 1
+    head = f"    {n['error']} error(s), {n['warning']} warning(s)"
+    tail = [f"    ({other} other line(s) of compiler output not shown)"] if other else []
+    return "\n".join([head, *keep, *tail])
+
+
+class _Build:
+    """The module's (verified) text compiled with the harness in a private temporary folder:
+    nothing of the user's folder is on the include path."""
+
+    def __init__(self, cc: str, prefix: str, texts: dict[str, str], tmp: Path, found: _Found, notes: list[str]):
         self.ok = False
         self.code_bytes: int | None = None
         self.table_bytes: int | None = None
         self.exe = tmp / "harness"
+        for name, text in texts.items():
+            (tmp / name).write_text(text, encoding="utf-8")
+        (tmp / "harness.c").write_text(_harness(prefix), encoding="utf-8")
+        names = (*texts, "harness.c")
+        src = f"{prefix}executor.c"
         obj = tmp / "module.o"
-        r = _run([cc, *CFLAGS, "-c", str(files.source), "-I", str(files.directory), "-o", str(obj)])
+        r = _run([cc, *CFLAGS, "-c", src, "-I", ".", "-o", obj.name], COMPILE_LIMITS, cwd=tmp)
         if r.returncode != 0:
-            found.add(Difference("build", f"{files.source.name} does not compile warning-free with "
-                                 f"{cc} {' '.join(CFLAGS)}:\n{_tail(r.stderr)}"))
+            found.add(Difference("build", f"{src} does not compile warning-free with {cc} {' '.join(CFLAGS)}"
+                                 f"{_limit_text(r.returncode, COMPILE_LIMITS)}:\n"
+                                 f"{compiler_summary(r.stderr + r.stdout, tmp, names)}"))
             return
-        self._sizes(obj, notes)
-        self._symbols(obj, files, found, notes)
-        (tmp / "harness.c").write_text(_harness(files.prefix), encoding="utf-8")
-        r = _run([cc, *CFLAGS, "-I", str(files.directory), str(tmp / "harness.c"), str(obj), "-o", str(self.exe)])
+        self._sizes(obj)
+        if not self._symbols(obj, src, found, notes):
+            return  # calls a library: not run
+        r = _run([cc, *CFLAGS, "-I", ".", "harness.c", obj.name, "-o", self.exe.name], COMPILE_LIMITS, cwd=tmp)
         if r.returncode != 0:
-            found.add(Difference("build", f"the module does not provide the interface of "
-                                 f"{files.header.name} (harness build failed):\n{_tail(r.stderr)}"))
+            found.add(Difference("build", f"the module does not provide the interface of {prefix}executor.h "
+                                 f"(harness build failed{_limit_text(r.returncode, COMPILE_LIMITS)}):\n"
+                                 f"{compiler_summary(r.stderr + r.stdout, tmp, names)}"))
             return
         self.ok = True
 
-    def _sizes(self, obj: Path, notes: list[str]) -> None:
+    def _sizes(self, obj: Path) -> None:
         size = shutil.which("size")
         if not size:
             return
-        r = _run([size, "-A", str(obj)])
+        r = _run([size, "-A", str(obj)], TOOL_LIMITS)
         if r.returncode != 0:
             return
         code = tables = 0
@@ -320,43 +594,41 @@ class _Build:
                     tables += int(parts[1])
         self.code_bytes, self.table_bytes = code, tables
 
-    def _symbols(self, obj: Path, files: E.ExecutorFiles, found: _Found, notes: list[str]) -> None:
+    def _symbols(self, obj: Path, src: str, found: _Found, notes: list[str]) -> bool:
         nm = shutil.which("nm")
         if not nm:
             notes.append("nm not found: the check that the module calls no library function was skipped")
-            return
-        r = _run([nm, "-u", str(obj)])
+            return True
+        r = _run([nm, "-u", str(obj)], TOOL_LIMITS)
         und = sorted({ln.split()[-1] for ln in r.stdout.splitlines() if ln.strip()})
         und = [s for s in und if not s.startswith(("_GLOBAL_OFFSET_TABLE_", "__stack_chk"))]
         if und:
-            found.add(Difference("symbols", f"{files.source.name} is not self-contained: it calls "
-                                 f"{', '.join(und)} (no library, allocator or libm call is allowed)"))
+            found.add(Difference("symbols", f"{src} is not self-contained: it calls "
+                                 f"{', '.join(_printable(s, 60) for s in und)} (no library, allocator or libm "
+                                 "call is allowed)"))
+        return not und
 
     def run(self, mode: str, text: str = "") -> str:
-        r = subprocess.run([str(self.exe), mode], input=text, capture_output=True, text=True)
+        r = _run([str(self.exe), mode], RUN_LIMITS, text=text)
         if r.returncode != 0:
-            raise _Crash(mode, r.returncode, r.stderr)
+            raise _Crash(mode, r.returncode, _limit_text(r.returncode, RUN_LIMITS) or _printable(r.stderr))
         return r.stdout
 
-
-class _Crash(Exception):
-    def __init__(self, mode: str, code: int, err: str):
-        super().__init__(f"the harness crashed in mode '{mode}' (exit {code}){': ' + err.strip() if err.strip() else ''}")
-
-
-def _run(cmd: list[str]) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, capture_output=True, text=True)
-
-
-def _tail(text: str, n: int = 12) -> str:
-    lines = text.strip().splitlines()
-    return "\n".join(("    " + ln) for ln in lines[:n]) + ("\n    ..." if len(lines) > n else "")
+    def stream(self, mode: str, stdin) -> subprocess.Popen:
+        """The harness reading `stdin` (a file), its stdout a pipe, killed at the wall-time limit."""
+        proc = subprocess.Popen([str(self.exe), mode], stdin=stdin, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, preexec_fn=_limiter(RUN_LIMITS))
+        timer = threading.Timer(RUN_LIMITS[1], proc.kill)
+        timer.daemon = True
+        timer.start()
+        proc.timer = timer  # type: ignore[attr-defined]
+        return proc
 
 
 def _compiler_version(cc: str) -> str:
-    r = _run([cc, "--version"])
+    r = _run([cc, "--version"], TOOL_LIMITS)
     first = (r.stdout or r.stderr).strip().splitlines()
-    return first[0] if first else cc
+    return _printable(first[0], 120) if first else cc
 
 
 # ---------------------------------------------------------------------------------------------
@@ -584,41 +856,63 @@ def _update_beliefs(lines: list[_Line], model: Model) -> np.ndarray:
     return _unique_bits(np.concatenate(parts))
 
 
-def _check_bulk_updates(build: _Build, model: Model, llr, beliefs: np.ndarray, found: _Found) -> int:
-    """Every outcome of every instrument from every belief, compared bit for bit with
-    `lifedet.belief.update` (streamed back in binary, chunk by chunk)."""
+def _sweep_beliefs(model: Model) -> np.ndarray:
+    """The beliefs every outcome is updated from at every volume: both infinities and zeros
+    (the branches of the update) and the prior (where every sample starts)."""
+    return _unique_bits(np.array([-np.inf, np.inf, 0.0, -0.0, B.prior_logodds(model.prior)]))
+
+
+def _bulk_jobs(model: Model, llr, beliefs: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
+    """(instrument, volume, beliefs) for the bulk comparison: every instrument at every volume
+    from `_sweep_beliefs`, and at its last informative volume from `beliefs` (every region)."""
+    sweep = _sweep_beliefs(model)
+    jobs = []
+    for a in model.instruments:
+        a = int(a)
+        if not len(llr[a]):
+            continue
+        inf = np.flatnonzero(model.informative[a])
+        if len(inf):
+            jobs.append((a, int(inf[-1]), beliefs))
+        jobs += [(a, x, sweep) for x in range(model.n_volumes)]
+    return jobs
+
+
+def _check_bulk_updates(build: _Build, model: Model, llr, jobs: list[tuple[int, int, np.ndarray]],
+                        found: _Found) -> int:
+    """Every outcome of the job's instrument at its volume from each of its beliefs, compared
+    bit for bit with `lifedet.belief.update` (an uninformative use must leave the belief
+    unchanged), streamed back in binary, chunk by chunk."""
     prior_l, prior_b = B.prior_logodds(model.prior), float(model.prior[1])
     names = model.action_names
-    order: list[tuple[int, int]] = []
-    for a in model.instruments:
-        inf = np.flatnonzero(model.informative[a])
-        if len(inf) and len(llr[a]):
-            order.append((int(a), int(inf[-1])))
-    bl = [l.hex() for l in beliefs.tolist()]
-    text = "".join([f"{a} {x} {h}\n" for a, x in order for h in bl])
+    text = "".join([f"{a} {x} {h}\n" for a, x, bl in jobs for h in [v.hex() for v in bl.tolist()]])
     total = 0
     with tempfile.TemporaryFile() as fin:
         fin.write(text.encode("ascii"))
         fin.seek(0)
-        proc = subprocess.Popen([str(build.exe), "bulk"], stdin=fin, stdout=subprocess.PIPE)
+        proc = build.stream("bulk", fin)
         assert proc.stdout is not None
         try:
-            for a, x in order:
+            for a, x, beliefs in jobs:
                 K = len(llr[a])
                 per = max(1, BULK_VALUES // K)
                 for s in range(0, len(beliefs), per):
                     l = beliefs[s:s + per]
                     raw = proc.stdout.read(len(l) * K * 9)
                     if len(raw) != len(l) * K * 9:
-                        raise _Crash("bulk", proc.wait(), "short output")
+                        code = proc.wait()
+                        raise _Crash("bulk", code, _limit_text(code, RUN_LIMITS) or "short output")
                     buf = np.frombuffer(raw, dtype=np.uint8).reshape(len(l), 9 * K)
                     got_l = np.ascontiguousarray(buf[:, :8 * K]).view(np.float64)
                     got_s = buf[:, 8 * K:].view(np.int8).astype(np.int64)
-                    L = np.broadcast_to(l[:, None], (len(l), K))
-                    with np.errstate(invalid="ignore"):
-                        exp_l, _, zero = B.update(L, L, llr[a][None, :], model.zero_likelihood,
-                                                  prior_l, prior_b)
-                    exp_s = np.where(zero, E.ZERO_LIKELIHOOD, E.UPDATED)
+                    L = np.ascontiguousarray(np.broadcast_to(l[:, None], (len(l), K)))
+                    if model.informative[a, x]:
+                        with np.errstate(invalid="ignore"):
+                            exp_l, _, zero = B.update(L, L, llr[a][None, :], model.zero_likelihood,
+                                                      prior_l, prior_b)
+                        exp_s = np.where(zero, E.ZERO_LIKELIHOOD, E.UPDATED)
+                    else:
+                        exp_l, exp_s = L, np.full(L.shape, E.UNINFORMATIVE)
                     bad = ~_same_arr(got_l, exp_l) | (got_s != exp_s)
                     for i, k in zip(*np.nonzero(bad)):
                         found.add(Difference(
@@ -631,8 +925,9 @@ def _check_bulk_updates(build: _Build, model: Model, llr, beliefs: np.ndarray, f
         finally:
             proc.stdout.close()
             code = proc.wait()
+            proc.timer.cancel()  # type: ignore[attr-defined]
     if code != 0:
-        raise _Crash("bulk", code, "")
+        raise _Crash("bulk", code, _limit_text(code, RUN_LIMITS))
     return total
 
 
@@ -651,28 +946,51 @@ def _check_identity(build: _Build, policy_sha: str, model: Model, found: _Found)
     return ident
 
 
-def _version_note(ident: str) -> list[str]:
-    m = re.search(r"; lifedet (\S+);", ident)
-    if m and m.group(1) != E.lifedet_version():
-        return [f"the module was generated by lifedet {m.group(1)}, this is {E.lifedet_version()}: tables "
-                "follow the model as this version computes it (regenerate with the version that verified)"]
-    return []
+def _expected_text(files: E.ExecutorFiles, rec: dict[str, str] | None, policy: AlphaVectorPolicy, policy_path: str,
+                   policy_sha: str, mission, model: Model, mission_path: str | None) -> dict[str, str]:
+    """The two files as the generator writes them for this policy, with the provenance strings
+    the module records (file name, lifedet version, command: comments and a string literal
+    only, escaped by the generator, so they change no token of code or tables)."""
+    prov = E.provenance(policy, policy_path, mission, model, mission_path, files.prefix, policy_sha256=policy_sha)
+    if rec is not None:
+        prov = dataclasses.replace(prov, policy_name=rec["policy_name"], lifedet_version=rec["lifedet_version"],
+                                   command=rec["command"])
+    return E.render(E.build_tables(policy, model, policy_path), prov, model, files.prefix)
+
+
+def _recorded_identity(rec: dict[str, str] | None, policy_sha: str, model: Model, found: _Found) -> None:
+    """The sha256 and fingerprint the module's text records, against the policy's and the model's
+    (named before the text comparison, which then shows the line)."""
+    if rec is None:
+        return
+    if rec["policy_sha256"] != policy_sha:
+        found.add(Difference("identity", f"the module was generated from policy sha256 {rec['policy_sha256']}, "
+                             f"the policy file's is {policy_sha}", expected=policy_sha, actual=rec["policy_sha256"]))
+    if rec["model_fingerprint"] != model.fingerprint:
+        found.add(Difference("identity", f"the module names model fingerprint {_printable(rec['model_fingerprint'])}, "
+                             f"the model's is {model.fingerprint}", expected=model.fingerprint,
+                             actual=_printable(rec["model_fingerprint"])))
 
 
 def check_executor(directory: str | Path, policy_path: str | Path, *, mission_path: str | None = None,
                    thresholds: tuple[float, ...] = (), cc: str = "cc") -> ExecutorCheck:
-    """Compile the module in `directory` and compare it with the verified regions of the policy
-    and the reference update. `thresholds` (beliefs) are cut into the abstraction's cells as
-    `lifedet verify` does for its spec set. Unusable input (no module, a bad policy, no
-    compiler) raises InputError; a difference is a failing result, never an exception."""
+    """Prove the module in `directory` equal to the policy: its text identical to the
+    generator's, then its compiled behaviour equal to the verified regions and the reference
+    update (see the module docstring). `thresholds` (beliefs) are cut into the abstraction's
+    cells as `lifedet verify` does for its spec set. Unusable input (no module, a file that is
+    not a regular file in the folder, a forbidden include, a bad policy, no compiler) raises
+    InputError; a difference is a failing result, never an exception."""
     from lifedet.policy import rebuild_model
     from verify.subject import Subject
 
     t0 = time.perf_counter()
     files = E.find_module(directory)
+    header, source = files.read()
+    for path, data in ((files.header, header), (files.source, source)):
+        check_includes(str(path), data.decode("utf-8", "replace"), files.prefix)
     p = str(policy_path)
     policy = AlphaVectorPolicy.load(p)
-    _, model = rebuild_model(policy, p, mission_path)
+    mission, model = rebuild_model(policy, p, mission_path)
     if model.n_hidden != 2:
         raise InputError(f"{p}: the C executor is defined for two hidden classes")
     exe = shutil.which(cc)
@@ -680,6 +998,25 @@ def check_executor(directory: str | Path, policy_path: str | Path, *, mission_pa
         raise InputError(f"no C compiler: '{cc}' is not on PATH (install one, e.g. gcc)")
     policy_sha = E.sha256_file(p)
     found, notes = _Found(), []
+    rec = E.recorded_provenance(source.decode("utf-8", "replace").replace("\r\n", "\n"), files.prefix)
+    _recorded_identity(rec, policy_sha, model, found)
+    if rec is not None and rec["lifedet_version"] != E.lifedet_version():
+        notes.append(f"the module was generated by lifedet {_printable(rec['lifedet_version'], 40)}, this is "
+                     f"{E.lifedet_version()}: it is compared with what this version writes")
+    expected = _expected_text(files, rec, policy, p, policy_sha, mission, model, mission_path)
+    code_diffs = [d for d in (compare_text(files.header.name, expected[files.header.name], header),
+                              compare_text(files.source.name, expected[files.source.name], source)) if d]
+    for d in code_diffs:
+        found.add(d)
+    code_lines = sum(t.count("\n") for t in expected.values())
+    base = dict(directory=str(files.directory), files=(files.header.name, files.source.name),
+                sha256=E.module_sha256(header, source), policy=p, policy_sha256=policy_sha,
+                model_fingerprint=model.fingerprint, compiler=_compiler_version(cc), code_lines=code_lines)
+    if code_diffs:
+        notes.append("not compiled: check-executor compiles and runs only the generator's own text "
+                     "(regenerate the module with lifedet export-executor)")
+        return ExecutorCheck(**base, identity="", code_equal=False, differences=tuple(found.items),
+                             n_differences=found.count, seconds=time.perf_counter() - t0, notes=tuple(notes))
     subject = Subject(model, policy, thresholds=tuple(thresholds))
     er = subject.regions  # verify.regions.exact.certify
     notes += [f"lifedet.policy float regions: {m}" for m in er.mismatches]
@@ -690,22 +1027,19 @@ def check_executor(directory: str | Path, policy_path: str | Path, *, mission_pa
     n_act = n_upd = n_bnd = 0
     ident = ""
     with tempfile.TemporaryDirectory(prefix="lifedet-check-executor-") as tmp:
-        build = _Build(exe, files, Path(tmp), found, notes)
+        build = _Build(exe, files.prefix, expected, Path(tmp), found, notes)
         if build.ok:
             try:
                 ident = _check_identity(build, policy_sha, model, found)
-                notes += _version_note(ident)
                 dump = _parse_tables(build.run("tables"))
                 _check_tables(dump, model, found)
                 n_act, n_bnd = _check_actions(build, lines, er, dump, part, model, found, notes)
                 n_upd = _check_point_updates(build, model, llr, found)
-                n_upd += _check_bulk_updates(build, model, llr, _update_beliefs(lines, model), found)
+                n_upd += _check_bulk_updates(build, model, llr, _bulk_jobs(model, llr, _update_beliefs(lines, model)),
+                                             found)
             except _Crash as e:
                 found.add(Difference("build", f"the executor failed at run time: {e}"))
-    return ExecutorCheck(directory=str(files.directory), files=(files.header.name, files.source.name),
-                         sha256=files.sha256, policy=p, policy_sha256=policy_sha,
-                         model_fingerprint=model.fingerprint, identity=ident,
-                         compiler=_compiler_version(cc), action_queries=n_act, update_queries=n_upd,
+    return ExecutorCheck(**base, identity=ident, code_equal=True, action_queries=n_act, update_queries=n_upd,
                          breakpoints=sum(len(ln.nm) for ln in lines), cell_boundaries=n_bnd,
                          code_bytes=build.code_bytes, table_bytes=build.table_bytes,
                          differences=tuple(found.items), n_differences=found.count,

@@ -1,11 +1,17 @@
 """`lifedet check-executor DIR POLICY`: prove a generated C executor equal to the verified policy.
 
-Compiles DIR's module with the system C compiler (`cc -std=c99 -O2 -Wall -Wextra -Werror
--pedantic`, no libm) and compares its action lookup with the exact regions over every double
-(every breakpoint and its neighbours, both ends of every region, every cell boundary of the
-verifier's abstraction) and its belief update with lifedet's, bit for bit, on every outcome.
-Exit codes: 0 equal, 1 a difference (named: volume, belief, expected and actual), 2 unusable
-input (no module in DIR, bad policy, no C compiler), 3 internal error.
+First regenerates the module from POLICY and requires DIR's two files to be identical to what
+the generator writes (tables and code; CRLF line ends read as LF); only then compiles that text
+in a private folder with the system C compiler (`cc -std=c99 -O2 -Wall -Wextra -Werror
+-pedantic`, no libm), under time and memory limits, and compares its action lookup with the
+exact regions over every double (every breakpoint and its neighbours, both ends of every region,
+every cell boundary of the verifier's abstraction) and its belief update with lifedet's, bit for
+bit, on every outcome at every volume. Proved: tables and code equal to the verified policy and
+their compiled behaviour equal to it; assumed: the compiler (see verify.executor).
+Exit codes: 0 equal, 1 a difference (the first differing line of an edited file; or the volume,
+belief, expected and actual action or update), 2 unusable input (no module in DIR, a module file
+that is not a regular file in DIR, an #include of anything but its own header and the standard
+headers it needs, bad policy, no C compiler), 3 internal error.
 """
 from __future__ import annotations
 
@@ -34,8 +40,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
+    from lifedet import jsonsafe
     from lifedet.errors import ExitCode
     from verify import properties as P
     from verify.executor import check_executor
@@ -45,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     res = check_executor(args.directory, args.policy, mission_path=args.mission, thresholds=thresholds,
                          cc=args.cc)
     if args.json:
-        print(json.dumps(res.as_dict(), indent=1))
+        print(jsonsafe.dumps(res.as_dict(), indent=1))
         print(res.render(), file=sys.stderr)
     else:
         print(res.render())

@@ -3,8 +3,9 @@
 Writes DIR/PREFIXexecutor.h and DIR/PREFIXexecutor.c (atomically): the action regions with
 exact thresholds in log-odds, the belief update's log-likelihood-ratio tables, the mission's
 zero-likelihood rule, and the policy's provenance. Check it with `lifedet check-executor`.
-Exit codes: 0 written, 2 unusable input (bad policy, mission or prefix; fingerprint mismatch),
-3 internal error.
+Exit codes: 0 written, 2 unusable input (bad policy, mission or prefix; fingerprint mismatch;
+an output folder that cannot be written — a file, read-only, under a file — or an output file
+that is an input), 3 internal error.
 """
 from __future__ import annotations
 

@@ -85,13 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.executor:
         from verify.executor import check_executor
 
-        chk = check_executor(args.executor, args.policy, mission_path=args.mission)
-        executor = {"equal": "yes" if chk.ok else "NO", "module sha256": chk.sha256, "files": ", ".join(chk.files),
-                    "checker": "equal to the verified regions and update" if chk.ok else
-                    f"{chk.n_differences} differences — the module does NOT implement the policy",
-                    "action queries": chk.action_queries, "update queries": chk.update_queries,
-                    "compiler": f"{chk.compiler} {' '.join(chk.flags)}",
-                    "identity in the binary": chk.identity}
+        executor = check_executor(args.executor, args.policy, mission_path=args.mission).report_rows()
     study = None
     if args.study:
         from lifedet.cli.common import flagged

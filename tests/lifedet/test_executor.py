@@ -6,7 +6,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import random
+import re
 from fractions import Fraction
 from pathlib import Path
 
@@ -217,8 +219,75 @@ def test_cli_export_and_input_errors(solved_072, tmp_path, capsys):
     assert "--prefix" in capsys.readouterr().err
     (tmp_path / "file").write_text("x")
     assert main(["export-executor", str(path), "-o", str(tmp_path / "file")]) == ExitCode.INPUT
+    assert "-o" in capsys.readouterr().err
     with pytest.raises(InputError, match="no lifedet executor"):
         E.find_module(tmp_path)
+
+
+def test_an_unusable_output_folder_or_an_output_that_is_an_input_exits_2(solved_072, tmp_path, capsys):
+    _, _, _, policy = solved_072
+    (tmp_path / "file").write_text("x")
+    path = tmp_path / "p.npz"
+    policy.save(path)
+    assert main(["export-executor", str(path), "-o", str(tmp_path / "file" / "sub")]) == ExitCode.INPUT
+    assert "-o" in capsys.readouterr().err
+    # the module's source would be written where the policy is (a link to it): refused first
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "lifedet_executor.c").symlink_to(path)
+    before = path.read_bytes()
+    assert main(["export-executor", str(path), "-o", str(out)]) == ExitCode.INPUT
+    err = capsys.readouterr().err
+    assert "-o" in err and "POLICY" in err and "same file" in err
+    assert path.read_bytes() == before and not (out / "lifedet_executor.h").exists()
+    if os.geteuid() != 0:  # root writes anywhere
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            assert main(["export-executor", str(path), "-o", str(ro)]) == ExitCode.INPUT
+            assert "-o" in capsys.readouterr().err
+        finally:
+            ro.chmod(0o700)
+
+
+def test_c_templates_print_only_filtered_values():
+    env = E.c_environment("lifedet", "templates/executor")
+    assert env.from_string("{{ 3 }} {{ x|c_double }} {{ y|c_comment }} {{ y|c_string }}").render(x=0.1, y="a*/b??=") \
+        == '3 0x1.999999999999ap-4 a* /b? ?= "a*/b\\?\\?="'
+    for bad in ("x", 1.5, True):
+        with pytest.raises(TypeError, match="without a C filter"):
+            env.from_string("{{ v }}").render(v=bad)
+    with pytest.raises(TypeError, match="without a C filter"):
+        env.from_string("{{ v ~ ',' }}").render(v=E.c_ident("a"))
+    for bad in ("a b", "1a", "a;b", ""):
+        with pytest.raises(ValueError, match="not a C identifier"):
+            E.c_ident(bad)
+
+
+def test_hostile_names_cannot_end_a_comment_or_a_string(hand_policy, default_model, default_mission):
+    """An action and a mission named with `*/`, a trigraph, a quote and non-ASCII text: every
+    comment in the output closes where the generator closes it, and the identity string reads
+    back exactly."""
+    from lifedet import mission as M
+    from lifedet.model import build_model
+
+    mission = M.loads(default_mission.text.replace('name = "Microscope"', 'name = "M*/i??=\\"\u00e9/*"'),
+                      source="<hostile>")
+    model = build_model(mission, likelihoods=default_model.likelihoods)
+    assert 'M*/i??="\u00e9/*' in model.action_names
+    prov = E.Provenance('p*/"q??/.npz', "0" * 64, model.fingerprint, "m*/", "s*/", "v*/", 'c */ "d" ??= \\')
+    for text in E.render(E.build_tables(hand_policy(model, mission, {}), model), prov, model).values():
+        assert text.isascii() and "??" not in text.replace('\\?\\?', "")
+        body = re.sub(r'"(?:\\.|[^"\\\n])*"', '""', text)  # string literals out
+        assert body.count("/*") == body.count("*/")
+        depth = 0
+        for tok in re.findall(r"/\*|\*/", body):
+            depth += 1 if tok == "/*" else -1
+            assert depth in (0, 1)  # never nested, never closed twice
+        if "identity[] =" in text:
+            rec = E.recorded_provenance(text, "lifedet_")
+            assert rec["policy_name"] == prov.policy_name and rec["command"] == prov.command
 
 
 # ---------------------------------------------------------------------------------------------
