@@ -9,7 +9,8 @@ floats on stdin) and times, over many passes, the lookup alone, the update alone
 The Python baselines, timed on the same decisions: `lifedet.policy.execute` (the pure-Python
 argmax over the volume's alpha vectors) with `lifedet.belief.update_one`; the numpy regions
 lookup `Regions.actions` called per decision; and the same, vectorised over the whole trace
-(amortised per decision). Printed as ns per decision and as ratios Python / C.
+(amortised per decision). Printed as ns per decision and as ratios Python / C, and the time
+`lifedet check-executor` takes for each module (its text comparison and the whole proof).
 
     python benchmarks/executor.py [--policy FILE ...] [--episodes 2000] [--cc cc]
 """
@@ -234,6 +235,7 @@ def main() -> int:
 
     from lifedet.executor import build_tables, export_executor
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
+    from verify.executor import check_executor
 
     tmp = Path(tempfile.mkdtemp(prefix="lifedet-bench-executor-"))
     paths = [Path(p) for p in args.policy] if args.policy else [solve(lam, tmp) for lam in (0.72, 0.935)]
@@ -261,6 +263,10 @@ def main() -> int:
               f"per outcome would be {sz['full_llr_table_bytes']:,})")
         print(f"  per decision over {len(x):,} decisions: C lookup {c_look:.1f} ns, update {c_upd:.1f} ns, "
               f"lookup + update {c_both:.1f} ns")
+        chk = check_executor(out, path, cc=cc)
+        print(f"  check-executor: {'EQUAL' if chk.ok else 'DIFFERENT'}; text identical to the generator's "
+              f"({chk.code_lines:,} lines) in {chk.text_seconds:.2f} s, then {chk.action_queries:,} action and "
+              f"{chk.update_queries:,} update queries compiled; {chk.seconds:.1f} s in all")
         for name, label in (("execute", "lifedet.policy.execute + belief.update_one"),
                             ("numpy_one", "Regions.actions per decision + belief.update_one"),
                             ("numpy_batch", "Regions.actions + belief.update, vectorised over the trace")):

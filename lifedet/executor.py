@@ -50,7 +50,14 @@ Design, and why:
   and the (normalised) command. The output is deterministic: the same policy file gives
   byte-identical files wherever they are written (paths are recorded by base name only).
 
-Every float in the tables is a C hexadecimal literal (`float.hex`): no decimal rounding.
+Every float in the tables is a C hexadecimal literal (`float.hex`): no decimal rounding. The C
+text is in jinja2 templates beside this module (`lifedet/templates/executor/*.c.j2`), filled by
+`render` from `_view` (the tables sliced per volume and action) through `c_environment`: no HTML
+autoescape, but every printed value must pass a C filter — an exact literal, an escaped string,
+comment text that cannot end or open a comment or form a trigraph, a checked identifier — so a
+mission or action name, whatever it holds, lands only inside a comment or a string literal.
+`verify.executor` regenerates the module and requires the files to be identical before it
+compiles anything, which is why the output must stay byte-for-byte deterministic.
 """
 from __future__ import annotations
 

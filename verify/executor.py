@@ -161,6 +161,7 @@ class ExecutorCheck:
     differences: tuple[Difference, ...] = ()
     n_differences: int = 0
     seconds: float = 0.0
+    text_seconds: float = 0.0  # reading, regenerating and comparing the text (of `seconds`)
     notes: tuple[str, ...] = field(default=())
 
     @property
@@ -188,7 +189,8 @@ class ExecutorCheck:
                 "table_bytes": self.table_bytes, "n_differences": self.n_differences,
                 "differences": [d.as_dict() for d in self.differences],
                 "proved": list(self.proved), "assumed": list(self.assumed),
-                "seconds": round(self.seconds, 3), "notes": list(self.notes)}
+                "seconds": round(self.seconds, 3), "text_seconds": round(self.text_seconds, 3),
+                "notes": list(self.notes)}
 
     def render(self) -> str:
         code = (f"IDENTICAL to the generator's output for this policy ({self.code_lines:,} lines)"
@@ -1011,7 +1013,8 @@ def check_executor(directory: str | Path, policy_path: str | Path, *, mission_pa
     code_lines = sum(t.count("\n") for t in expected.values())
     base = dict(directory=str(files.directory), files=(files.header.name, files.source.name),
                 sha256=E.module_sha256(header, source), policy=p, policy_sha256=policy_sha,
-                model_fingerprint=model.fingerprint, compiler=_compiler_version(cc), code_lines=code_lines)
+                model_fingerprint=model.fingerprint, compiler=_compiler_version(cc), code_lines=code_lines,
+                text_seconds=time.perf_counter() - t0)
     if code_diffs:
         notes.append("not compiled: check-executor compiles and runs only the generator's own text "
                      "(regenerate the module with lifedet export-executor)")

@@ -483,3 +483,22 @@ def test_a_module_for_hostile_names_compiles_warning_free_and_is_equal(hand_poli
                                                          ([0.4, 0.7], 'M*/i/*c??="\u00e9')]}), tmp_path)
     res = check_executor(out, path)
     assert res.ok, res.render()
+
+
+@needs_cc
+def test_the_report_says_what_is_proved_and_what_is_assumed(exported_072, tmp_path):
+    """`lifedet report --executor`: the section carries the check's proved/assumed rows; an
+    edited module's rows say NO and that it was not compiled."""
+    import html as H
+
+    out, path, _ = exported_072
+    page = tmp_path / "r.html"
+    main(["report", str(path), "--executor", str(out), "-o", str(page), "--no-selfcheck"])
+    text = H.unescape(page.read_text())
+    section = text[text.index('id="executor"'):text.index('id="provenance"')]
+    assert "<th>equal</th><td>yes</td>" in section
+    assert "<th>proved</th><td>the module's tables and code are byte for byte" in section
+    assert "<th>assumed</th><td>the C compiler translates C99 faithfully" in section
+    mut = _mutated(out, tmp_path / "m", lambda s: s.replace("    double l, s;\n", "    double l, s; /* x */\n", 1))
+    rows = check_executor(mut, path).report_rows()
+    assert rows["equal"] == "NO" and "not compiled" in rows["checker"] and rows["proved"].startswith("nothing")
