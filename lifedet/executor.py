@@ -333,9 +333,11 @@ def _c_string(text: str) -> str:
 
 
 def _comment_text(text: str) -> str:
-    """Text safe inside a C comment: ASCII only, no comment end, no comment start (`-Wcomment`,
-    an error under -Werror), no trigraphs."""
+    """Text safe inside a C comment: printable ASCII only (control characters and the rest
+    escaped, so the file stays plain text for review and diff), no comment end, no comment
+    start (`-Wcomment`, an error under -Werror), no trigraphs."""
     t = text.encode("ascii", "backslashreplace").decode("ascii")
+    t = "".join(ch if 32 <= ord(ch) < 127 else f"\\x{ord(ch):02x}" for ch in t)
     return t.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
 
 

@@ -204,6 +204,7 @@ def test_reset_prior_rule_is_compiled_in(hand_policy, default_model, default_mis
 def test_c_strings_and_comments_are_safe():
     assert E._c_string('a"b\\c??=é') == '"a\\"b\\\\c\\?\\?=\\303\\251"'
     assert "*/" not in E._comment_text("x */ y") and "??" not in E._comment_text("a??/b")
+    assert E._comment_text("a/*b\n\x00\t\x7fé") == "a/ *b\\x0a\\x00\\x09\\x7f\\xe9"
 
 
 def test_cli_export_and_input_errors(solved_072, tmp_path, capsys):

@@ -470,17 +470,18 @@ def test_the_harness_is_byte_identical_to_the_pre_template_one():
 @needs_cc
 def test_a_module_for_hostile_names_compiles_warning_free_and_is_equal(hand_policy, default_model, default_mission,
                                                                        tmp_path):
-    """Action and mission names with `*/`, `/*`, a trigraph, a quote and non-ASCII text land
+    """Action and mission names with `*/`, `/*`, a trigraph, a quote, control characters and
+    non-ASCII text land
     escaped: the module compiles under -Werror (-Wcomment included) and is proved equal."""
     from lifedet import mission as M
     from lifedet.model import build_model
 
-    text = (default_mission.text.replace('name = "Microscope"', 'name = "M*/i/*c??=\\"\u00e9"')
+    text = (default_mission.text.replace('name = "Microscope"', 'name = "M*/i/*c??=\\"\u00e9\\t\\u0000\\n"')
             .replace('name = "orbilander"', 'name = "orbi*/lander??/"'))
     mission = M.loads(text, source="<hostile>")
     model = build_model(mission, likelihoods=default_model.likelihoods)
     out, path = _export(hand_policy(model, mission, {0: [([1.0, 0.0], "declare-abiotic"),
-                                                         ([0.4, 0.7], 'M*/i/*c??="\u00e9')]}), tmp_path)
+                                                         ([0.4, 0.7], 'M*/i/*c??="\u00e9\t\x00\n')]}), tmp_path)
     res = check_executor(out, path)
     assert res.ok, res.render()
 
