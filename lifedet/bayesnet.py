@@ -25,25 +25,31 @@ def _import_pgmpy():
     return DiscreteBayesianNetwork, TabularCPD, VariableElimination
 
 
-def build_network(mission: "Mission"):
+def build_network(mission: "Mission", *, numbered: bool = False):
     """A checked pgmpy `DiscreteBayesianNetwork` with one `TabularCPD` per node.
 
     pgmpy's TabularCPD wants values of shape (card, prod(parent cards)) with the first evidence
     variable slowest — exactly our (*parent cards, card) array, reshaped and transposed.
+    `numbered`: nodes are named by their index in the mission (0, 1, ...) instead of their
+    names. pgmpy's elimination iterates over sets of node names, whose order for strings
+    depends on the interpreter's hash seed, and so does the last bit of a likelihood (the sums
+    run in another order); integers hash to themselves, so numbered queries give the same bits
+    in every process (`instrument_likelihoods` uses them).
     """
     DiscreteBayesianNetwork, TabularCPD, _ = _import_pgmpy()
+    ids = {name: (i if numbered else name) for i, name in enumerate(mission.nodes)}
     net = DiscreteBayesianNetwork()
-    net.add_nodes_from(mission.nodes)
-    net.add_edges_from((p, n.name) for n in mission.nodes.values() for p in n.parents)
+    net.add_nodes_from(ids.values())
+    net.add_edges_from((ids[p], ids[n.name]) for n in mission.nodes.values() for p in n.parents)
     cpds = []
     for n in mission.nodes.values():
         values = n.cpd.reshape(-1, n.card).T
         if n.parents:
             cards = [mission.nodes[p].card for p in n.parents]
-            cpds.append(TabularCPD(n.name, n.card, values, evidence=list(n.parents),
+            cpds.append(TabularCPD(ids[n.name], n.card, values, evidence=[ids[p] for p in n.parents],
                                    evidence_card=cards))
         else:
-            cpds.append(TabularCPD(n.name, n.card, values))
+            cpds.append(TabularCPD(ids[n.name], n.card, values))
     net.add_cpds(*cpds)
     net.check_model()
     return net
@@ -54,16 +60,18 @@ def instrument_likelihoods(mission: "Mission", net=None) -> tuple[np.ndarray, ..
 
     One joint query P(observed nodes, hidden) per instrument, divided by the prior. Outcome k is
     the C-order (first listed node slowest) flat index over the instrument's `observes` nodes.
+    `net`: a network from `build_network(mission, numbered=True)` (nodes named by index).
     """
     if mission.kind == "tabular":
         return tuple(i.likelihood for i in mission.instruments)
     _, _, VariableElimination = _import_pgmpy()
-    net = build_network(mission) if net is None else net
+    net = build_network(mission, numbered=True) if net is None else net
     ve = VariableElimination(net)
-    hidden = mission.hidden_node
+    index = {name: i for i, name in enumerate(mission.nodes)}
+    hidden = index[mission.hidden_node]
     out = []
     for inst in mission.instruments:
-        want = list(inst.observes) + [hidden]
+        want = [index[o] for o in inst.observes] + [hidden]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             f = ve.query(variables=want, joint=True, show_progress=False)

@@ -21,7 +21,7 @@ LAYERS = {
     "lifedet.distributions": 0, "lifedet.belief": 0, "lifedet.cachedir": 0,
     "lifedet.memory": 0, "lifedet.jsonsafe": 0,
     "lifedet.tomlsource": 1, "lifedet.cpdcache": 1,
-    "lifedet.cpds": 2, "lifedet.mission": 2,
+    "lifedet.cpds": 2, "lifedet.mission": 2, "lifedet.rules": 2,
     "lifedet.uncertainty": 2,
     "lifedet.bayesnet": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
     "lifedet.policy": 4,

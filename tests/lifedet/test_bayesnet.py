@@ -343,3 +343,25 @@ def test_bin_mission_uses_bin_integration(default_mission):
     close(m.nodes["o5"].cpd[1], np.diff(e ** 3), 1e-14)
     # explicit probabilities are untouched by the discretisation choice
     np.testing.assert_array_equal(m.nodes["o1"].cpd, default_mission.nodes["o1"].cpd)
+
+
+def test_likelihoods_do_not_depend_on_the_hash_seed(tmp_path):
+    """pgmpy iterates over sets of node names; with string names the last bit of a likelihood
+    depended on PYTHONHASHSEED (two fresh processes could build different models). Numbered
+    queries give the same bits in every process."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import hashlib, numpy as np\n"
+            "from lifedet import mission as M\n"
+            "from lifedet.bayesnet import instrument_likelihoods\n"
+            "out = instrument_likelihoods(M.load())\n"
+            "print(hashlib.sha256(b''.join(np.ascontiguousarray(o).tobytes() for o in out)).hexdigest())\n")
+    digests = set()
+    for seed in ("0", "1", "7"):
+        env = {**os.environ, "PYTHONHASHSEED": seed, "LIFEDET_NO_CACHE": "1"}
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        digests.add(r.stdout.strip().splitlines()[-1])
+    assert len(digests) == 1, digests
