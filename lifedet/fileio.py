@@ -2,7 +2,10 @@
 
 Output is atomic: write to a temporary file beside the target, then rename. A crash or Ctrl-C
 mid-write never leaves a truncated policy, report or figure behind, and an existing file is
-only replaced by a complete one.
+only replaced by a complete one. An output that cannot be written (a read-only folder, a
+directory where the file should go, a folder path through a regular file, a full disk) raises
+an `OutputFileError` naming the path, which the CLI reports as unusable input (exit 2) with the
+flag that named it; `check_output_path` finds most of those before any work starts.
 
 Input (missions, specs, policies) is read only from a regular file of at most
 `MAX_INPUT_BYTES` (16 MiB): `/dev/zero`, a FIFO, a directory or a huge file is refused at once
@@ -22,24 +25,97 @@ from lifedet.errors import InputError
 MAX_INPUT_BYTES = 16 * 2**20  # missions, specs and policies are kilobytes; 16 MiB is generous
 
 
+class OutputFileError(InputError, OSError):
+    """An output that cannot be written: `path` and the `reason` (without the path). An
+    `InputError` (the CLI exits 2 and adds the flag that named the path) and still an `OSError`,
+    so code that tolerates a failed cache write keeps doing so."""
+
+    def __init__(self, path: str | os.PathLike, reason: str):
+        self.path, self.reason = os.fspath(path), reason
+        super().__init__(f"{self.path}: {reason}")
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.reason}"
+
+
+def _cannot_write(path: Path, e: OSError) -> OutputFileError:
+    """The OSError of writing `path` as an OutputFileError that says what is wrong with it."""
+    why = e.strerror or str(e)
+    if isinstance(e, IsADirectoryError) or path.is_dir():
+        return OutputFileError(path, "is a directory, expected a file to write")
+    if isinstance(e, (NotADirectoryError, FileExistsError)):
+        blocker = next((a for a in path.parents if a.exists()), None)
+        if blocker is not None and not blocker.is_dir():
+            return OutputFileError(path, f"cannot be created: {blocker} is a file, not a folder")
+    if isinstance(e, PermissionError):
+        return OutputFileError(path, f"cannot write there ({why}: the folder is not writable)")
+    return OutputFileError(path, f"cannot write the file ({why})")
+
+
+def check_output_path(path: str | os.PathLike) -> None:
+    """An `OutputFileError` now if `path` evidently cannot be written: it is a directory (or
+    another non-regular file), a component of its folder is a regular file, or the nearest
+    existing folder is not writable. Called after parsing so that a long solve does not fail
+    at its end; `atomic_path` still reports what only the write itself reveals."""
+    p = Path(path)
+    if p.is_dir():
+        raise OutputFileError(p, "is a directory, expected a file to write")
+    if p.exists() and not p.is_file():
+        raise OutputFileError(p, "is not a regular file (a device, FIFO or socket), expected a "
+                                 "file to write")
+    check_output_folder(p.parent if str(p.parent) else Path("."), of=p)
+
+
+def check_output_folder(folder: str | os.PathLike, of: str | os.PathLike | None = None) -> None:
+    """An `OutputFileError` (naming `of`, else the folder) if `folder` cannot hold new files:
+    it or an ancestor is a regular file, or the nearest existing ancestor is not writable."""
+    d = Path(folder)
+    name = Path(of) if of is not None else d
+    existing = next((a for a in (d, *d.parents) if a.exists()), None)
+    if existing is None:
+        return
+    if not existing.is_dir():
+        raise OutputFileError(name, f"cannot be created: {existing} is a file, not a folder")
+    try:  # what the write will do (os.access does not know read-only mounts, root, ACLs)
+        fd, probe = tempfile.mkstemp(prefix=".lifedet-probe.", dir=existing)
+    except OSError as e:
+        raise OutputFileError(name, f"cannot write there (the folder {existing} is not writable: "
+                                    f"{e.strerror or e})") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the target's folder (same suffix); rename it over `path` on
-    success, delete it on failure."""
+    success, delete it on failure. Failing to create, write or rename the file raises an
+    `OutputFileError` naming `path` (an OSError in the caller's block about another file is
+    left as it is)."""
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp",
-                               dir=path.parent or ".")
+    try:
+        if path.is_dir():
+            raise IsADirectoryError(21, "Is a directory", str(path))
+        if path.parent and not path.parent.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp",
+                                   dir=path.parent or ".")
+    except OutputFileError:
+        raise
+    except OSError as e:
+        raise _cannot_write(path, e) from None
     os.close(fd)
     tmp_path = Path(tmp)
-    os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
     try:
+        os.chmod(tmp_path, 0o666 & ~_umask())  # mkstemp makes 0600; outputs get the usual mode
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(e, OSError) and not isinstance(e, OutputFileError) \
+                and e.filename in (None, str(tmp_path), tmp, str(path)):
+            raise _cannot_write(path, e) from None
         raise
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from lifedet.errors import ExitCode
 from lifedet.model import ActionKind
-from verify.report import Report, Row, limit_text
+from verify.report import Report, Row, bounds_text, interrupted_note, limit_text, num, unbounded
 from verify.selfcheck import SelfCheck
 from verify.specs import Severity
 from verify.verdict import Status
@@ -102,11 +102,8 @@ def banner(inp: Inputs) -> dict:
 
 
 def _fmt(v: float | None) -> str:
-    if v is None:
-        return ""
-    if v == 0 or 1e-3 <= abs(v) < 1e4:
-        return f"{v:.4g}"
-    return f"{v:.3e}"
+    """A number as the page shows it; an unbounded one as ∞."""
+    return "" if v is None else num(v)
 
 
 def property_rows(inp: Inputs) -> list[dict]:
@@ -116,7 +113,8 @@ def property_rows(inp: Inputs) -> list[dict]:
         out.append({"id": r.prop.id, "kind": r.prop.kind, "scope": r.prop.scope.value,
                     "severity": r.prop.severity.name.lower(), "status": v.status.name,
                     "warning": r.warning, "blocking": r.blocking,
-                    "bounds": "" if v.lower is None else f"[{_fmt(v.lower)}, {_fmt(v.upper)}]",
+                    "bounds": "" if v.lower is None else bounds_text(v.lower, v.upper),
+                    "unbounded": unbounded(v),
                     "limit": limit_text(r), "description": r.prop.description, "reason": v.reason,
                     "source": f"{Path(r.prop.source).name}:{r.prop.line}" if r.prop.line else Path(r.prop.source).name})
     return out
@@ -365,7 +363,9 @@ def build(inp: Inputs) -> dict:
                           "refinements": ev.get("refinements")})
     sc = None if inp.selfcheck is None else {
         "passed": inp.selfcheck.passed,
-        "cases": [{"name": c.name, "expected": c.expected, "observed": c.observed, "caught": c.caught}
+        "not_applicable": len(inp.selfcheck.cases) - len(inp.selfcheck.applicable),
+        "cases": [{"name": c.name, "expected": c.expected, "observed": c.observed, "caught": c.caught,
+                   "applicable": c.applicable}
                   for c in inp.selfcheck.cases]}
     meta = inp.report.meta
     return {"title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
@@ -373,7 +373,7 @@ def build(inp: Inputs) -> dict:
             "findings": findings(inp), "figures": figs, "alpha_volume": alpha_x, "stats": stats,
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
             "selfcheck": sc, "baseline": baseline_section(inp, figures), "provenance": provenance(inp),
-            "study": study_section(inp),
+            "study": study_section(inp), "interrupted": interrupted_note(pol.solver),
             "executor": inp.executor, "lam": pol.solver.get("lambda"),
             "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "actions": list(m.action_names),
                                                    "hidden": list(m.hidden_states), "discount": m.discount}}

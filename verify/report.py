@@ -3,15 +3,19 @@
 Renderers only read a `Report`; they never decide anything. The exit code is a pure function
 of the verdicts (`exit_code`). An HTML renderer belongs here too, as another function of
 `Report`, with its jinja2 templates in `verify/templates/` and `autoescape=True`.
+
+Unbounded values are findings, not errors (the expected steps of a policy that never declares
+are infinite): JSON writes them as the string "inf" (`lifedet.jsonsafe`), text as "∞"
+(`num`), so every output is written for the policies the verifier exists to catch.
 """
 from __future__ import annotations
 
-import json
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from typing import Any
 
+from lifedet import jsonsafe
 from lifedet.errors import ExitCode
 from verify.specs import Property, Severity
 from verify.verdict import Status, Verdict
@@ -89,7 +93,8 @@ def row_json(r: Row) -> dict[str, Any]:
 
 
 def _jsonable(x: Any) -> Any:
-    """Plain JSON values (numpy scalars and arrays converted, non-finite floats as strings)."""
+    """Plain JSON values: numpy scalars and arrays converted, keys as strings; infinities stay
+    floats here and become "inf" in `dumps` (a NaN is an internal error there)."""
     import numpy as np
 
     if isinstance(x, dict):
@@ -101,15 +106,48 @@ def _jsonable(x: Any) -> Any:
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (np.floating, float)):
-        f = float(x)
-        return f if math.isfinite(f) else ("inf" if f > 0 else "-inf" if f < 0 else "nan")
+        return float(x)
     if isinstance(x, (np.bool_,)):
         return bool(x)
     return x
 
 
 def dumps(report: Report) -> str:
-    return json.dumps(to_json(report), indent=2, allow_nan=False)
+    """The JSON report, strict: unbounded values as the string "inf" (README, *JSON*)."""
+    return jsonsafe.dumps(to_json(report), indent=2)
+
+
+def num(v: float) -> str:
+    """A bound as text: "∞" for an unbounded one, scientific notation where small."""
+    if math.isinf(v):
+        return "∞" if v > 0 else "-∞"
+    return f"{v:.4g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.3e}"
+
+
+def bounds_text(lower: float | None, upper: float | None) -> str:
+    """"[lo, hi]" ("" without bounds), an unbounded side as ∞."""
+    if lower is None and upper is None:
+        return ""
+    return f"[{'–' if lower is None else num(lower)}, {'–' if upper is None else num(upper)}]"
+
+
+def unbounded(v: Verdict) -> bool:
+    """Whether a verdict's bounds (or its event probability) have an infinite side."""
+    vals = [v.lower, v.upper] + ([v.probability.get("lower"), v.probability.get("upper")]
+                                 if v.probability else [])
+    return any(isinstance(x, float) and math.isinf(x) for x in vals)
+
+
+def interrupted_note(solver: dict) -> str | None:
+    """One sentence when the policy's solve was stopped by Ctrl-C (its metadata says
+    `stop_reason: "interrupted"`), else None: inspect, verify and the report show it."""
+    if solver.get("stop_reason") != "interrupted":
+        return None
+    gap, want = solver.get("root_gap"), (solver.get("options") or {}).get("precision")
+    g = f"root gap {gap:.3e}" if isinstance(gap, (int, float)) else "root gap not recorded"
+    w = f" where {want:g} was asked" if isinstance(want, (int, float)) else ""
+    return (f"the solve was interrupted (Ctrl-C) before it converged: {g}{w}; the bounds are "
+            "valid, the policy is the best found so far")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -127,7 +165,7 @@ def render_table(report: Report) -> str:
     for r in report.rows:
         v = r.verdict
         st = v.status.name + (" (warning)" if r.warning else "")
-        bd = "" if v.lower is None else f"[{_sci(v.lower)}, {_sci(v.upper)}]"
+        bd = bounds_text(v.lower, v.upper)
         rows.append((st, r.prop.severity.name.lower(), r.prop.id, r.prop.kind, r.prop.scope.value,
                      bd, limit_text(r), f"{r.seconds:.2f}s", v.reason))
     rows = [tuple(_clean(c) for c in row) for row in rows]
@@ -141,17 +179,18 @@ def render_table(report: Report) -> str:
     lines.append(f"{len(report.rows)} properties: {c[Status.PROVED]} proved, {c[Status.VIOLATED]} violated, "
                  f"{c[Status.INCONCLUSIVE]} inconclusive; exit {report.exit_code}"
                  + (f" (policy {_clean(m.get('policy', ''))}, λ = {m.get('lambda')})" if m else ""))
+    note = interrupted_note(m.get("solver") or {})
+    if note:
+        lines.append(f"note: {note}")
+    if any(unbounded(r.verdict) for r in report.rows):
+        lines.append("note: ∞ is an unbounded value (e.g. the expected steps of a policy that may "
+                     "never declare); JSON writes it as \"inf\"")
     for r in report.rows:
         if r.verdict.status == Status.VIOLATED and r.verdict.trace is not None:
             lines.append("")
             lines.append(f"trace for {_clean(r.prop.id)} ({r.prop.scope.value}):")
             lines += ["  " + _clean(t) for t in format_trace(r.verdict.trace)]
     return "\n".join(lines)
-
-
-def _sci(v: float) -> str:
-    """Bounds in scientific notation where they are small (a 1e-31 bound must read as one)."""
-    return f"{v:.4g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.3e}"
 
 
 def limit_text(r: Row) -> str:
@@ -202,6 +241,12 @@ def to_junit(report: Report) -> str:
     for k in ("policy", "mission", "model_fingerprint", "lambda"):
         if k in report.meta:
             ET.SubElement(props, "property", name=k, value=_clean(str(report.meta[k])))
+    solver = report.meta.get("solver") or {}
+    if solver.get("stop_reason") is not None:
+        ET.SubElement(props, "property", name="stop_reason", value=_clean(str(solver["stop_reason"])))
+    note = interrupted_note(solver)
+    if note:
+        ET.SubElement(props, "property", name="note", value=_clean(note))
     for r in rows:
         v = r.verdict
         tc = ET.SubElement(suite, "testcase", classname=f"lifedet.verify.{r.prop.kind}",
@@ -227,8 +272,15 @@ def _detail(r: Row) -> str:
     lines = [f"status: {v.status.name}", f"severity: {r.prop.severity.name.lower()}",
              f"reason: {v.reason}"]
     if v.lower is not None:
-        lines.append(f"bounds: [{v.lower!r}, {v.upper!r}] (lower <= truth <= upper)")
+        lines.append(f"bounds: [{_exact(v.lower)}, {_exact(v.upper)}] (lower <= truth <= upper)")
     if v.trace is not None:
         lines.append("trace:")
         lines += format_trace(v.trace)
     return "\n".join(_clean(l) for l in lines)
+
+
+def _exact(v: float | None) -> str:
+    """A bound in full precision for JUnit ("unbounded" for an infinite one)."""
+    if v is None:
+        return "none"
+    return ("unbounded (∞)" if v > 0 else "unbounded (-∞)") if math.isinf(v) else repr(v)

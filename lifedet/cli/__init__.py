@@ -6,6 +6,13 @@ unusable input (bad file, bad option, model mismatch), 3 internal error (a bug: 
 for a report; the traceback with --debug or LIFEDET_DEBUG=1), 130 interrupted. Input errors
 print one message naming the file, field and expected form — never a traceback.
 
+Paths: every argument a command reads or writes is tagged in its parser
+(`lifedet.cli.common.tag`); right after parsing, before the command runs, an output that is the
+same file as an input (symlinks and hard links included; a folder's files count) or that
+evidently cannot be written is refused with exit 2 naming the flags. A module may add the paths
+it derives (a default output, the files of an output folder) with `derived_paths(args)`. An
+output that fails while written (`lifedet.fileio.OutputFileError`) also exits 2, naming the flag.
+
 Heavy imports (numpy, scipy, pgmpy, z3, matplotlib) happen inside the commands, so that
 `lifedet --help` stays fast.
 """
@@ -18,6 +25,7 @@ import sys
 import traceback
 
 from lifedet.errors import ExitCode, FingerprintMismatch, InputError
+from lifedet.fileio import OutputFileError
 
 # A sub-command is a module of this package with `NAME`, `ORDER` (its place in `--help`) and
 # `register(subparsers)`; adding a command is adding a module.
@@ -58,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-cache", action="store_true", help=no_cache_help)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for mod in commands():
+    modules = commands()
+    for mod in modules:
         mod.register(sub)
 
     def honouring_no_cache(func):
@@ -73,14 +82,31 @@ def build_parser() -> argparse.ArgumentParser:
                 return func(args)
         return run
 
-    for p in sub.choices.values():  # `lifedet solve ... --debug` works too
+    def guarding_paths(func, p: argparse.ArgumentParser, derived):
+        """`func(args)` after the tagged paths (and the module's derived ones) are checked: no
+        output replaces an input, every output can be written (exit 2 before any work)."""
+        def run(args: argparse.Namespace):
+            from lifedet.cli.common import guard_paths, tagged_paths
+
+            outs, dirs, ins = tagged_paths(p, args)
+            d_outs, d_ins = derived(args) if derived is not None else ({}, {})
+            args._lifedet_outputs = {**outs, **d_outs}
+            guard_paths({**outs, **d_outs}, dirs, {**ins, **d_ins})
+            return func(args)
+        run.parser = p  # type: ignore[attr-defined]
+        return run
+
+    by_name = {mod.NAME: mod for mod in modules}
+    for name, p in sub.choices.items():  # `lifedet solve ... --debug` works too
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show the traceback of an internal error")
         p.add_argument("--no-cache", action="store_true", default=argparse.SUPPRESS,
                        help=no_cache_help)
         func = p.get_default("func")
         if func is not None:
-            p.set_defaults(func=honouring_no_cache(func))
+            derived = getattr(by_name.get(name), "derived_paths", None)
+            p.set_defaults(func=honouring_no_cache(guarding_paths(func, p, derived)))
+            p.set_defaults(_lifedet_parser=p)
     return parser
 
 
@@ -94,6 +120,13 @@ def main(argv: list[str] | None = None) -> int:
     debug = args.debug or os.environ.get("LIFEDET_DEBUG", "") not in ("", "0")
     try:
         return int(args.func(args) or 0)
+    except OutputFileError as e:  # an output that could not be written: name the flag too
+        from lifedet.cli.common import flag_of_path
+
+        p = getattr(args, "_lifedet_parser", None)
+        flag = None if p is None else flag_of_path(p, args, e.path, getattr(args, "_lifedet_outputs", None))
+        print(f"lifedet: error: {flag + ' ' if flag else ''}{e}", file=sys.stderr)
+        return ExitCode.INPUT
     except FingerprintMismatch as e:
         print(f"lifedet: error: {e} (use --allow-mismatch to proceed anyway)", file=sys.stderr)
         return ExitCode.INPUT

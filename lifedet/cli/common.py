@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Callable
 
 from lifedet.errors import InputError
@@ -74,8 +75,9 @@ def npz_path(text: str) -> str:
 
 
 def add_mission(p: argparse.ArgumentParser, help: str | None = None) -> None:
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help=help or "mission TOML file or shipped name (default: the Orbilander mission)")
+    tag(p.add_argument("--mission", metavar="FILE", default=None,
+                       help=help or "mission TOML file or shipped name (default: the Orbilander mission)"),
+        MISSION_INPUT)
 
 
 def add_overrides(p: argparse.ArgumentParser) -> None:
@@ -103,3 +105,126 @@ def flagged(flag: str, load: Callable, *a, **kw):
         return load(*a, **kw)
     except InputError as e:
         raise InputError(f"{flag}: {e}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# paths a command reads and writes: outputs never replace inputs, unusable outputs exit 2 early
+
+INPUT, MISSION_INPUT, OUTPUT, OUTPUT_DIR = "input", "mission", "output", "output-dir"
+MAX_FOLDER_FILES = 10_000  # an input folder's files compared with the outputs (specs, studies)
+
+
+def tag(action: argparse.Action, role: str) -> argparse.Action:
+    """Mark a parsed argument as a path the command reads (`INPUT`; `MISSION_INPUT`: a file or a
+    shipped mission name) or writes (`OUTPUT`; `OUTPUT_DIR`: a folder it writes files into).
+    `lifedet.cli` checks every tagged path after parsing, before the command runs."""
+    action.lifedet_path = role  # type: ignore[attr-defined]
+    return action
+
+
+def input_arg(p: argparse.ArgumentParser, *flags: str, **kw) -> argparse.Action:
+    return tag(p.add_argument(*flags, **kw), INPUT)
+
+
+def output_arg(p: argparse.ArgumentParser, *flags: str, **kw) -> argparse.Action:
+    return tag(p.add_argument(*flags, **kw), OUTPUT)
+
+
+def label(action: argparse.Action) -> str:
+    """How a message names an argument: its flags (`-o/--output`) or its metavar (`POLICY`)."""
+    if action.option_strings:
+        return "/".join(action.option_strings)
+    return str(action.metavar or action.dest).upper()
+
+
+def tagged_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[dict, dict, dict]:
+    """(outputs, output folders, inputs) given on the command line: label -> path."""
+    outs: dict[str, str] = {}
+    dirs: dict[str, str] = {}
+    ins: dict[str, str] = {}
+    for a in parser._actions:
+        role = getattr(a, "lifedet_path", None)
+        v = getattr(args, a.dest, None)
+        if role is None or v is None or not isinstance(v, (str, os.PathLike)):
+            continue
+        if role == OUTPUT:
+            outs[label(a)] = os.fspath(v)
+        elif role == OUTPUT_DIR:
+            dirs[label(a)] = os.fspath(v)
+        elif role == MISSION_INPUT:
+            ins[label(a)] = _mission_file(os.fspath(v))
+        else:
+            ins[label(a)] = os.fspath(v)
+    return outs, dirs, ins
+
+
+def _mission_file(v: str) -> str:
+    """The file a --mission value names (a shipped name resolves to the packaged file)."""
+    if os.path.exists(v):
+        return v
+    from lifedet import mission as M
+
+    return str(M.mission_path(v)) if v in M.shipped_missions() else v
+
+
+def expand_inputs(inputs: dict[str, str]) -> dict[str, str]:
+    """Inputs with every folder's files added (`SPECS dir/safety.toml`, ...), so that an output
+    aimed at a file inside an input folder is refused too. At most MAX_FOLDER_FILES per folder;
+    symlinked folders are not followed."""
+    out: dict[str, str] = {}
+    for flag, path in inputs.items():
+        out[flag] = path
+        if not os.path.isdir(path):
+            continue
+        n = 0
+        for root, dirs, files in os.walk(path):
+            for f in sorted(files):
+                if n >= MAX_FOLDER_FILES:
+                    break
+                full = os.path.join(root, f)
+                out[f"{flag} ({os.path.relpath(full, path)})"] = full
+                n += 1
+    return out
+
+
+def guard_paths(outputs: dict[str, str], folders: dict[str, str], inputs: dict[str, str]) -> None:
+    """After parsing, before any work: refuse an output that is the same file as an input (or as
+    another output), then an output that evidently cannot be written. An `InputError` (exit 2)
+    naming the flags and the path."""
+    from lifedet.fileio import OutputFileError, check_output_folder, check_output_path, refuse_overwrite
+
+    refuse_overwrite({**outputs, **folders}, expand_inputs(inputs))
+    for flag, path in folders.items():
+        try:
+            if os.path.exists(path) and not os.path.isdir(path):
+                raise OutputFileError(path, "is a file, expected a folder to write into")
+            check_output_folder(path)
+        except OutputFileError as e:
+            raise InputError(f"{flag} {e}") from None
+    for flag, path in outputs.items():
+        try:
+            check_output_path(path)
+        except OutputFileError as e:
+            raise InputError(f"{flag} {e}") from None
+
+
+def flag_of_path(parser: argparse.ArgumentParser, args: argparse.Namespace, path: str,
+                 derived: dict[str, str] | None = None) -> str | None:
+    """The flag whose value names `path` (or a folder holding it): what an error while writing
+    `path` must name. Derived outputs (a command's default output, files in an output folder)
+    are looked up in `derived` first."""
+    target = os.path.abspath(path)
+    for flag, p in (derived or {}).items():
+        if os.path.abspath(p) == target:
+            return flag.split(" (")[0]
+    best = None
+    for a in parser._actions:
+        v = getattr(args, a.dest, None)
+        if not isinstance(v, (str, os.PathLike)) or not a.option_strings and a.dest == "command":
+            continue
+        p = os.path.abspath(os.fspath(v))
+        if p == target:
+            return label(a)
+        if target.startswith(p.rstrip(os.sep) + os.sep):
+            best = best or label(a)
+    return best

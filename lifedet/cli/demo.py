@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from lifedet.cli.common import add_mission, positive_float
+from lifedet.cli.common import OUTPUT_DIR, add_mission, positive_float, tag
 from lifedet.errors import ExitCode, InputError
 
 NAME = "demo"
@@ -22,8 +22,9 @@ def register(sub) -> None:
 
     p = sub.add_parser(NAME, help="solve the default mission, verify the policy, write the report")
     add_mission(p)
-    p.add_argument("--out", metavar="DIR", default="reports/demo",
-                   help="folder of the outputs; the report is DIR.html (default reports/demo)")
+    tag(p.add_argument("--out", metavar="DIR", default="reports/demo",
+                       help="folder of the outputs; the report is DIR.html (default reports/demo)"),
+        OUTPUT_DIR)
     p.add_argument("--precision", type=positive_float, default=solvers.DEFAULT_PRECISION,
                    help=f"SARSOP root-gap target (default {solvers.DEFAULT_PRECISION:g})")
     p.add_argument("--gate", action="store_true",
@@ -31,11 +32,33 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+FILES = ("policy.npz", "verdicts.json", "junit.xml", "simulation.json")
+
+
+def report_page(out: str) -> str:
+    """The report beside the folder: DIR.html."""
+    from pathlib import Path
+
+    p = Path(out)
+    if not p.name:  # "." or "/": name the page after the folder it stands for
+        p = p.resolve()
+    return str(p.with_name(p.name + ".html"))
+
+
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The files the demo writes: DIR/<each of FILES> and DIR.html."""
+    import os
+
+    outs = {f"--out ({f})": os.path.join(args.out, f) for f in FILES}
+    outs["--out (the report)"] = report_page(args.out)
+    return outs, {}
+
+
 def run(args: argparse.Namespace) -> int:
-    import json
     import time
     from pathlib import Path
 
+    from lifedet import jsonsafe
     from lifedet import mission as M
     from lifedet import solvers
     from lifedet.fileio import write_text
@@ -46,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     out = Path(args.out)
-    page = out.with_name(out.name + ".html")
+    page = Path(report_page(args.out))
     mission = M.load(args.mission)
     if mission.kind != "bayesnet":
         raise InputError(f"{mission.source}: the demo needs a bayesnet mission")
@@ -58,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     write_text(out / "verdicts.json", R.dumps(rep) + "\n")
     write_text(out / "junit.xml", R.to_junit(rep))
     sim = simulate_for_report(policy_path)
-    write_text(out / "simulation.json", json.dumps(sim, indent=1) + "\n")
+    write_text(out / "simulation.json", jsonsafe.dumps(sim, indent=1) + "\n")
     inp, html = report_policy(policy_path, simulation=sim, verified=rep, command=H.command_line())
     write_text(page, html)
     b = H.banner(inp)
@@ -70,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
           f"value at the start in [{sol.root_lower[0]:.6f}, {sol.root_upper[0]:.6f}] -> {policy_path}")
     print(f"verify  {len(rep.rows)} properties: {c['PROVED']} proved, {c['VIOLATED']} violated "
           f"({len(b['blocking'])} blocking: {', '.join(b['blocking']) or 'none'}), {c['INCONCLUSIVE']} inconclusive")
-    print(f"tool    self-check: {sum(x.caught for x in sc.cases)}/{len(sc.cases)} seeded defects caught"
+    print(f"tool    self-check: {sc.caught}/{len(sc.applicable)} seeded defects caught"
+          + (f" ({len(sc.cases) - len(sc.applicable)} not applicable to this model)"
+             if len(sc.applicable) < len(sc.cases) else "")
           if sc is not None else "tool    self-check not run")
     print(f"report  {page} — {b['word']} (CI would exit {b['exit_code']}); {time.perf_counter() - t0:.0f} s in all")
     return b["exit_code"] if args.gate else ExitCode.OK

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from lifedet.cli.common import add_mission, add_overrides, load_mission_with_overrides
+from lifedet.cli.common import add_mission, add_overrides, load_mission_with_overrides, output_arg
 from lifedet.errors import ExitCode, InputError
 
 NAME = "export"
@@ -28,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--initial", choices=("start", "uniform"), default="start",
                    help="initial belief: start = volume 0 at the prior (the operational start, "
                         "default); uniform = every volume level at the prior (one APPL root per volume)")
-    p.add_argument("-o", "--output", required=True, metavar="FILE")
+    output_arg(p, "-o", "--output", required=True, metavar="FILE")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run)
 

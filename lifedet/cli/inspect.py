@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 
-from lifedet.cli.common import nonnegative_int
+from lifedet import jsonsafe
+from lifedet.cli.common import input_arg, nonnegative_int
 from lifedet.errors import ExitCode, InputError
 
 NAME = "inspect"
@@ -13,7 +13,7 @@ ORDER = 30
 
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="show a policy file's metadata and exact action regions")
-    p.add_argument("policy", metavar="POLICY.npz")
+    input_arg(p, "policy", metavar="POLICY.npz")
     p.add_argument("--volume", type=nonnegative_int, default=None, help="only this volume level")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
@@ -32,15 +32,23 @@ def run(args: argparse.Namespace) -> int:
     regions = {x: [{"from": lo, "to": hi, "action": names[policy.action[row]],
                     "action_at_from": names[policy.action[prow]]}
                    for lo, hi, row, prow in policy.regions.volume(x)] for x in vols}
+    from verify.report import interrupted_note
+
     meta = policy.solver
+    note = interrupted_note(meta)
     if args.json:
-        print(json.dumps({"policy": str(args.policy), "model_fingerprint": policy.model_fingerprint,
-                          "alpha_count": int(len(policy.alpha)), "solver": meta,
-                          "regions": {str(x): r for x, r in regions.items()}}, indent=1))
+        print(jsonsafe.dumps({"policy": str(args.policy), "model_fingerprint": policy.model_fingerprint,
+                              "alpha_count": int(len(policy.alpha)), "solver": meta,
+                              "interrupted": note is not None,
+                              "regions": {str(x): r for x, r in regions.items()}}, indent=1))
         return ExitCode.OK
+    gap = meta.get("root_gap")
     print(f"policy       {args.policy}")
     print(f"solver       {meta.get('name')} v{meta.get('version')}, lambda {meta.get('lambda')}, "
-          f"stop: {meta.get('stop_reason')}, root gap {meta.get('root_gap', float('nan')):.3e}")
+          f"stop: {meta.get('stop_reason')}, root gap "
+          + (f"{gap:.3e}" if isinstance(gap, (int, float)) else "(not recorded)"))
+    if note is not None:
+        print(f"INTERRUPTED  {note}")
     print(f"fingerprint  {policy.model_fingerprint}")
     print(f"vectors      {len(policy.alpha)} over {policy.n_volumes} volume levels")
     print("regions      volume: b = P(class 1) intervals and their actions (same-action runs merged)")
@@ -53,3 +61,4 @@ def run(args: argparse.Namespace) -> int:
                 merged.append([r["from"], r["to"], r["action"]])
         print(f"  {x:>4}: " + "  ".join(f"[{lo:.4f}, {hi:.4f}] {a}" for lo, hi, a in merged))
     return ExitCode.OK
+

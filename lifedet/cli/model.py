@@ -5,7 +5,7 @@ import argparse
 import json
 import sys
 
-from lifedet.cli.common import add_mission
+from lifedet.cli.common import add_mission, output_arg
 from lifedet.errors import ExitCode, InputError
 
 NAME = "model"
@@ -16,7 +16,7 @@ def register(sub) -> None:
     p = sub.add_parser(NAME, help="describe the model compiled from a mission file")
     add_mission(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--plot-cpds", metavar="FILE", help="draw every CPD to FILE (.svg or .png)")
+    output_arg(p, "--plot-cpds", metavar="FILE", help="draw every CPD to FILE (.svg or .png)")
     p.set_defaults(func=run)
 
 

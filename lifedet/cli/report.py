@@ -11,6 +11,8 @@ import os
 import sys
 from pathlib import Path
 
+from lifedet.cli.common import MISSION_INPUT, input_arg, output_arg, tag
+
 NAME = "report"
 ORDER = 65
 
@@ -18,27 +20,28 @@ ORDER = 65
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="write the pre-launch validation report (one HTML page)",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", metavar="POLICY", help="policy.npz to report on")
-    p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
+    input_arg(p, "policy", metavar="POLICY", help="policy.npz to report on")
+    input_arg(p, "specs", metavar="SPECS", nargs="?", default=None,
                    help="folder of property spec files or one file (default: the shipped set)")
-    p.add_argument("-o", "--output", metavar="FILE", default=None,
+    output_arg(p, "-o", "--output", metavar="FILE", default=None,
                    help="the HTML file (default reports/<policy stem>.html; the folder is created)")
     p.add_argument("--simulate", action="store_true",
                    help="also roll out the policy and the mission's ConOps (10,000 × 200, seed 0)")
-    p.add_argument("--simulation", metavar="FILE.json", default=None,
+    input_arg(p, "--simulation", metavar="FILE.json", default=None,
                    help="show a saved `lifedet simulate --json` result instead of simulating")
-    p.add_argument("--baseline", metavar="OLD.npz", default=None,
+    input_arg(p, "--baseline", metavar="OLD.npz", default=None,
                    help="compare with the previously signed policy: changed verdicts, mission keys, "
                         "where the actions differ")
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help="rebuild the model from this mission instead of the one embedded in the policy")
+    tag(p.add_argument("--mission", metavar="FILE", default=None,
+                       help="rebuild the model from this mission instead of the one embedded in the policy"),
+        MISSION_INPUT)
     p.add_argument("--allow-mismatch", action="store_true",
                    help="proceed although the model's fingerprint differs from the policy's")
     p.add_argument("--strict", action="store_true", help="inconclusive verdicts block (exit 1)")
-    p.add_argument("--executor", metavar="DIR", default=None,
+    input_arg(p, "--executor", metavar="DIR", default=None,
                    help="add the section 'Onboard executor': the generated C module in DIR "
                         "(`lifedet export-executor`), compiled and checked equal to the regions")
-    p.add_argument("--study", metavar="DIR", default=None,
+    input_arg(p, "--study", metavar="DIR", default=None,
                    help="add the section 'Robustness to expert uncertainty' from a "
                         "`lifedet study robustness --out DIR` folder")
     p.add_argument("--no-selfcheck", action="store_true",
@@ -48,6 +51,16 @@ def register(sub) -> None:
 
 def default_output(policy: str) -> Path:
     return Path("reports") / f"{Path(policy).stem}.html"
+
+
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The default output (reports/<policy stem>.html) and the shipped spec set when not given."""
+    outs = {} if args.output else {"-o/--output (default)": str(default_output(args.policy))}
+    if args.specs is not None:
+        return outs, {}
+    from verify.specs import default_specs_dir
+
+    return outs, {"SPECS (the shipped set)": str(default_specs_dir())}
 
 
 def load_simulation(path: str) -> dict:

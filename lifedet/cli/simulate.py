@@ -6,7 +6,17 @@ import json
 import os
 import time
 
-from lifedet.cli.common import add_mission, capacity_fraction, flagged, nonnegative_int, positive_int, probability
+from lifedet.cli.common import (
+    MISSION_INPUT,
+    add_mission,
+    capacity_fraction,
+    flagged,
+    input_arg,
+    nonnegative_int,
+    positive_int,
+    probability,
+    tag,
+)
 from lifedet.errors import ExitCode, InputError
 
 NAME = "simulate"
@@ -21,7 +31,7 @@ def register(sub) -> None:
         description="Roll out POLICY.npz (or the ConOps with --conops) for N episodes of T steps "
                     "in the paper's protocol and report pooled FNR/FPR with 95 % Wilson "
                     "intervals beside the paper's metric as the authors' code computes it.")
-    p.add_argument("policy", nargs="?", metavar="POLICY.npz", help="policy file from `lifedet solve`")
+    input_arg(p, "policy", nargs="?", metavar="POLICY.npz", help="policy file from `lifedet solve`")
     p.add_argument("--conops", action="store_true", help="simulate the threshold ConOps instead of a policy")
     p.add_argument("--t-biotic", type=probability, default=None, metavar="X",
                    help=f"ConOps: declare biotic when P(biotic) >= X (default {DEFAULT_T_BIOTIC:g})")
@@ -37,9 +47,9 @@ def register(sub) -> None:
     p.add_argument("--accumulation-rate", type=capacity_fraction, default=None, metavar="R",
                    help="true mean accumulation per step as a fraction of capacity (the policy "
                         "is kept as solved; default: the planning model's rate)")
-    p.add_argument("--truth", metavar="MISSION", default=None,
-                   help="mission whose network generates the outcomes (default: the planning "
-                        "mission's own CPDs), e.g. orbilander-authors-testnet")
+    tag(p.add_argument("--truth", metavar="MISSION", default=None,
+                       help="mission whose network generates the outcomes (default: the planning "
+                            "mission's own CPDs), e.g. orbilander-authors-testnet"), MISSION_INPUT)
     p.add_argument("--continuous", action="store_true",
                    help="draw Beta/Gaussian CPDs continuously and bin them into equal-width bins")
     p.add_argument("--json", action="store_true", help="print one JSON object with every metric")

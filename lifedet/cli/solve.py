@@ -1,16 +1,24 @@
-"""`lifedet solve`: compute an offline policy and write it as `policy.npz`."""
+"""`lifedet solve`: compute an offline policy and write it as `policy.npz`.
+
+Ctrl-C stops the solver between iterations: the best policy so far is written, its solver
+metadata says `stop_reason: "interrupted"`, stderr says so and the command exits 130 (a second
+Ctrl-C aborts at once, writing nothing)."""
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
+
+from lifedet import jsonsafe
 
 from lifedet.cli.common import (
     add_mission,
     add_overrides,
+    input_arg,
     load_mission_with_overrides,
     nonnegative_int,
     npz_path,
+    output_arg,
     positive_float,
 )
 from lifedet.errors import ExitCode, InputError
@@ -25,7 +33,7 @@ def register(sub) -> None:
     p = sub.add_parser(NAME, help="compute an offline policy (SARSOP or the grid reference)")
     add_mission(p)
     add_overrides(p)
-    p.add_argument("--pomdp", metavar="FILE", default=None,
+    input_arg(p, "--pomdp", metavar="FILE", default=None,
                    help="solve this Cassandra .pomdp file instead of a mission (two hidden states, "
                         "optionally absorbing ones; the policy embeds it as a tabular mission); "
                         "excludes --mission, --lambda and --accumulation-rate")
@@ -37,7 +45,7 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=positive_float, default=solvers.DEFAULT_TIMEOUT,
                    help=f"wall-clock limit in seconds (default {solvers.DEFAULT_TIMEOUT:g})")
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the solver's tie-breaking")
-    p.add_argument("-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
+    output_arg(p, "-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
     p.set_defaults(func=run)
@@ -75,10 +83,16 @@ def run(args: argparse.Namespace) -> int:
         "wall_s": round(sol.wall_s, 4), "model_s": round(t_model, 4),
     }
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonsafe.dumps(summary, indent=2))
     else:
         print(f"{sol.solver}: {sol.stop_reason} after {sol.wall_s:.2f} s "
               f"(model {t_model:.2f} s); root gap {sol.root_gap:.3e} (mean {sol.mean_gap:.3e}); "
               f"value at the start in [{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; "
               f"{len(sol.alpha)} alpha vectors -> {args.output}")
+    if sol.stop_reason == "interrupted":  # Ctrl-C: the bounds are valid, the policy unconverged
+        print(f"lifedet: interrupted: wrote the best policy so far to {args.output}, marked "
+              f"stop_reason \"interrupted\" (root gap {sol.root_gap:.3e}, asked for "
+              f"{args.precision:g}); `lifedet inspect`, `verify` and `report` show it as interrupted",
+              file=sys.stderr)
+        return ExitCode.INTERRUPTED
     return ExitCode.OK

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lifedet.cli.common import MISSION_INPUT, input_arg, output_arg, tag
+
 NAME = "verify"
 ORDER = 60
 
@@ -17,24 +19,34 @@ ORDER = 60
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="prove properties of a policy against its model (CI exit codes)",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", metavar="POLICY", help="policy.npz written by `lifedet solve`")
-    p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
+    input_arg(p, "policy", metavar="POLICY", help="policy.npz written by `lifedet solve`")
+    input_arg(p, "specs", metavar="SPECS", nargs="?", default=None,
                    help="folder of property spec files (*.toml) or one file "
                         "(default: the shipped Orbilander pre-launch set)")
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help="rebuild the model from this mission instead of the one embedded in the policy")
+    tag(p.add_argument("--mission", metavar="FILE", default=None,
+                       help="rebuild the model from this mission instead of the one embedded in the policy"),
+        MISSION_INPUT)
     p.add_argument("--allow-mismatch", action="store_true",
                    help="proceed although the model's fingerprint differs from the policy's")
     p.add_argument("--json", action="store_true", help="print every verdict as JSON on stdout "
                    "(the table then goes to stderr)")
-    p.add_argument("--json-out", metavar="FILE", default=None, help="write the JSON report to FILE")
-    p.add_argument("--junit", metavar="FILE", default=None, help="write JUnit XML to FILE "
+    output_arg(p, "--json-out", metavar="FILE", default=None, help="write the JSON report to FILE")
+    output_arg(p, "--junit", metavar="FILE", default=None, help="write JUnit XML to FILE "
                    "(one testcase per property)")
     p.add_argument("--strict", action="store_true", help="exit 1 on inconclusive verdicts too")
-    p.add_argument("--html", metavar="FILE", default=None,
+    output_arg(p, "--html", metavar="FILE", default=None,
                    help="also write the validation report of this run (with the tool self-check; "
                         "exit 3 if that check fails)")
     p.set_defaults(func=run)
+
+
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The shipped spec set is an input too when SPECS is not given."""
+    if args.specs is not None:
+        return {}, {}
+    from verify.specs import default_specs_dir
+
+    return {}, {"SPECS (the shipped set)": str(default_specs_dir())}
 
 
 def run(args: argparse.Namespace) -> int:

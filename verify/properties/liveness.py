@@ -172,7 +172,7 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
                          "per_start": per_start(part, starts, L, H)})
         ev = summary(ab, active, rnd, min_declaration_probability_within_200=q,
                      start_points=int(len(starts)), quantities=rows)
-        text = "; ".join(f"{r['quantity']} in [{r['lower']:.4g}, {r['upper']:.4g}] (limit {r['limit']:g})"
+        text = "; ".join(f"{r['quantity']} in [{_q(r['lower'])}, {_q(r['upper'])}] (limit {r['limit']:g})"
                          for r in rows)
         lo, hi = rows[0]["lower"], rows[0]["upper"]
         if ok_all or bad_any:
@@ -181,3 +181,8 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
     return Verdict(Status.INCONCLUSIVE, f"{text}: straddles a limit after {s.budget.refinements} "
                    "grid refinements", lower=lo, upper=hi, evidence=ev,
                    engine="interval value iteration (expected reward)")
+
+
+def _q(v: float) -> str:
+    """An expected quantity as text, an unbounded one as ∞ (not "inf")."""
+    return ("∞" if v > 0 else "-∞") if np.isinf(v) else f"{v:.4g}"
