@@ -292,8 +292,10 @@ def unbounded(ab, active: np.ndarray, absorbing: np.ndarray, absorb_lo: np.ndarr
                     lo = np.nextafter(lo + r, -np.inf)
                     hi = np.nextafter(hi + r, np.inf)
                 newL, newU = np.maximum(L[cells], lo), np.minimum(U[cells], hi)
+                moved = U[cells] != newU  # an upper bound that stays ∞ did not move (∞ − ∞ is no change)
                 d = max(float(np.max(newL - L[cells], initial=0.0)),
-                        float(np.max(U[cells] - newU, initial=0.0)))
+                        float(np.max(np.subtract(U[cells], newU, out=np.zeros(len(newU)), where=moved),
+                                     initial=0.0)))
                 L[cells], U[cells] = newL, newU
                 delta = max(delta, d)
                 if d <= tol * max(1.0, float(np.max(newU, initial=0.0))):

@@ -86,9 +86,64 @@ def test_ctrl_c_stops_cleanly_and_writes_the_best_policy(tmp_path):
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     out_s, err_s = proc.communicate(timeout=60)
-    assert proc.returncode == 0, err_s
+    assert proc.returncode == 130, err_s  # Ctrl-C is never a success, even with a policy written
     policy = AlphaVectorPolicy.load(out)
     assert policy.solver["stop_reason"] == "interrupted"
-    assert "interrupted" in out_s
+    assert "interrupted" in out_s and "wrote the best policy so far" in err_s
     lo, up = np.array(policy.solver["root_lower"]), np.array(policy.solver["root_upper"])
     assert np.all(lo <= up)
+
+
+@pytest.fixture(scope="module")
+def interrupted_policy(tmp_path_factory):
+    """A Tiger policy whose solve got SIGINT after its first trial (in process: the progress
+    table raises the signal, the solver's handler turns it into a stop between trials)."""
+    import lifedet.progress as progress
+
+    class Interrupting(progress.SolveTable):
+        sent = False
+
+        def __call__(self, r):
+            if not self.sent:  # one Ctrl-C (a second one aborts at once, as it should)
+                self.sent = True
+                signal.raise_signal(signal.SIGINT)
+
+    out = tmp_path_factory.mktemp("interrupted") / "t.npz"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(progress, "SolveTable", Interrupting)
+        code = main(["solve", "--mission", "tiger", "--precision", "1e-12", "-o", str(out)])
+    return code, out
+
+
+def test_ctrl_c_exits_130_and_marks_the_policy_interrupted(interrupted_policy, capsys):
+    code, out = interrupted_policy
+    assert code == 130
+    policy = AlphaVectorPolicy.load(out)
+    assert policy.solver["stop_reason"] == "interrupted" and policy.solver["root_gap"] > 1e-12
+    assert main(["inspect", str(out)]) == 0
+    assert "INTERRUPTED  the solve was interrupted (Ctrl-C)" in capsys.readouterr().out
+    assert main(["inspect", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["interrupted"] is True
+
+
+def test_verify_and_report_show_an_interrupted_policy(interrupted_policy, tmp_path, capsys):
+    _, out = interrupted_policy
+    spec = tmp_path / "s.toml"
+    spec.write_text('[[property]]\nid = "f"\nkind = "feasible_actions"\nscope = "reachable"\n'
+                    'severity = "critical"\n')
+    js, ju, page = tmp_path / "v.json", tmp_path / "v.xml", tmp_path / "r.html"
+    assert main(["verify", str(out), str(spec), "--json-out", str(js), "--junit", str(ju)]) == 0
+    assert "note: the solve was interrupted (Ctrl-C) before it converged" in capsys.readouterr().out
+    assert json.loads(js.read_text())["solver"]["stop_reason"] == "interrupted"
+    assert 'name="stop_reason" value="interrupted"' in ju.read_text()
+    assert main(["report", str(out), str(spec), "-o", str(page)]) == 0
+    assert 'id="interrupted"' in page.read_text()
+
+
+def test_a_finished_solve_is_not_marked_interrupted(tmp_path, capsys):
+    out = tmp_path / "t.npz"
+    assert main(["solve", "--mission", "tiger", "--precision", "1e-3", "-o", str(out), "--quiet"]) == 0
+    assert AlphaVectorPolicy.load(out).solver["stop_reason"] == "precision"
+    capsys.readouterr()
+    assert main(["inspect", str(out)]) == 0
+    assert "INTERRUPTED" not in capsys.readouterr().out
