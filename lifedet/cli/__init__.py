@@ -89,11 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
             from lifedet.cli.common import guard_paths, tagged_paths
 
             outs, dirs, ins = tagged_paths(p, args)
-            d_outs, d_ins = derived(args) if derived is not None else ({}, {})
+            d_outs: dict[str, str] = {}
+            d_ins: dict[str, str] = {}
+            if derived is not None:
+                d_outs, d_ins = derived(args)
             args._lifedet_outputs = {**outs, **d_outs}
             guard_paths({**outs, **d_outs}, dirs, {**ins, **d_ins})
             return func(args)
-        run.parser = p  # type: ignore[attr-defined]
         return run
 
     by_name = {mod.NAME: mod for mod in modules}

@@ -58,9 +58,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from lifedet import jsonsafe
+    from lifedet import jsonsafe, solvers
     from lifedet import mission as M
-    from lifedet import solvers
     from lifedet.fileio import write_text
     from lifedet.model import build_model
     from verify import html as H

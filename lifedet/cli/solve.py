@@ -10,7 +10,6 @@ import sys
 import time
 
 from lifedet import jsonsafe
-
 from lifedet.cli.common import (
     add_mission,
     add_overrides,
