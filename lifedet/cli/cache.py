@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from lifedet import jsonsafe
 from lifedet.errors import ExitCode
 
 NAME = "cache"
@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
         cn, cfreed = cpdcache.clear()
         cfolder = str(cpdcache.entries_dir())
         if args.json:
-            print(json.dumps({"folder": folder, "removed": n, "bytes": freed,
+            print(jsonsafe.dumps({"folder": folder, "removed": n, "bytes": freed,
                               "cpds": {"folder": cfolder, "removed": cn, "bytes": cfreed}}, indent=2))
         else:
             print(f"removed {n} file{'s' * (n != 1)} ({_size(freed)}) from {folder}\n"
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         return ExitCode.OK
     d = modelcache.info()
     if args.json:
-        print(json.dumps(d, indent=2))
+        print(jsonsafe.dumps(d, indent=2))
         return ExitCode.OK
     import os
 

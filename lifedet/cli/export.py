@@ -4,11 +4,11 @@ Cassandra's flat `.pomdp`. See docs/interop.md."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
+from lifedet import jsonsafe
 from lifedet.cli.common import add_mission, add_overrides, load_mission_with_overrides, output_arg
 from lifedet.errors import ExitCode, InputError
 
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
               + ": APPL's .pomdpx parser drops them without renormalising (it warns that those "
               "rows do not sum to 1); the flat .pomdp keeps them", file=sys.stderr)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonsafe.dumps(summary, indent=2))
     else:
         print(f"wrote {args.output}: {fmt} ({shape}); {summary['entries']:,} entries, "
               f"{summary['bytes'] / 1e6:.2f} MB in {wall:.2f} s (model {t_model:.2f} s)")

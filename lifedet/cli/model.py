@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
+from lifedet import jsonsafe
 from lifedet.cli.common import add_mission, output_arg
 from lifedet.errors import ExitCode, InputError
 
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     model = build_model(mission)
     summary = model_summary(mission, model)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonsafe.dumps(summary, indent=2))
     else:
         print(format_model_summary(summary))
     return ExitCode.OK

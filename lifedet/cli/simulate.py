@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
+from lifedet import jsonsafe
 from lifedet.cli.common import (
     MISSION_INPUT,
     add_mission,
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
                                  else mission.accumulation.rate if mission.accumulation else None),
            "wall_s": round(t2 - t1, 4), "setup_s": round(t1 - t0, 4), **res.to_dict()}
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(jsonsafe.dumps(out, indent=2))
     else:
         print(format_simulation(out, controller.label))
     return ExitCode.OK
