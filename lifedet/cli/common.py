@@ -168,23 +168,33 @@ def _mission_file(v: str) -> str:
 
 
 def expand_inputs(inputs: dict[str, str]) -> dict[str, str]:
-    """Inputs with every folder's files added (`SPECS dir/safety.toml`, ...), so that an output
-    aimed at a file inside an input folder is refused too. At most MAX_FOLDER_FILES per folder;
-    symlinked folders are not followed."""
+    """Inputs with every folder's files added (`SPECS (safety.toml)`, ...), so that an output
+    aimed at a file of an input folder — or at a hard link to one — is refused too. At most
+    MAX_FOLDER_FILES per folder (`guard_paths` refuses any existing file inside an input folder
+    besides); symlinked folders are not followed."""
     out: dict[str, str] = {}
     for flag, path in inputs.items():
         out[flag] = path
         if not os.path.isdir(path):
             continue
-        n = 0
-        for root, dirs, files in os.walk(path):
-            for f in sorted(files):
-                if n >= MAX_FOLDER_FILES:
-                    break
-                full = os.path.join(root, f)
-                out[f"{flag} ({os.path.relpath(full, path)})"] = full
-                n += 1
+        files = (os.path.join(root, f) for root, _, names in os.walk(path) for f in sorted(names))
+        for n, full in enumerate(files):
+            if n >= MAX_FOLDER_FILES:
+                break
+            out[f"{flag} ({os.path.relpath(full, path)})"] = full
     return out
+
+
+def _inside_input_folder(outputs: dict[str, str], inputs: dict[str, str]) -> None:
+    """An existing file inside an input folder is an input, however many files the folder has."""
+    for fo, po in outputs.items():
+        if not os.path.isfile(po):
+            continue
+        real = os.path.realpath(po)
+        for fi, d in inputs.items():
+            if os.path.isdir(d) and real.startswith(os.path.realpath(d).rstrip(os.sep) + os.sep):
+                raise InputError(f"{fo} {po} is the same file as one in {fi} {d}: an output never "
+                                 f"replaces an input; choose another {fo}")
 
 
 def guard_paths(outputs: dict[str, str], folders: dict[str, str], inputs: dict[str, str]) -> None:
@@ -194,6 +204,7 @@ def guard_paths(outputs: dict[str, str], folders: dict[str, str], inputs: dict[s
     from lifedet.fileio import OutputFileError, check_output_folder, check_output_path, refuse_overwrite
 
     refuse_overwrite({**outputs, **folders}, expand_inputs(inputs))
+    _inside_input_folder(outputs, inputs)
     for flag, path in folders.items():
         try:
             if os.path.exists(path) and not os.path.isdir(path):
@@ -220,7 +231,7 @@ def flag_of_path(parser: argparse.ArgumentParser, args: argparse.Namespace, path
     best = None
     for a in parser._actions:
         v = getattr(args, a.dest, None)
-        if not isinstance(v, (str, os.PathLike)) or not a.option_strings and a.dest == "command":
+        if not isinstance(v, (str, os.PathLike)):
             continue
         p = os.path.abspath(os.fspath(v))
         if p == target:

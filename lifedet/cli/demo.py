@@ -2,13 +2,15 @@
 
 Writes the policy, the verdicts (JSON, JUnit) and the simulation beside each other in
 `reports/demo/`, and the validation report `reports/demo.html`; prints the report's path and a
-five-line summary. Exits 0 whenever the report was written (findings are reported, not hidden);
+five-line summary. Ctrl-C during the solve keeps the policy so far (marked interrupted) and
+exits 130. Exits 0 whenever the report was written (findings are reported, not hidden);
 `--gate` exits with the code `lifedet report` gives (1 on a blocking violation, 3 if the tool
 self-check failed).
 """
 from __future__ import annotations
 
 import argparse
+import sys
 
 from lifedet.cli.common import OUTPUT_DIR, add_mission, positive_float, tag
 from lifedet.errors import ExitCode, InputError
@@ -76,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
     sol = solvers.run(model, solvers.DEFAULT_SOLVER, precision=args.precision)
     policy_path = out / "policy.npz"
     sol.to_policy(model, mission.text, mission.reward.lam).save(policy_path)
+    if sol.stop_reason == "interrupted":  # Ctrl-C: stop here, the policy is kept (and marked)
+        print(f"lifedet: interrupted: wrote the best policy so far to {policy_path}, marked "
+              "stop_reason \"interrupted\"; nothing verified or reported", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     rep = verify_policy(policy_path)
     write_text(out / "verdicts.json", R.dumps(rep) + "\n")
     write_text(out / "junit.xml", R.to_junit(rep))

@@ -33,3 +33,25 @@ def test_demo_solves_verifies_and_reports(tmp_path, capsys):
     statuses = {v["id"]: v["status"] for v in report["verdicts"]}
     assert statuses["evidence-before-declaration-resets"] == "VIOLATED"
     assert main(["demo", "--out", str(out), "--gate"]) == 1
+
+
+def test_ctrl_c_during_the_demo_solve_exits_130_and_keeps_the_policy(tmp_path, monkeypatch, capsys):
+    """The solver sees a stop request at once (as after Ctrl-C): the demo keeps the policy so
+    far, marked interrupted, verifies nothing and exits 130 — never 0 with a report."""
+    import contextlib
+
+    import lifedet.solvers.sarsop as sarsop
+    from lifedet.solvers.interrupt import StopFlag
+
+    @contextlib.contextmanager
+    def requested():
+        flag = StopFlag()
+        flag.requested = True
+        yield flag
+
+    monkeypatch.setattr(sarsop, "stop_on_sigint", requested)
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert AlphaVectorPolicy.load(out / "policy.npz").solver["stop_reason"] == "interrupted"
+    assert not (tmp_path / "demo.html").exists() and not (out / "verdicts.json").exists()

@@ -139,6 +139,19 @@ def test_an_output_aimed_at_an_input_is_refused(tmp_path, monkeypatch, capsys, n
     assert target.read_bytes() == CONTENT and target.stat().st_mtime_ns == before
 
 
+def test_a_file_in_a_large_input_folder_counts(tmp_path, monkeypatch, capsys):
+    """Beyond the folder files compared one by one, any existing file inside an input folder is
+    still refused."""
+    monkeypatch.setattr(C, "MAX_FOLDER_FILES", 1)
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    for name in ("a.toml", "b.toml"):
+        (specs / name).write_bytes(CONTENT)
+    code = main(["verify", str(tmp_path / "p.npz"), str(specs), "--html", str(specs / "b.toml")])
+    assert code == 2 and "is the same file as one in SPECS" in capsys.readouterr().err
+    assert (specs / "b.toml").read_bytes() == CONTENT
+
+
 def test_two_outputs_on_one_file_are_refused(tmp_path, capsys):
     p = tmp_path / "p.npz"
     p.write_bytes(CONTENT)
