@@ -2,10 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from lifedet.cli.common import add_mission
+from lifedet import jsonsafe
+from lifedet.cli.common import add_mission, output_arg
 from lifedet.errors import ExitCode, InputError
 
 NAME = "model"
@@ -16,7 +16,7 @@ def register(sub) -> None:
     p = sub.add_parser(NAME, help="describe the model compiled from a mission file")
     add_mission(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--plot-cpds", metavar="FILE", help="draw every CPD to FILE (.svg or .png)")
+    output_arg(p, "--plot-cpds", metavar="FILE", help="draw every CPD to FILE (.svg or .png)")
     p.set_defaults(func=run)
 
 
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     model = build_model(mission)
     summary = model_summary(mission, model)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(jsonsafe.dumps(summary, indent=2))
     else:
         print(format_model_summary(summary))
     return ExitCode.OK
