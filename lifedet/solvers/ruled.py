@@ -1,0 +1,525 @@
+"""SARSOP inside flight rules: the optimum over policies that obey the rules at every belief.
+
+With rules (`lifedet.rules`) an action may be taken only on a closed interval of beliefs at
+each level j of the outcome counter, so the constrained value V_R(x, j, b) = max over the
+*allowed* actions is no longer convex in b (it jumps where a declaration becomes allowed).
+Both of SARSOP's bounds rest on convexity; here each is rebuilt without it.
+
+* **Lower bound: α-vectors with validity intervals.** A vector is a conditional plan; its
+  value α·b is what the plan earns from b *where every action it takes is allowed*. In one
+  hidden dimension a Bayes update is a translation in log-odds, so the set of beliefs where a
+  plan obeys the rules is an interval: the root action's allowed interval intersected with,
+  for every outcome, the pre-image of the chosen child's interval under that outcome's shift
+  (`_preimage`). Accumulation and resets lead to the prior whatever b was, so they add no
+  condition. The lower bound at (x, j, b) is the best vector of that state valid at b; the
+  rule-compliant policy acts by that vector's root action, which is allowed at b by
+  construction. Every state keeps a vector valid everywhere (a blind policy that never
+  declares), so the policy is defined at every belief.
+* **Upper bound: a belief-cell abstraction.** Per state the log-odds line is cut into cells of
+  width h (anchored at the prior, which is also a point of its own), and each cell carries a
+  line (its values at the cell's two ends) that bounds V_R on the whole cell from above. A
+  cell's backup takes every action allowed *somewhere* in the cell; an outcome maps the cell
+  to an image spanning one or two cells, and the maximum of their lines is a convex upper
+  bound on the image, so P(o | b)·V_R(successor) is bounded by a convex function of b and the
+  backup is bounded by its values at the cell's ends (the chord through them). Started from
+  chords of the fast informed bound (an upper bound of the unconstrained optimum, hence of the
+  constrained one), every backup keeps it sound; only cells the trials visit are backed up.
+
+Trials are SARSOP's: from the root with the largest gap, the upper bound's action (computed at
+the trial's belief from the successors' cells), the outcome with the largest weighted excess
+gap; backups along the trial forward and backward; stop at the target root gap, the timeout
+or Ctrl-C (the best policy so far is kept).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from lifedet import belief as B
+from lifedet.errors import InputError
+from lifedet.model import ActionKind, Model
+from lifedet.rules import Allowed
+from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
+from lifedet.solvers.interrupt import stop_on_sigint
+
+NAME = "sarsop"
+EPS = 1e-14
+CELL_WIDTH = 1.0 / 64  # log-odds width of an upper-bound cell
+CELL_RANGE = 30.0  # cells cover l in [l_prior − 30, l_prior + 30]; beyond, one outer cell per side
+
+
+# ---------------------------------------------------------------------------------------------
+# the lower bound of one observed state
+
+
+class ValidLower:
+    """α-vectors of one (volume, counter) state, each valid on [lo, hi] in b = P(class 1)."""
+
+    def __init__(self) -> None:
+        self.vec = np.zeros((0, 2))
+        self.act = np.zeros(0, dtype=np.int64)
+        self.lo = np.zeros(0)
+        self.hi = np.zeros(0)
+
+    def __len__(self) -> int:
+        return len(self.act)
+
+    def best(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, value) of the best vector valid at each belief (ties: the lowest row)."""
+        b = np.asarray(b, dtype=float)
+        val = self.vec[:, 0][None, :] * (1.0 - b)[:, None] + self.vec[:, 1][None, :] * b[:, None]
+        ok = (self.lo[None, :] <= b[:, None]) & (b[:, None] <= self.hi[None, :])
+        val = np.where(ok, val, -np.inf)
+        row = np.argmax(val, axis=1)
+        return row, val[np.arange(len(b)), row]
+
+    def value(self, b: float) -> float:
+        return float(self.best(np.array([b]))[1][0])
+
+    def add(self, vec: np.ndarray, act: int, lo: float, hi: float, b: float, scale: float) -> bool:
+        """Insert the vector if it beats the bound at b (where it is valid); drop the vectors it
+        dominates (valid on a sub-interval of its own and below it at both ends of theirs)."""
+        if not lo <= b <= hi:
+            return False
+        if len(self) and float(vec[0] * (1 - b) + vec[1] * b) <= self.value(b) + EPS * max(scale, 1.0):
+            return False
+        if len(self):
+            inside = (self.lo >= lo) & (self.hi <= hi)
+            v_lo = vec[0] * (1 - self.lo) + vec[1] * self.lo
+            v_hi = vec[0] * (1 - self.hi) + vec[1] * self.hi
+            own_lo = self.vec[:, 0] * (1 - self.lo) + self.vec[:, 1] * self.lo
+            own_hi = self.vec[:, 0] * (1 - self.hi) + self.vec[:, 1] * self.hi
+            keep = ~(inside & (v_lo >= own_lo) & (v_hi >= own_hi))
+            self.vec, self.act, self.lo, self.hi = self.vec[keep], self.act[keep], self.lo[keep], self.hi[keep]
+        self.vec = np.vstack([self.vec, np.asarray(vec, dtype=float)[None, :]])
+        self.act = np.append(self.act, act)
+        self.lo = np.append(self.lo, lo)
+        self.hi = np.append(self.hi, hi)
+        return True
+
+
+# ---------------------------------------------------------------------------------------------
+# the upper bound: cells with a line each
+
+
+@dataclass(frozen=True)
+class CellGrid:
+    """Cells of the log-odds line (the same for every state): 0 is b = 0, 1 the outer cell
+    (0, e(g_0)), 2 + i the cell [g_i, g_{i+1}] with g_i = l_prior + (i − K)·h, then the outer
+    cell (e(g_2K), 1) and b = 1. `blo`, `bhi` are each cell's ends in b."""
+
+    lprior: float
+    h: float
+    K: int
+    blo: np.ndarray
+    bhi: np.ndarray
+
+    @classmethod
+    def make(cls, lprior: float, h: float = CELL_WIDTH, span: float = CELL_RANGE) -> "CellGrid":
+        K = int(math.ceil(span / h))
+        g = lprior + (np.arange(2 * K + 1) - K) * h
+        eg = B.expit(g)
+        blo = np.concatenate([[0.0, 0.0], eg[:-1], [eg[-1], 1.0]])
+        bhi = np.concatenate([[0.0, eg[0]], eg[1:], [1.0, 1.0]])
+        return cls(lprior=lprior, h=h, K=K, blo=blo, bhi=bhi)
+
+    @property
+    def n(self) -> int:
+        return 2 * self.K + 4
+
+    def of_logodds(self, l: np.ndarray) -> np.ndarray:
+        """The cell whose closure holds each log-odds value (±inf: the certainty points)."""
+        l = np.asarray(l, dtype=float)
+        with np.errstate(invalid="ignore"):
+            i = np.floor((l - self.lprior) / self.h + self.K)
+        c = np.where(i < 0, 1, np.where(i >= 2 * self.K, 2 * self.K + 2, 2 + np.nan_to_num(i, nan=0.0)))
+        c = np.where(l == -np.inf, 0, np.where(l == np.inf, self.n - 1, c))
+        return c.astype(np.int64)
+
+    def of_belief(self, b: np.ndarray) -> np.ndarray:
+        b = np.asarray(b, dtype=float)
+        with np.errstate(divide="ignore"):
+            l = np.log(b) - np.log1p(-b)
+        return self.of_logodds(l)
+
+    def ends_logodds(self) -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(divide="ignore"):
+            lo = np.log(self.blo) - np.log1p(-self.blo)
+            hi = np.log(self.bhi) - np.log1p(-self.bhi)
+        return lo, hi
+
+
+def _line_at(vlo: np.ndarray, vhi: np.ndarray, blo: np.ndarray, bhi: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The line through (blo, vlo) and (bhi, vhi) at b (extended beyond the cell); a point cell
+    (blo = bhi) is its value."""
+    w = bhi - blo
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(w > 0, (b - blo) / np.where(w > 0, w, 1.0), 0.0)
+    return vlo + (vhi - vlo) * t
+
+
+# ---------------------------------------------------------------------------------------------
+# the solver
+
+
+@dataclass
+class _Groups:
+    llr: np.ndarray
+    S: np.ndarray  # (G, 2) likelihoods per class
+    finite: np.ndarray  # (G,) bool
+
+
+def _preimage(lo: np.ndarray, hi: np.ndarray, llr: np.ndarray) -> tuple[float, float]:
+    """The beliefs b whose posterior under every shift llr[o] lies in [lo[o], hi[o]]: the
+    intersection of the shifted intervals, in log-odds (an interval), as a belief interval."""
+    with np.errstate(divide="ignore"):
+        l_lo = np.log(lo) - np.log1p(-lo) - llr
+        l_hi = np.log(hi) - np.log1p(-hi) - llr
+    a, b = float(np.max(l_lo, initial=-np.inf)), float(np.min(l_hi, initial=np.inf))
+    return float(B.expit(a)), float(B.expit(b))
+
+
+class RuledSarsop:
+    """Solver state: per observed state s = x·J + j (volume x, counter level j) a `ValidLower`
+    and the lines of every cell, the prior point's upper value, counters."""
+
+    def __init__(self, model: Model, allowed: Allowed, seed: int = 0, cell_width: float = CELL_WIDTH):
+        if model.n_hidden != 2:
+            raise InputError(f"{model.name}: planning inside rules needs two hidden classes; this "
+                             f"model has {model.n_hidden}")
+        self.m, self.al = model, allowed
+        self.rng = np.random.default_rng(seed)
+        self.gamma = model.discount
+        self.X, self.J = model.n_volumes, allowed.levels
+        self.S = self.X * self.J
+        self.prior_b = float(model.prior[1])
+        self.scale = float(np.max(np.abs(model.reward[model.feasible])))
+        self.groups: dict[int, _Groups] = {}
+        for a in model.instruments:
+            g = B.group_outcomes(model.obs[a])
+            self.groups[int(a)] = _Groups(g.llr, g.lik, np.isfinite(g.llr))
+        self.grid = CellGrid.make(B.logit(self.prior_b), cell_width)
+        self.cell_llo, self.cell_lhi = self.grid.ends_logodds()
+        self.backups = self.trials = 0
+        self.sampled: set[tuple[int, float]] = set()
+        self._init_bounds()
+
+    # -- states ----------------------------------------------------------------------------
+
+    def state(self, x: int, j: int) -> int:
+        return x * self.J + j
+
+    def allowed_at(self, a: int, s: int, b: float) -> bool:
+        x, j = divmod(s, self.J)
+        return bool(self.m.feasible[a, x]) and bool(self.al.lo[a, j] <= b <= self.al.hi[a, j])
+
+    def _child(self, a: int, s: int) -> int:
+        """The successor state of an instrument use (deterministic volume and counter)."""
+        x, j = divmod(s, self.J)
+        xp = int(self.m.next_volume[a, x])
+        jp = min(j + 1, self.J - 1) if self.m.informative[a, x] else j
+        return self.state(xp, jp)
+
+    # -- initial bounds --------------------------------------------------------------------
+
+    def _init_bounds(self) -> None:
+        m, G = self.m, self.grid
+        blind = blind_lower_bound(m)
+        fib = fast_informed_bound(m)
+        self.low = [ValidLower() for _ in range(self.S)]
+        for s in range(self.S):
+            x, j = divmod(s, self.J)
+            for a in np.flatnonzero(m.feasible[:, x]):
+                lo, hi = self._blind_validity(int(a), j)
+                if lo <= hi:
+                    self.low[s].add(blind[a, x], int(a), lo, hi, lo, self.scale)
+                    # add() keeps a vector only if it beats the bound at one point: blind
+                    # vectors are kept if they win anywhere, so try the other end too
+                    self.low[s].add(blind[a, x], int(a), lo, hi, hi, self.scale)
+        # upper: chords of the FIB (convex) over every cell, the same at every counter level
+        v_lo = np.max(fib[:, :, None, 0] * (1 - G.blo) + fib[:, :, None, 1] * G.blo, axis=0)  # (X, n)
+        v_hi = np.max(fib[:, :, None, 0] * (1 - G.bhi) + fib[:, :, None, 1] * G.bhi, axis=0)
+        self.ulo = np.repeat(v_lo, self.J, axis=0)
+        self.uhi = np.repeat(v_hi, self.J, axis=0)
+        self.uprior = np.max(fib @ m.prior, axis=0).repeat(self.J)  # the prior point per state
+        self.cL = np.array([self.low[self.state(x, 0)].value(self.prior_b) for x in range(self.X)])
+        self.cU = self.uprior[::self.J].copy()
+
+    def _blind_validity(self, a: int, j: int) -> tuple[float, float]:
+        """Where "always take a" obeys the rules: instruments and accumulation everywhere (they
+        are never restricted), a terminal declaration where it is allowed, a reset declaration
+        where it is allowed if it is also allowed at the prior after the reset."""
+        m, al = self.m, self.al
+        lo, hi = float(al.lo[a, j]), float(al.hi[a, j])
+        if m.kind[a] != ActionKind.DECLARE or m.declaration == "terminal":
+            return lo, hi
+        if al.lo[a, 0] <= self.prior_b <= al.hi[a, 0]:
+            return lo, hi
+        return 1.0, 0.0
+
+    # -- values ----------------------------------------------------------------------------
+
+    def upper_at(self, s: int, b: np.ndarray) -> np.ndarray:
+        """The upper bound at beliefs b of state s: the line of each belief's cell (the prior
+        point's own value at the prior of counter level 0)."""
+        b = np.asarray(b, dtype=float)
+        c = self.grid.of_belief(b)
+        v = _line_at(self.ulo[s, c], self.uhi[s, c], self.grid.blo[c], self.grid.bhi[c], b)
+        if s % self.J == 0:
+            v = np.where(b == self.prior_b, np.minimum(v, self.uprior[s]), v)
+        return v
+
+    # -- backups ---------------------------------------------------------------------------
+
+    def _lower_backup(self, s: int, b: float):
+        """The best rule-compliant plan at (s, b) from the current vectors: (vec, act, lo, hi)
+        or None, plus the per-action children for the trial."""
+        m, gamma = self.m, self.gamma
+        x, j = divmod(s, self.J)
+        bv = np.array([1.0 - b, b])
+        best = None
+        for a in range(m.n_actions):
+            if not self.allowed_at(a, s, b):
+                continue
+            R = m.reward[a, x]
+            kind = m.kind[a]
+            lo, hi = float(self.al.lo[a, j]), float(self.al.hi[a, j])
+            if kind == ActionKind.INSTRUMENT:
+                sp = self._child(a, s)
+                if m.informative[a, x]:
+                    g = self.groups[a]
+                    post = B.posteriors(b, g.llr)
+                    rows, _ = self.low[sp].best(post)
+                    env = self.low[sp]
+                    alpha = R + gamma * (g.S * env.vec[rows]).sum(axis=0)
+                    f = g.finite
+                    plo, phi = _preimage(env.lo[rows[f]], env.hi[rows[f]], g.llr[f])
+                    lo, hi = max(lo, plo), min(hi, phi)
+                else:
+                    env = self.low[sp]
+                    rows, _ = env.best(np.array([b]))
+                    alpha = R + gamma * env.vec[rows[0]]
+                    lo, hi = max(lo, float(env.lo[rows[0]])), min(hi, float(env.hi[rows[0]]))
+            elif kind == ActionKind.ACCUMULATE:
+                alpha = R + gamma * m.acc_kernel.dot(x, self.cL)
+            elif m.declaration == "terminal":
+                alpha = R.copy()
+            else:
+                alpha = R + gamma * self.cL[x]
+            if not lo <= b <= hi:  # rounding of the pre-image at its ends: no plan here
+                continue
+            val = float(alpha @ bv)
+            if best is None or val > best[0]:
+                best = (val, alpha, a, lo, hi)
+        return best
+
+    def _upper_q(self, s: int, b: float) -> tuple[np.ndarray, list]:
+        """Upper Q of every action allowed at the point b (successors' cells), and the children
+        (state, posteriors, probabilities) for the trial."""
+        m, gamma = self.m, self.gamma
+        x, j = divmod(s, self.J)
+        bv = np.array([1.0 - b, b])
+        qU = np.full(m.n_actions, -np.inf)
+        kids: list = [None] * m.n_actions
+        for a in range(m.n_actions):
+            if not self.allowed_at(a, s, b):
+                continue
+            R = m.reward[a, x]
+            kind = m.kind[a]
+            if kind == ActionKind.INSTRUMENT:
+                sp = self._child(a, s)
+                if m.informative[a, x]:
+                    g = self.groups[a]
+                    post = B.posteriors(b, g.llr)
+                    p = (1.0 - b) * g.S[:, 0] + b * g.S[:, 1]
+                else:
+                    post, p = np.array([b]), np.array([1.0])
+                u = self.upper_at(sp, post)
+                qU[a] = R @ bv + gamma * float(p @ u)
+                kids[a] = ("obs", sp, post, p, u)
+            elif kind == ActionKind.ACCUMULATE:
+                qU[a] = R @ bv + gamma * m.acc_kernel.dot(x, self.cU)
+                kids[a] = ("acc",)
+            elif m.declaration == "terminal":
+                qU[a] = R @ bv
+            else:
+                qU[a] = R @ bv + gamma * self.cU[x]
+                kids[a] = ("reset",)
+        return qU, kids
+
+    def _cell_backup(self, s: int, c: int) -> None:
+        """Back up the line of cell c of state s (see the module docstring): per action allowed
+        somewhere in the cell, its bound at both ends; the new chord if it is lower."""
+        m, gamma, G = self.m, self.gamma, self.grid
+        x, j = divmod(s, self.J)
+        blo, bhi = float(G.blo[c]), float(G.bhi[c])
+        if c in (0, G.n - 1) or blo == bhi:
+            ends = np.array([blo])
+        else:
+            ends = np.array([blo, bhi])
+        llo, lhi = float(self.cell_llo[c]), float(self.cell_lhi[c])
+        best = np.full(len(ends), -np.inf)
+        for a in range(m.n_actions):
+            if not m.feasible[a, x] or self.al.lo[a, j] > bhi or blo > self.al.hi[a, j]:
+                continue
+            R = m.reward[a, x]
+            kind = m.kind[a]
+            base = R[0] * (1 - ends) + R[1] * ends
+            if kind == ActionKind.INSTRUMENT:
+                sp = self._child(a, s)
+                if m.informative[a, x]:
+                    cont = self._outcome_bound(sp, self.groups[a], ends, llo, lhi)
+                else:  # the belief stays put: the same cell of the successor state
+                    cont = _line_at(self.ulo[sp, c], self.uhi[sp, c], G.blo[c], G.bhi[c], ends)
+            elif kind == ActionKind.ACCUMULATE:
+                cont = np.full(len(ends), m.acc_kernel.dot(x, self.cU))
+            elif m.declaration == "terminal":
+                cont = np.zeros(len(ends))
+            else:
+                cont = np.full(len(ends), self.cU[x])
+            best = np.maximum(best, base + gamma * cont)
+        if len(ends) == 1:
+            best = np.array([best[0], best[0]])
+        if best[0] <= self.ulo[s, c] and best[1] <= self.uhi[s, c]:
+            self.ulo[s, c], self.uhi[s, c] = best
+        elif best.sum() < self.ulo[s, c] + self.uhi[s, c]:  # crossing chords: keep the lower one
+            self.ulo[s, c], self.uhi[s, c] = best
+
+    def _outcome_bound(self, sp: int, g: _Groups, ends: np.ndarray, llo: float, lhi: float) -> np.ndarray:
+        """Σ_o P(o | b)·V_R(successor) bounded at each end b of a cell [llo, lhi] (log-odds):
+        each outcome's image spans cells k0..k1 of state sp; the maximum of their lines bounds
+        V_R on the image (a convex function of the posterior), and P(o | b) times a line of the
+        posterior is linear in b, so the bound is convex in b and its ends bound it."""
+        G = self.grid
+        fin = g.finite
+        k0 = np.where(fin, G.of_logodds(llo + g.llr), G.of_logodds(g.llr))
+        k1 = np.where(fin, G.of_logodds(lhi + g.llr), G.of_logodds(g.llr))
+        w0 = (1.0 - ends)[:, None] * g.S[None, :, 0]  # (E, G)
+        w1 = ends[:, None] * g.S[None, :, 1]
+        P = w0 + w1
+        with np.errstate(invalid="ignore", divide="ignore"):
+            post = np.where(P > 0, w1 / np.where(P > 0, P, 1.0), 0.0)
+        out = np.full(post.shape, -np.inf)
+        span = k1 - k0
+        for d in range(int(min(span.max(initial=0), 1)) + 1):  # the one or two cells of the image
+            k = np.minimum(k0 + d, k1)
+            v = _line_at(self.ulo[sp, k], self.uhi[sp, k], G.blo[k], G.bhi[k], post)
+            out = np.maximum(out, v)
+        wide = span > 1  # an outer cell's image: the largest end value over the run
+        for o in np.flatnonzero(wide):
+            run = slice(int(k0[o]), int(k1[o]) + 1)
+            out[:, o] = max(float(self.ulo[sp, run].max()), float(self.uhi[sp, run].max()))
+        return np.sum(np.where(P > 0, P * out, 0.0), axis=1)
+
+    def backup(self, s: int, b: float):
+        """Back up both bounds at (s, b): a lower plan, the cell of b (and the prior point)."""
+        x, j = divmod(s, self.J)
+        self.backups += 1
+        best = self._lower_backup(s, b)
+        if best is not None:
+            _, alpha, a, lo, hi = best
+            if self.low[s].add(alpha, a, lo, hi, b, self.scale) and j == 0:
+                self.cL[x] = self.low[s].value(self.prior_b)
+        self._cell_backup(s, int(self.grid.of_belief(np.array([b]))[0]))
+        qU, kids = self._upper_q(s, b)
+        a_up = int(np.argmax(qU))
+        if j == 0 and b == self.prior_b and qU[a_up] < self.uprior[s]:
+            self.uprior[s] = qU[a_up]
+            self.cU[x] = qU[a_up]
+        return qU, a_up, kids
+
+    def gap(self, s: int, b: float, qmax: float | None = None) -> float:
+        u = float(self.upper_at(s, np.array([b]))[0])
+        if qmax is not None:
+            u = min(u, qmax)
+        return u - self.low[s].value(b)
+
+    # -- trials ----------------------------------------------------------------------------
+
+    def _argmax(self, score: np.ndarray) -> int:
+        best = np.flatnonzero(score == score.max())
+        return int(best[0]) if len(best) == 1 else int(self.rng.choice(best))
+
+    def root_gap(self) -> float:
+        return float(np.max(self.cU - self.cL))
+
+    def trial(self, max_depth: int = 200) -> None:
+        gaps = self.cU - self.cL
+        x0 = self._argmax(gaps)
+        eps = 0.5 * float(gaps[x0])
+        path = []
+        s, b, t = self.state(x0, 0), self.prior_b, 0
+        while t < max_depth:
+            qU, a, kids = self.backup(s, b)
+            path.append((s, b))
+            self.sampled.add((s, round(b, 12)))
+            if self.gap(s, b, float(qU[a])) <= eps * self.gamma ** (-t):
+                break
+            nxt = self._pick_child(kids[a], s, eps * self.gamma ** (-(t + 1)))
+            if nxt is None:
+                break
+            s, b = nxt
+            t += 1
+        for s, b in reversed(path[:-1]):
+            self.backup(s, b)
+        self.trials += 1
+
+    def _pick_child(self, kid, s: int, thresh: float):
+        if kid is None:
+            return None
+        x = s // self.J
+        if kid[0] == "obs":
+            _, sp, post, p, u = kid
+            _, lv = self.low[sp].best(post)
+            score = p * ((u - lv) - thresh)
+            k = self._argmax(score)
+            return (sp, float(post[k])) if score[k] > 0 else None
+        if kid[0] == "acc":
+            nxt, p = self.m.acc_kernel.row(x)
+            score = p * ((self.cU[nxt] - self.cL[nxt]) - thresh)
+            k = self._argmax(score)
+            return (self.state(int(nxt[k]), 0), self.prior_b) if score[k] > 0 else None
+        score = (self.cU[x] - self.cL[x]) - thresh
+        return (self.state(x, 0), self.prior_b) if score > 0 else None
+
+    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10 ** 9) -> str:
+        t0 = time.perf_counter()
+        last = -1.0
+        reason = "max_iterations"
+        with stop_on_sigint() as stop:
+            while self.trials < max_trials:
+                if self.root_gap() <= precision:
+                    reason = "precision"
+                    break
+                if time.perf_counter() - t0 > timeout:
+                    reason = "timeout"
+                    break
+                if stop.requested:
+                    reason = "interrupted"
+                    break
+                self.trial()
+                now = time.perf_counter() - t0
+                if progress is not None and now - last >= 0.5:
+                    progress(self.report(now))
+                    last = now
+        if progress is not None:
+            progress(self.report(time.perf_counter() - t0))
+        return reason
+
+    def report(self, wall: float) -> dict:
+        return {"time": wall, "trials": self.trials, "backups": self.backups,
+                "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
+                "alphas": int(sum(len(e) for e in self.low))}
+
+    def policy_arrays(self):
+        """(alpha, action, volume, counter, valid_lo, valid_hi), rows sorted by state."""
+        al, ac, vo, co, lo, hi = [], [], [], [], [], []
+        for s, env in enumerate(self.low):
+            x, j = divmod(s, self.J)
+            al.append(env.vec), ac.append(env.act), lo.append(env.lo), hi.append(env.hi)
+            vo.append(np.full(len(env), x)), co.append(np.full(len(env), j))
+        cat = np.concatenate
+        return (cat(al), cat(ac), cat(vo).astype(np.int64), cat(co).astype(np.int64), cat(lo), cat(hi))
