@@ -4,9 +4,15 @@ Output is atomic: write to a temporary file beside the target, then rename. A cr
 mid-write never leaves a truncated policy, report or figure behind, and an existing file is
 only replaced by a complete one.
 
-Input (missions, specs, policies) is read only from a regular file of at most
-`MAX_INPUT_BYTES` (16 MiB): `/dev/zero`, a FIFO, a directory or a huge file is refused at once
-with an `InputError` naming the file, instead of a read that blocks or fills the memory.
+Input (missions, specs, policies, saved results, model files) is read only here, and only from
+a regular file of at most `MAX_INPUT_BYTES` (16 MiB; a reader may pass its own limit):
+`/dev/zero`, a FIFO, a directory or a huge file is refused at once with an `InputError` naming
+the file, instead of a read that blocks or fills the memory. What a file *declares* (a count of
+states, a vector length, an array shape, an uncompressed size) is checked against what reading
+it would allocate before anything is allocated (`refuse_claim`, `MAX_PARSE_BYTES`);
+`read_npz` checks an archive's zip directory and every `.npy` header before decompressing.
+`tests/lifedet/test_input_limits.py` fails if a module of lifedet or verify opens an input
+another way.
 """
 from __future__ import annotations
 
@@ -20,6 +26,17 @@ from pathlib import Path
 from lifedet.errors import InputError
 
 MAX_INPUT_BYTES = 16 * 2**20  # missions, specs and policies are kilobytes; 16 MiB is generous
+# What parsing one input may allocate (its text, names, tables, arrays), estimated from what the
+# file declares before anything is allocated. Reading the default mission's flat `.pomdp` export
+# (303 states, 580,750 observations, 807,417 entries, 35 MB) takes ~0.25 GiB; 2 GiB is 8× that
+# and a quarter of the memory of a small (8 GiB) CI runner, so a claim above it is a foreign,
+# broken or hostile file, not a model lifedet could solve.
+MAX_PARSE_BYTES = 2 * 2**30
+# The arrays of an .npz input, uncompressed: lifedet writes policies uncompressed (np.savez),
+# so an honest policy's arrays are no larger than the file (at most MAX_INPUT_BYTES); a
+# compressed copy is allowed 4× that. The sizes come from the zip directory and the .npy
+# headers and are checked before decompressing; decompression never goes past them.
+MAX_NPZ_ARRAY_BYTES = 4 * MAX_INPUT_BYTES
 
 
 @contextlib.contextmanager
@@ -119,11 +136,127 @@ def read_input_text(path: str | os.PathLike, what: str = "input file",
                     limit: int = MAX_INPUT_BYTES) -> str:
     """`read_input_bytes` decoded as UTF-8, newlines translated as `Path.read_text` does."""
     data = read_input_bytes(path, what, limit)
+    return decode_text(data, os.fspath(path))
+
+
+def decode_text(data: bytes, source: str) -> str:
+    """UTF-8 bytes as text, newlines translated as `Path.read_text` does; an `InputFileError`
+    naming `source` for a byte-order mark (TOML and JSON parsers reject it with a message that
+    does not say so) or bytes that are not UTF-8 (with the line)."""
+    if data.startswith(b"\xef\xbb\xbf"):
+        raise InputFileError(source, "begins with a UTF-8 byte-order mark (BOM, the bytes EF BB BF "
+                             "some Windows editors add); expected UTF-8 without a BOM: save the file "
+                             "as plain UTF-8")
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise InputFileError(os.fspath(path), f"cannot read as UTF-8 text ({e})") from None
+        line = data.count(b"\n", 0, e.start) + 1
+        raise InputFileError(source, f"line {line}: cannot read as UTF-8 text ({e})") from None
     return text.replace("\r\n", "\n").replace("\r", "\n")
+
+
+def read_input_json(path: str | os.PathLike, what: str = "JSON file",
+                    limit: int = MAX_INPUT_BYTES):
+    """The parsed JSON of a guarded text input; invalid JSON is an `InputFileError` with the
+    line and column. (Python's parser takes numbers and nesting as they come: the size limit
+    bounds what it can allocate.)"""
+    import json
+
+    text = read_input_text(path, what, limit)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputFileError(os.fspath(path), f"line {e.lineno}, column {e.colno}: not valid JSON "
+                             f"({e.msg}); expected a {what}") from None
+    except RecursionError:
+        raise InputFileError(os.fspath(path), f"JSON nested too deeply; expected a {what}") from None
+
+
+def refuse_claim(source: str, what: str, claim: str, need: float,
+                 limit: int = MAX_PARSE_BYTES) -> None:
+    """An `InputFileError` if reading what `source` declares (`claim`, e.g. "states: 100000000")
+    would allocate an estimated `need` bytes, more than `limit`. Call it before allocating."""
+    if need > limit:
+        raise InputFileError(source, f"declares {claim}: reading it would take an estimated "
+                             f"{size_text(need)}; a {what} may take at most "
+                             f"{size_text(limit)} (lifedet.fileio.MAX_PARSE_BYTES: a model or "
+                             "policy that large is a foreign, broken or hostile file, not one "
+                             "lifedet could solve or verify)")
+
+
+def read_npz(path: str | os.PathLike, what: str = "input file", limit: int = MAX_INPUT_BYTES,
+             max_array_bytes: int = MAX_NPZ_ARRAY_BYTES) -> dict:
+    """The arrays of an `.npz` archive (name -> numpy array, `allow_pickle=False`), read with
+    every size checked before it is allocated: the file (`limit`), the uncompressed sizes in
+    the zip directory (together at most `max_array_bytes`, so a deflate bomb is refused before
+    decompressing and decompression never goes past them), and each member's `.npy` header
+    (its shape × item size must fit in the member's declared size). Every defect is an
+    `InputFileError` naming the file and the array."""
+    import io
+    import math
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    p = os.fspath(path)
+    data = read_input_bytes(p, what, limit)
+    if not data.startswith(b"PK"):
+        if data.startswith(b"\x93NUMPY"):
+            raise InputFileError(p, f"is a single .npy array; expected an .npz archive ({what})")
+        raise InputFileError(p, f"is not an .npz archive (empty, truncated, foreign or pickled: "
+                             f"pickles are never loaded); expected a {what}")
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(data))
+        infos = zf.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as e:
+        raise InputFileError(p, f"is not a readable .npz archive (truncated or foreign?): {e}") from None
+    total = sum(i.file_size for i in infos)
+    if total > max_array_bytes:
+        big = max(infos, key=lambda i: i.file_size)
+        packed = sum(i.compress_size for i in infos)
+        raise InputFileError(p, f"its zip directory declares {size_text(total)} of arrays uncompressed "
+                             f"(from {size_text(packed)} compressed, a ratio of {total / max(packed, 1):,.0f}:1; "
+                             f"'{big.filename}' alone {size_text(big.file_size)}); a {what} may hold at "
+                             f"most {size_text(max_array_bytes)} (lifedet.fileio.MAX_NPZ_ARRAY_BYTES) — "
+                             "refused before decompressing")
+    out = {}
+    for info in infos:
+        name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        try:
+            with zf.open(info) as fh:
+                version = npy.read_magic(fh)
+                if version == (1, 0):
+                    shape, fortran, dtype = npy.read_array_header_1_0(fh)
+                elif version == (2, 0):
+                    shape, fortran, dtype = npy.read_array_header_2_0(fh)
+                else:
+                    raise ValueError(f".npy format version {version[0]}.{version[1]} (expected 1.0 or 2.0)")
+                header = fh.tell()
+            if dtype.hasobject:
+                raise InputFileError(p, f"array '{name}' has an object dtype, which only a pickle "
+                                     "can hold: refused (pickles are never loaded)")
+            nbytes = math.prod(shape) * dtype.itemsize
+            if nbytes != info.file_size - header:
+                raise InputFileError(p, f"array '{name}': its header declares shape {shape} of "
+                                     f"{dtype} ({size_text(nbytes)}) but the archive holds "
+                                     f"{size_text(max(info.file_size - header, 0))} for it: a "
+                                     "truncated or forged .npz")
+            with zf.open(info) as fh:
+                out[name] = npy.read_array(fh, allow_pickle=False)
+        except InputFileError:
+            raise
+        except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as e:
+            raise InputFileError(p, f"array '{name}' cannot be read (truncated, corrupt or "
+                                 f"foreign .npz?): {e}") from None
+    return out
+
+
+def size_text(n: float) -> str:
+    """A byte count in words (`3.2 GiB`)."""
+    for unit, scale in (("TiB", 2 ** 40), ("GiB", 2 ** 30), ("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if n >= scale:
+            return f"{n / scale:.4g} {unit}"
+    return f"{int(n)} bytes"
 
 
 def _mib(n: int) -> str:

@@ -28,7 +28,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -246,34 +245,16 @@ class AlphaVectorPolicy:
     @classmethod
     def load(cls, path: str | Path) -> "AlphaVectorPolicy":
         """Read and validate; every defect is an InputError naming the file and the array."""
-        from lifedet.fileio import read_input_bytes
+        from lifedet.fileio import read_npz
 
         p = str(path)
-        try:  # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory)
-            with io.BytesIO(read_input_bytes(p, "policy file")) as fh:
-                z = np.load(fh, allow_pickle=False)
-                if not isinstance(z, np.lib.npyio.NpzFile):
-                    raise InputError(f"{p}: not a lifedet policy: a single .npy array, not an .npz archive")
-                names = set(z.files)
-                missing = [k for k in REQUIRED if k not in names]
-                if missing:
-                    raise InputError(f"{p}: not a lifedet policy: missing array(s) {', '.join(missing)}")
-                data = {}
-                for k in REQUIRED:
-                    try:
-                        data[k] = z[k]
-                    except ValueError as e:
-                        raise InputError(f"{p}: array '{k}' cannot be read without pickle "
-                                         f"(object arrays are refused): {e}") from None
-        except FileNotFoundError:
-            raise InputError(f"{p}: file not found") from None
-        except (zipfile.BadZipFile, EOFError, OSError) as e:
-            raise InputError(f"{p}: not a readable .npz file (truncated or foreign?): {e}") from None
-        except ValueError as e:
-            if "pickle" in str(e):
-                raise InputError(f"{p}: not an .npz archive (a foreign or pickled file; pickles "
-                                 "are never loaded)") from None
-            raise InputError(f"{p}: not a readable .npz file: {e}") from None
+        # a regular file of at most 16 MiB; the zip directory's sizes and every .npy header are
+        # checked before anything is decompressed or allocated (an InputError naming the file)
+        arrays = read_npz(p, "policy file")
+        missing = [k for k in REQUIRED if k not in arrays]
+        if missing:
+            raise InputError(f"{p}: not a lifedet policy: missing array(s) {', '.join(missing)}")
+        data = {k: arrays[k] for k in REQUIRED}
         fv = data["format_version"]
         if fv.shape != () or fv.dtype.kind not in "iu" or int(fv) != FORMAT_VERSION:
             raise InputError(f"{p}: array 'format_version': expected integer {FORMAT_VERSION}, got {fv!r}")

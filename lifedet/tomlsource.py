@@ -77,15 +77,31 @@ def _resolve_array_prefix(keys: tuple[str, ...], counters: dict) -> tuple:
     return keys
 
 
+class LineIndex:
+    """Where each header and key line of a text is: built by one scan, so that looking up the
+    line of every entry of a large file is linear in its size (calling `line_of` once per
+    entry re-scans the text each time: quadratic, minutes for a few thousand entries)."""
+
+    def __init__(self, text: str):
+        self._first: dict[tuple, int] = {}
+        for no, full, _ in _scan(text):
+            self._first.setdefault(tuple(full), no)
+
+    def line(self, path: PathT) -> int | None:
+        """Line of the deepest header or key line on `path` (its first occurrence); None when
+        nothing matches."""
+        target = tuple(path)
+        for n in range(len(target), 0, -1):
+            no = self._first.get(target[:n])
+            if no is not None:
+                return no
+        return None
+
+
 def line_of(text: str, path: PathT) -> int | None:
-    """Line of the deepest header or key line on `path`; None when nothing matches."""
-    target = tuple(path)
-    best, best_len = None, 0
-    for no, full, _ in _scan(text):
-        n = len(full)
-        if n <= len(target) and target[:n] == full and n > best_len:
-            best, best_len = no, n
-    return best
+    """Line of the deepest header or key line on `path`; None when nothing matches. For
+    many look-ups in one text build a `LineIndex` once."""
+    return LineIndex(text).line(path)
 
 
 def set_value(text: str, section: tuple[str, ...], key: str, value: Any) -> str:

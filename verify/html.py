@@ -227,7 +227,9 @@ def findings(inp: Inputs) -> list[str]:
 
 
 def _sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    from lifedet.fileio import read_input_bytes
+
+    return hashlib.sha256(read_input_bytes(path, "input file")).hexdigest()
 
 
 def _git_commit() -> str | None:

@@ -12,7 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from lifedet.errors import InputError
 from verify.report import Report
+
+
+class BaselineError(InputError):
+    """An input error met on the baseline policy of a report (its file, its model, the specs
+    checked on it): the command names the baseline's flag, not the spec file."""
 
 
 def verify_policy(policy_path: str | Path, specs: str | Path | None = None, *,
@@ -82,6 +88,7 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
     """Verify (unless `verified` is given), run the tool self-check, optionally simulate and
     compare with a baseline policy; `study` (`lifedet.experiments.study.report_section`) adds
     the robustness section; returns (`verify.html.Inputs`, rendered HTML)."""
+    from lifedet.fileio import read_input_bytes
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
     from verify import html as H
     from verify import selfcheck as SC
@@ -96,7 +103,7 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
     sc = None
     if selfcheck:
         t = time.perf_counter()
-        sc = SC.run(model, policy, mission, Path(policy_path).read_bytes())
+        sc = SC.run(model, policy, mission, read_input_bytes(policy_path, "policy file"))
         timings["tool self-check"] = time.perf_counter() - t
     if simulate and simulation is None:
         t = time.perf_counter()
@@ -105,9 +112,16 @@ def report_policy(policy_path: str | Path, specs: str | Path | None = None, *,
     base = None
     if baseline is not None:
         t = time.perf_counter()
-        bpol = AlphaVectorPolicy.load(baseline)
-        bmission, bmodel = rebuild_model(bpol, str(baseline))
-        brep = verify_policy(baseline, specs, strict=strict)
+        bmission = None
+        try:  # an error here is the baseline's (its file, or the specs on its model), not the specs'
+            bpol = AlphaVectorPolicy.load(baseline)
+            bmission, bmodel = rebuild_model(bpol, str(baseline))
+            brep = verify_policy(baseline, specs, strict=strict)
+        except InputError as e:
+            other = (f" (the baseline is a policy of mission '{bmission.name}', the report's of "
+                     f"'{mission.name}': compare with an earlier policy of the same mission)"
+                     if bmission is not None and bmission.name != mission.name else "")
+            raise BaselineError(f"{e}{other}") from None
         base = H.Baseline(str(baseline), brep, bpol, bmission, bmodel)
         timings["baseline verification"] = time.perf_counter() - t
     sp = Path(default_specs_dir() if specs is None else specs)

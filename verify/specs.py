@@ -11,6 +11,7 @@ the key.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -20,10 +21,18 @@ from pathlib import Path
 from typing import Any
 
 from lifedet.errors import InputError
-from lifedet.tomlsource import line_of
+from lifedet.tomlsource import LineIndex
 from verify.subject import Scope
 
 COMMON = ("id", "kind", "scope", "severity", "description", "paired_with")
+# The largest `horizon` (event kinds) and `steps` (declares_within): the bounded interval
+# iteration costs one operator application per step, at λ = 0.935 about 13 ms per step summed
+# over the refinement rounds a property may use (1.7, 1.6, 3.9 and 6.2 ms at 128k to 892k cells,
+# `python benchmarks/horizon.py`), so 10,000 steps (50 of the paper's 200-step campaigns) bound
+# one property's iteration to about two minutes on a 2-core machine. A longer horizon asks in
+# effect for "until the first declaration": use horizon = "sample" (an unbounded iteration
+# with a convergence test, whose cost does not grow with a step count).
+MAX_HORIZON = 10_000
 
 
 class Severity(IntEnum):
@@ -65,7 +74,7 @@ def load_specs(path: str | Path | None = None) -> list[Property]:
         files = sorted(p.glob("*.toml"))
         if not files:
             raise InputError(f"{p}: no spec files (*.toml) in this folder")
-    elif p.is_file():
+    elif os.path.lexists(p):  # a file, or what stands there: the guarded reader says which
         files = [p]
     else:
         raise InputError(f"{p}: spec folder or file not found")
@@ -96,22 +105,23 @@ def load_file(path: Path) -> list[Property]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{src}: not valid TOML: {e}") from None
+    lines = LineIndex(text)  # one scan: every property's line in time linear in the file
     for k in data:
         if k != "property":
             raise SpecError(src, None, k, "unknown top-level key (expected [[property]] tables)",
-                            line_of(text, (k,)))
+                            lines.line((k,)))
     entries = data.get("property", [])
     if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
-        raise SpecError(src, None, "property", "expected [[property]] tables", line_of(text, ("property",)))
-    return [_read(src, text, i, e, path.parent) for i, e in enumerate(entries)]
+        raise SpecError(src, None, "property", "expected [[property]] tables", lines.line(("property",)))
+    return [_read(src, lines, i, e, path.parent) for i, e in enumerate(entries)]
 
 
-def _read(src: str, text: str, i: int, e: dict, folder: Path) -> Property:
+def _read(src: str, lines: LineIndex, i: int, e: dict, folder: Path) -> Property:
     from verify.properties import KINDS
 
     def fail(key: str, expected: str, pid: str | None = None):
-        raise SpecError(src, pid, key, expected, line_of(text, ("property", i, key)) or
-                        line_of(text, ("property", i)))
+        raise SpecError(src, pid, key, expected, lines.line(("property", i, key)) or
+                        lines.line(("property", i)))
 
     pid = e.get("id")
     if not isinstance(pid, str) or not pid.strip():
@@ -148,8 +158,9 @@ def _read(src: str, text: str, i: int, e: dict, folder: Path) -> Property:
                 fail(prm.name, f"missing required key for kind {kind}, expected {_expect(prm.type)}", pid)
             continue
         params[prm.name] = _typed(e[prm.name], prm.type, lambda exp: fail(prm.name, exp, pid))
-    if kind in ("declares_within",) and params["steps"] < 1:
-        fail("steps", "expected an integer ≥ 1", pid)
+    if kind in ("declares_within",) and not 1 <= params["steps"] <= MAX_HORIZON:
+        fail("steps", f"expected an integer from 1 to {MAX_HORIZON:,} (the maximum: each step costs "
+                      f"one pass of the interval iteration), got {params['steps']}", pid)
     if kind == "evidence_before_declaration" and params["min_outcomes"] < 1:
         fail("min_outcomes", "expected an integer ≥ 1", pid)
     if kind == "declaration_confidence" and not params["min_posterior"]:
@@ -170,7 +181,7 @@ def _read(src: str, text: str, i: int, e: dict, folder: Path) -> Property:
                 params["mission"] = str(folder / mp)
     return Property(id=pid, kind=kind, scope=Scope(scope), severity=Severity[sev.upper()],
                     description=desc, params=params, source=src,
-                    line=line_of(text, ("property", i)), paired_with=pair)
+                    line=lines.line(("property", i)), paired_with=pair)
 
 
 def _check_references(props: list[Property], byid: dict[str, Property]) -> None:
@@ -217,6 +228,10 @@ def _typed(v: Any, t: str, fail) -> Any:
             return v
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             fail(f'expected a number of steps ≥ 1 or "sample", got {v!r}')
+        if v > MAX_HORIZON:
+            fail(f"{v} steps is above the maximum horizon {MAX_HORIZON:,} (each step costs one "
+                 'pass of the interval iteration); for "until the first declaration" use '
+                 'horizon = "sample"')
         return v
     if t == "str":
         if not isinstance(v, str):
@@ -240,7 +255,7 @@ def _expect(t: str) -> str:
     return {"int": "an integer", "number": "a number", "probability": "a probability in [0, 1]",
             "str": "a string", "list[str]": "an array of property ids",
             "budget": "a probability budget δ with 0 ≤ δ < 1", "positive": "a positive number",
-            "horizon": 'a number of steps ≥ 1 or "sample"',
+            "horizon": f'a number of steps from 1 to {MAX_HORIZON:,} or "sample"',
             "table[probability]": "a table of class = probability"}[t]
 
 

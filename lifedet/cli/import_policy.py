@@ -14,7 +14,6 @@ NAME = "import-policy"
 ORDER = 46
 BOUND_PRECISION = 1e-6
 BOUND_TIMEOUT = 60.0
-ROUNDING = 5e-6  # relative rounding of a 6-significant-digit value
 
 
 def register(sub) -> None:
@@ -30,6 +29,9 @@ def register(sub) -> None:
     p.add_argument("--solver-name", default="appl-pomdpsol", metavar="NAME",
                    help="recorded as the policy's solver name (default: appl-pomdpsol)")
     p.add_argument("-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2) vectors that evidently belong to another model or λ "
+                        "(above the model's upper bound somewhere) instead of warning")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run)
 
@@ -38,9 +40,12 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from lifedet import solvers
-    from lifedet.formats.appl_policy import import_policy, read_policy, values_at_prior
+    from lifedet.fileio import refuse_overwrite
+    from lifedet.formats.appl_policy import ROUNDING, import_policy, model_mismatch, read_policy, values_at_prior
     from lifedet.model import build_model
 
+    refuse_overwrite({"-o": args.output}, {"FILE.policy": args.policy_file, "--mission": args.mission,
+                                           "--pomdp": args.pomdp})
     t0 = time.perf_counter()
     if args.pomdp is not None:
         if args.mission is not None or args.lam is not None or args.accumulation_rate is not None:
@@ -62,6 +67,22 @@ def run(args: argparse.Namespace) -> int:
     meta = {"name": args.solver_name, "version": "imported", "lambda": lam, "options": {},
             "iterations": {}, "stop_reason": "imported"}
     policy, info = import_policy(ap, model, mission_toml=mission.text, solver=meta)
+    mismatch = model_mismatch(policy, model)
+    if mismatch is not None:
+        m = mismatch
+        b = ", ".join(f"{v:.4g}" for v in m["belief"])
+        what = "--pomdp" if args.pomdp is not None else "the mission"
+        text = (f"{args.policy_file}: the vectors do not belong to this model: at {m['levels']} volume "
+                f"level(s) they claim more than the model's fast informed upper bound (worst: volume "
+                f"{m['volume']}, belief ({b}): {m['value']:.6g} > {m['upper_bound']:.6g} by "
+                f"{m['excess']:.3g}, beyond APPL's 6-digit rounding), which no policy of this model "
+                f"can: they were solved for another model or λ than {what} "
+                f"'{mission.name}'" + (f" at λ = {lam:g}" if lam is not None else "")
+                + " gives (export and import with the same --mission, --lambda and --accumulation-rate)")
+        if args.strict:
+            raise InputError(text + "; refused (--strict)")
+        print(f"lifedet: warning: {text}", file=sys.stderr)
+    info["model_mismatch"] = mismatch
     t_import = time.perf_counter() - t0
     # an upper bound from lifedet's own solver: how far the imported policy can be from optimal
     t1 = time.perf_counter()

@@ -52,14 +52,13 @@ def default_output(policy: str) -> Path:
 
 def load_simulation(path: str) -> dict:
     """A saved `lifedet simulate --json` as the report's simulation section."""
-    import json
-
     from lifedet.errors import InputError
+    from lifedet.fileio import read_input_json
 
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"--simulation {path}: not a readable JSON file ({e})") from None
+    try:  # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory)
+        data = read_input_json(path, "`lifedet simulate --json` file")
+    except InputError as e:
+        raise InputError(f"--simulation {e}") from None
     if not isinstance(data, dict) or "fnr" not in data or "fpr" not in data:
         raise InputError(f"--simulation {path}: expected the JSON of `lifedet simulate --json`")
     label = data.get("policy") or data.get("controller", "simulated controller")
@@ -72,10 +71,10 @@ def run(args: argparse.Namespace) -> int:
     from lifedet.fileio import write_text
     from lifedet.memory import return_large_frees
     from verify import html as H
-    from verify.run import report_policy
+    from verify.run import BaselineError, report_policy
 
     return_large_frees()  # the verifier's arrays go back to the system when dropped
-    if not os.path.isfile(args.policy):
+    if not os.path.lexists(args.policy):  # anything else (a FIFO, a folder): the reader says what
         raise InputError(f"{args.policy}: file not found (expected a policy .npz)")
     if args.simulate and args.simulation:
         raise InputError("--simulate and --simulation: give one of them")
@@ -99,11 +98,14 @@ def run(args: argparse.Namespace) -> int:
         from lifedet.policy import AlphaVectorPolicy
 
         study = flagged("--study", report_section, args.study, AlphaVectorPolicy.load(args.policy))
-    inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
-                              allow_mismatch=args.allow_mismatch, strict=args.strict,
-                              simulate=args.simulate, simulation=sim, baseline=args.baseline,
-                              command=H.command_line(), selfcheck=not args.no_selfcheck,
-                              executor=executor, study=study)
+    try:
+        inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
+                                  allow_mismatch=args.allow_mismatch, strict=args.strict,
+                                  simulate=args.simulate, simulation=sim, baseline=args.baseline,
+                                  command=H.command_line(), selfcheck=not args.no_selfcheck,
+                                  executor=executor, study=study)
+    except BaselineError as e:  # the baseline is at fault, not the spec file its message names
+        raise InputError(f"--baseline {args.baseline}: {e}") from None
     write_text(out, html)
     b = H.banner(inp)
     print(f"{b['word']}: {out} (exit {b['exit_code']})", file=sys.stderr)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 
 from lifedet.cli.common import add_mission, capacity_fraction, flagged, nonnegative_int, positive_int, probability
@@ -46,6 +47,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+TESTNET_SUFFIX = "-testnet"
+
+
+def truth_owner(name: str) -> str | None:
+    """The planning mission a truth network belongs to, or None for a free-standing one: a
+    shipped evaluation network is named after its planning mission plus "-testnet"
+    (`orbilander-authors-testnet` is the authors' test network for `orbilander-authors`,
+    scripts/make_authors_testnet.py), so any other mission simulated against it compares two
+    models' networks, not the controller alone."""
+    if name.endswith(TESTNET_SUFFIX) and len(name) > len(TESTNET_SUFFIX):
+        return name[:-len(TESTNET_SUFFIX)]
+    return None
+
+
 def add_rollout_size(p: argparse.ArgumentParser) -> None:
     """--episodes, --steps, --seed (the paper's 10,000 × 200 by default)."""
     p.add_argument("--episodes", type=positive_int, default=10_000, metavar="N",
@@ -86,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         from lifedet.policy import AlphaVectorPolicy, rebuild_model
 
         path = args.policy
-        if not os.path.isfile(path):
+        if not os.path.lexists(path):  # anything else (a FIFO, a folder): the reader says what it is
             raise InputError(f"{path}: file not found (expected a policy .npz from `lifedet solve`)")
         policy = AlphaVectorPolicy.load(path)
         mission, model = rebuild_model(policy, path, args.mission, args.allow_mismatch)
@@ -94,6 +109,14 @@ def run(args: argparse.Namespace) -> int:
         head = {"controller": "policy", "policy": path,
                 "lambda": policy.solver.get("lambda"), "solver": policy.solver.get("name")}
     truth = flagged("--truth", M.load, args.truth) if args.truth is not None else None
+    if truth is not None:
+        owner = truth_owner(truth.name)
+        if owner is not None and owner != mission.name:
+            whose = "the ConOps plans with" if args.conops else "the policy was solved for"
+            print(f"lifedet: warning: --truth {args.truth}: '{truth.name}' is the evaluation network "
+                  f"of mission '{owner}' (by its name), not of '{mission.name}', the mission {whose}: "
+                  "the rates below measure the difference between the two missions' networks as "
+                  "well as the controller", file=sys.stderr)
     if args.accumulation_rate is not None and mission.accumulation is None:
         raise InputError("--accumulation-rate: needs a bayesnet mission with accumulation")
     env = S.environment(model, mission, truth=truth, continuous=args.continuous,

@@ -23,7 +23,6 @@ import hashlib
 import json
 import math
 import os
-from array import array
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,12 +31,20 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.errors import InputError
-from lifedet.fileio import atomic_path, read_input_bytes
+from lifedet.fileio import atomic_path, read_input_bytes, refuse_claim
 from lifedet.formats import FlatModel, flat_model, format_numbers, safe_names
 from lifedet.model import Model
 
-MAX_BYTES = 2 * 1024**3  # a larger .pomdp is refused before reading
-MAX_ENTRIES = 60_000_000  # expanded T/O entries (wildcards, matrices): the reader's memory guard
+MAX_BYTES = 2 * 1024**3  # a larger .pomdp is refused before reading (and the estimate below
+# refuses one whose text alone would take more than fileio.MAX_PARSE_BYTES to parse)
+# What the reader allocates, for the estimate checked before allocating (`_Parser.fits`). Peak
+# RSS above the imports, measured: `T: * uniform` on 1,000 and 2,000 states × 3 actions (3 M and
+# 12 M entries) 210 and 810 MB, i.e. 70 bytes an entry; the default mission's flat export (35 MB,
+# 580,750 observations, 807,417 entries) 236 MB, which the estimate puts at 294 MB.
+BYTES_PER_ENTRY = 80  # a T/O entry: stored (3 × int32 + float64), joined, de-duplicated, as CSR
+BYTES_PER_TEXT_BYTE = 4  # the file's bytes, its text, its lines and a line's tokens
+BYTES_PER_NAME = 64  # a state / action / observation name (a str in a tuple; a dict entry if named)
+BYTES_PER_ACTION_STATE = 80  # R(a, s), the rows of T[a] and O[a], their sums, the start vector
 SUM_TOL = 1e-5  # a T or O row may be off by this much (APPL's own check), then is renormalised
 KEYWORDS = ("discount", "values", "states", "actions", "observations", "start", "T", "O", "R")
 
@@ -214,7 +221,10 @@ def _number(tok: _Tokens, what: str) -> float:
     return v
 
 
-def _numbers(tok: _Tokens, n: int, what: str) -> np.ndarray:
+def _numbers(tok: _Tokens, n: int, what: str, size: int) -> np.ndarray:
+    if 2 * n - 1 > size:  # each number takes a character and a separator: refuse before allocating
+        tok.fail(f"expected {n:,} numbers for {what}, but the whole file has {size:,} bytes "
+                 "(truncated, or sizes declared larger than the file?)")
     out = np.empty(n)
     for i in range(n):
         if tok.peek() is None:
@@ -228,6 +238,9 @@ def _numbers(tok: _Tokens, n: int, what: str) -> np.ndarray:
 
 class _Parser:
     def __init__(self, text: str, source: str):
+        self.size = len(text)
+        self.text_need = BYTES_PER_TEXT_BYTE * self.size + 64 * text.count("\n")
+        refuse_claim(source, ".pomdp file", f"{self.size:,} characters of text", self.text_need)
         self.tok = _Tokens(text, source)
         self.source = source
         self.discount: float | None = None
@@ -236,12 +249,12 @@ class _Parser:
         self.named: dict[str, bool] = {}
         self.index: dict[str, dict[str, int]] = {}
         self.start: np.ndarray | None = None
-        # T/O entries in file order: (action, row, column, value); later entries override
-        self.ent = {k: (array("q"), array("q"), array("q"), array("d")) for k in "TO"}
+        # T/O entries in file order, in chunks (action, row, column: int32; value: float64);
+        # later entries override. General statements flush the buffered plain entries of their
+        # kind first, so the chunks of a kind are in file order.
         self.fast: dict[str, tuple[list, ...]] = {k: ([], [], [], [], []) for k in "TO"}
         self.chunks: dict[str, list[tuple[np.ndarray, ...]]] = {k: [] for k in "TO"}
-        self.n_fast = {k: 0 for k in "TO"}
-        self.gpos = {k: array("q") for k in "TO"}  # fast entries before each general entry
+        self.n_entries = {k: 0 for k in "TO"}
         self.r_records: list[tuple] = []
         self.seq = 0
 
@@ -249,6 +262,17 @@ class _Parser:
 
     def n(self, kind: str) -> int:
         return len(self.names[kind])
+
+    def fits(self, claim: str, more_entries: int = 0, counts: dict[str, int] | None = None) -> None:
+        """Refuse (exit 2, naming the file, the line and `claim`) a file whose declared sizes
+        or expanded entries would take more than `fileio.MAX_PARSE_BYTES` to read, before the
+        reader allocates them: the estimate of what it allocates (the constants above)."""
+        n = {k: len(v) for k, v in self.names.items()} | (counts or {})
+        A, S, Ob = n.get("actions", 1), n.get("states", 1), n.get("observations", 0)
+        entries = self.n_entries["T"] + self.n_entries["O"] + more_entries
+        need = (self.text_need + BYTES_PER_NAME * (A + S + Ob) + BYTES_PER_ACTION_STATE * A * S
+                + BYTES_PER_ENTRY * entries)
+        refuse_claim(f"{self.source}:{self.tok.line}", ".pomdp file", claim, need)
 
     def resolve(self, kind: str, t: str, what: str) -> np.ndarray | None:
         """Index array of a name / number, None for the wildcard `*`."""
@@ -290,6 +314,7 @@ class _Parser:
                 n = int(first)
                 if n < 1:
                     tok.fail(f"{key}: expected at least one")
+                self.fits(f"{key}: {n:,}", counts={key: n})  # before making n names
                 self.names[key] = tuple(str(i) for i in range(n))
                 self.named[key] = False
             else:
@@ -302,6 +327,7 @@ class _Parser:
                 if len(set(lst)) != len(lst):
                     dup = next(n for n in lst if lst.count(n) > 1)
                     tok.fail(f"{key}: the name '{dup}' appears twice")
+                self.fits(f"{key}: {len(lst):,} names", counts={key: len(lst)})
                 self.names[key] = tuple(lst)
                 self.named[key] = True
             self.index[key] = {nm: i for i, nm in enumerate(self.names[key])} if self.named[key] else {}
@@ -351,19 +377,17 @@ class _Parser:
 
     # -- T, O, R -------------------------------------------------------------------------------
 
-    def _add(self, kind: str, a, r, c, v) -> None:
-        A, Rw, C, V = (np.asarray(z) for z in (a, r, c, v))
-        n = max(A.size, Rw.size, C.size, V.size)
-        if len(self.ent[kind][0]) + self.n_fast[kind] + n > MAX_ENTRIES:
-            self.tok.fail(f"the file expands to more than {MAX_ENTRIES:,} {kind} entries; too large "
-                          "for this reader")
-        A, Rw, C, V = np.broadcast_arrays(A, Rw, C, V)
-        self.gpos[kind].extend([self.n_fast[kind]] * A.size)
-        ea, er, ec, ev = self.ent[kind]
-        ea.extend(A.ravel().astype(np.int64).tolist())
-        er.extend(Rw.ravel().astype(np.int64).tolist())
-        ec.extend(C.ravel().astype(np.int64).tolist())
-        ev.extend(V.ravel().astype(float).tolist())
+    def _add(self, kind: str, a, r, c, v, what: str) -> None:
+        """Entries a × r × c (broadcast) with values v; their count is checked against the
+        memory estimate before they are expanded."""
+        arrs = [np.asarray(z) for z in (a, r, c, v)]
+        shape = np.broadcast_shapes(*(z.shape for z in arrs))
+        n = math.prod(shape)
+        before = self.n_entries["T"] + self.n_entries["O"]
+        self.fits(f"'{what}', {n:,} {kind} entries" + (f" (after {before:,} others)" if before else ""), n)
+        A, Rw, C = (np.broadcast_to(z, shape).astype(np.int32).ravel() for z in arrs[:3])
+        self.chunks[kind].append((A, Rw, C, np.broadcast_to(arrs[3], shape).astype(float).ravel()))
+        self.n_entries[kind] += n
 
     def prob_item(self, kind: str) -> None:
         """T: a [: s [: s' p | row]] | matrix   /   O: a [: s' [: o p | row]] | matrix."""
@@ -373,7 +397,8 @@ class _Parser:
         cols_kind = "states" if kind == "T" else "observations"
         S, C = self.n("states"), self.n(cols_kind)
         tok.expect(":", f"after '{kind}'")
-        a = self.full("actions", self.resolve("actions", tok.next("an action"), f"{kind}: action"))
+        at = tok.next("an action")
+        a = self.full("actions", self.resolve("actions", at, f"{kind}: action"))
         if tok.peek() != ":":  # whole matrix
             t = tok.peek()
             if t in ("identity", "uniform"):
@@ -381,34 +406,40 @@ class _Parser:
                 if t == "identity":
                     if kind == "O" and S != C:
                         tok.fail("O: 'identity' needs as many observations as states")
-                    self._add(kind, a[:, None], np.arange(S)[None, :], np.arange(S)[None, :], 1.0)
+                    self._add(kind, a[:, None], np.arange(S)[None, :], np.arange(S)[None, :], 1.0,
+                              f"{kind}: {at} identity")
                 else:
                     self._add(kind, a[:, None, None], np.arange(S)[None, :, None],
-                              np.arange(C)[None, None, :], 1.0 / C)
+                              np.arange(C)[None, None, :], 1.0 / C, f"{kind}: {at} uniform")
                 return
             act = self.names["actions"][a[0]] if len(a) == 1 else "*"
-            mat = _numbers(tok, S * C, f"the {what} matrix of action '{act}'").reshape(S, C)
+            self.fits(f"'{kind}: {at}' with a {S:,} × {C:,} matrix", len(a) * S * C)
+            mat = _numbers(tok, S * C, f"the {what} matrix of action '{act}'", self.size).reshape(S, C)
             self._add(kind, a[:, None, None], np.arange(S)[None, :, None], np.arange(C)[None, None, :],
-                      mat[None, :, :])
+                      mat[None, :, :], f"{kind}: {at} (matrix)")
             return
         tok.expect(":", "")
         row_kind = "states"
-        r = self.full(row_kind, self.resolve(row_kind, tok.next("a state"), f"{kind}: state"))
+        st = tok.next("a state")
+        r = self.full(row_kind, self.resolve(row_kind, st, f"{kind}: state"))
         if tok.peek() != ":":  # one row
             if tok.peek() == "uniform":
                 tok.next("uniform")
-                self._add(kind, a[:, None, None], r[None, :, None], np.arange(C)[None, None, :], 1.0 / C)
+                self._add(kind, a[:, None, None], r[None, :, None], np.arange(C)[None, None, :], 1.0 / C,
+                          f"{kind}: {at} : {st} uniform")
                 return
             if kind == "T" and tok.peek() == "identity":
                 tok.fail("'identity' is for a whole matrix ('T: a identity'), not a row")
-            row = _numbers(tok, C, f"a {what} row")
-            self._add(kind, a[:, None, None], r[None, :, None], np.arange(C)[None, None, :], row[None, None, :])
+            self.fits(f"'{kind}: {at} : {st}' with a row of {C:,}", len(a) * len(r) * C)
+            row = _numbers(tok, C, f"a {what} row", self.size)
+            self._add(kind, a[:, None, None], r[None, :, None], np.arange(C)[None, None, :], row[None, None, :],
+                      f"{kind}: {at} : {st} (row)")
             return
         tok.expect(":", "")
-        c = self.full(cols_kind, self.resolve(cols_kind, tok.next(f"an end {cols_kind[:-1]}"),
-                                              f"{kind}: {cols_kind[:-1]}"))
+        ct = tok.next(f"an end {cols_kind[:-1]}")
+        c = self.full(cols_kind, self.resolve(cols_kind, ct, f"{kind}: {cols_kind[:-1]}"))
         p = _number(tok, f"a {what} probability")
-        self._add(kind, a[:, None, None], r[None, :, None], c[None, None, :], p)
+        self._add(kind, a[:, None, None], r[None, :, None], c[None, None, :], p, f"{kind}: {at} : {st} : {ct}")
 
     def reward_item(self) -> None:
         """R: a : s : s' : o v | R: a : s : s' row(O) | R: a : s matrix(S × O)."""
@@ -421,13 +452,13 @@ class _Parser:
         s = self.full("states", self.resolve("states", tok.next("a start state"), "R: start state"))
         self.seq += 1
         if tok.peek() != ":":
-            mat = _numbers(tok, S * Ob, "a reward matrix (end states × observations)").reshape(S, Ob)
+            mat = _numbers(tok, S * Ob, "a reward matrix (end states × observations)", self.size).reshape(S, Ob)
             self.r_records.append((self.seq, a, s, None, None, mat, "matrix"))
             return
         tok.expect(":", "")
         s2 = self.resolve("states", tok.next("an end state"), "R: end state")
         if tok.peek() != ":":
-            row = _numbers(tok, Ob, "a reward row (one per observation)")
+            row = _numbers(tok, Ob, "a reward row (one per observation)", self.size)
             self.r_records.append((self.seq, a, s, s2, None, row, "row"))
             return
         tok.expect(":", "")
@@ -464,10 +495,8 @@ class _Parser:
         bad = np.flatnonzero(~np.isfinite(vals))
         if len(bad):
             self.tok.fail(f"expected a finite probability, got '{fv[bad[0]]}'", int(lines[bad[0]]))
-        # general entries already added come before these: they sort by 2*(fast position) - 1
-        pos = self.n_fast[kind]
-        self.chunks[kind].append((*ints, vals, 2 * (pos + np.arange(len(vals)))))
-        self.n_fast[kind] = pos + len(vals)
+        self.chunks[kind].append((*(v.astype(np.int32) for v in ints), vals))
+        self.n_entries[kind] += len(vals)
         for lst in self.fast[kind]:
             lst.clear()
 
@@ -500,7 +529,7 @@ class _Parser:
                         if pending >= self.FLUSH:
                             self.fast_flush("T")
                             self.fast_flush("O")
-                            self._check_size()
+                            self.fits("more T/O entries than it can hold")
                             pending = 0
                         continue
                     tok.line = ln
@@ -529,21 +558,13 @@ class _Parser:
         self.fast_flush("T")
         self.fast_flush("O")
 
-    def _check_size(self) -> None:
-        n = sum(len(c[3]) for k in "TO" for c in self.chunks[k]) + sum(len(self.ent[k][0]) for k in "TO")
-        if n > MAX_ENTRIES:
-            self.tok.fail(f"more than {MAX_ENTRIES:,} T/O entries: too large for this reader")
-
     def entries(self, kind: str) -> tuple[np.ndarray, ...]:
-        """(action, row, column, value) of every entry of `kind`, in file order."""
-        ga, gr, gc, gv = (np.frombuffer(z, dtype=np.int64 if z.typecode == "q" else float).copy()
-                          if len(z) else np.zeros(0, dtype=np.int64 if z.typecode == "q" else float)
-                          for z in self.ent[kind])
-        gkey = 2 * np.frombuffer(self.gpos[kind], dtype=np.int64) - 1 if len(self.gpos[kind]) else np.zeros(0, np.int64)
-        parts = [(ga, gr, gc, gv, gkey)] + self.chunks[kind]
-        a, r, c, v, key = (np.concatenate([p[i] for p in parts]) for i in range(5))
-        order = np.argsort(key, kind="stable")
-        return a[order], r[order], c[order], v[order]
+        """(action, row, column, value) of every entry of `kind`, in file order (the chunks are
+        released: each entry is held once more only while they are joined)."""
+        parts, self.chunks[kind] = self.chunks[kind], []
+        if not parts:
+            return (np.zeros(0, np.int32),) * 3 + (np.zeros(0),)
+        return tuple(np.concatenate([q[i] for q in parts]) for i in range(4))
 
 
 def _is_float(t: str) -> bool:
@@ -557,11 +578,14 @@ def _is_float(t: str) -> bool:
 def _table(p: _Parser, kind: str, A: int, S: int, C: int) -> list[sp.csr_matrix]:
     """Per-action sparse tables from the entries, the last specification of a cell winning."""
     ea, er, ec, ev = p.entries(kind)
-    key = (ea * S + er) * C + ec
+    key = (ea.astype(np.int64) * S + er) * C + ec  # < A·S·C: the size estimate keeps it in int64
     # last occurrence of each key: unique on the reversed order
     _, first_rev = np.unique(key[::-1], return_index=True)
-    keep = len(key) - 1 - first_rev
+    del key
+    keep = len(ea) - 1 - first_rev
+    del first_rev
     a, r, c, v = ea[keep], er[keep], ec[keep], ev[keep]
+    del ea, er, ec, ev, keep
     nz = v != 0
     a, r, c, v = a[nz], r[nz], c[nz], v[nz]
     if np.any(v < 0) or np.any(v > 1 + SUM_TOL):
@@ -664,7 +688,7 @@ def read_pomdp(path: str | Path) -> PomdpFile:
     if missing:
         raise InputError(f"{src}: missing {', '.join(missing)} (expected the preamble 'discount:', "
                          "'values:', 'states:', 'actions:', 'observations:')")
-    none = [k for k in "TO" if not len(p.ent[k][0]) and not p.n_fast[k]]
+    none = [k for k in "TO" if not p.n_entries[k]]
     if none:
         raise InputError(f"{src}: no {none[0]} specification: expected "
                          "transition and observation probabilities (truncated?)")
@@ -698,8 +722,9 @@ def classify(pf: PomdpFile) -> dict:
     Returns hidden (state indices), kinds (per action: 'observe' | 'reset' | 'terminal'),
     declaration ('reset' | 'terminal' | None), prior."""
     S, A = pf.n_states, pf.n_actions
-    absorbing = np.array([all(abs(pf.T[a][s, s] - 1.0) <= TOL and pf.R[a, s] == 0.0 for a in range(A))
-                          for s in range(S)])
+    absorbing = np.ones(S, dtype=bool)  # a self-loop of probability 1 and reward 0 under every action
+    for a in range(A):
+        absorbing &= (np.abs(pf.T[a].diagonal() - 1.0) <= TOL) & (pf.R[a] == 0.0)
     hidden = np.flatnonzero(~absorbing)
     src = pf.source
     if len(hidden) != 2:
