@@ -112,7 +112,7 @@ def read_input_bytes(path: str | os.PathLike, what: str = "input file",
             kind = next((name for test, name in _KINDS if test(st.st_mode)), "not a regular file")
             raise InputFileError(p, f"is {kind}, expected a regular {what}")
         if st.st_size > limit:
-            raise InputFileError(p, f"is {_mib(st.st_size)}; a {what} may have at most {_mib(limit)}")
+            raise InputFileError(p, f"is {_mib(st.st_size)}; {_a(what)} may have at most {_mib(limit)}")
         if hasattr(os, "set_blocking"):
             os.set_blocking(fd, True)
         chunks, n = [], 0
@@ -128,7 +128,7 @@ def read_input_bytes(path: str | os.PathLike, what: str = "input file",
     finally:
         os.close(fd)
     if n > limit:
-        raise InputFileError(p, f"is larger than {_mib(limit)}; a {what} may have at most that")
+        raise InputFileError(p, f"is larger than {_mib(limit)}; {_a(what)} may have at most that")
     return b"".join(chunks)
 
 
@@ -167,9 +167,9 @@ def read_input_json(path: str | os.PathLike, what: str = "JSON file",
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise InputFileError(os.fspath(path), f"line {e.lineno}, column {e.colno}: not valid JSON "
-                             f"({e.msg}); expected a {what}") from None
+                             f"({e.msg}); expected {_a(what)}") from None
     except RecursionError:
-        raise InputFileError(os.fspath(path), f"JSON nested too deeply; expected a {what}") from None
+        raise InputFileError(os.fspath(path), f"JSON nested too deeply; expected {_a(what)}") from None
 
 
 def refuse_claim(source: str, what: str, claim: str, need: float,
@@ -178,7 +178,7 @@ def refuse_claim(source: str, what: str, claim: str, need: float,
     would allocate an estimated `need` bytes, more than `limit`. Call it before allocating."""
     if need > limit:
         raise InputFileError(source, f"declares {claim}: reading it would take an estimated "
-                             f"{size_text(need)}; a {what} may take at most "
+                             f"{size_text(need)}; {_a(what)} may take at most "
                              f"{size_text(limit)} (lifedet.fileio.MAX_PARSE_BYTES: a model or "
                              "policy that large is a foreign, broken or hostile file, not one "
                              "lifedet could solve or verify)")
@@ -204,7 +204,7 @@ def read_npz(path: str | os.PathLike, what: str = "input file", limit: int = MAX
         if data.startswith(b"\x93NUMPY"):
             raise InputFileError(p, f"is a single .npy array; expected an .npz archive ({what})")
         raise InputFileError(p, f"is not an .npz archive (empty, truncated, foreign or pickled: "
-                             f"pickles are never loaded); expected a {what}")
+                             f"pickles are never loaded); expected {_a(what)}")
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
         infos = zf.infolist()
@@ -216,7 +216,7 @@ def read_npz(path: str | os.PathLike, what: str = "input file", limit: int = MAX
         packed = sum(i.compress_size for i in infos)
         raise InputFileError(p, f"its zip directory declares {size_text(total)} of arrays uncompressed "
                              f"(from {size_text(packed)} compressed, a ratio of {total / max(packed, 1):,.0f}:1; "
-                             f"'{big.filename}' alone {size_text(big.file_size)}); a {what} may hold at "
+                             f"'{big.filename}' alone {size_text(big.file_size)}); {_a(what)} may hold at "
                              f"most {size_text(max_array_bytes)} (lifedet.fileio.MAX_NPZ_ARRAY_BYTES) — "
                              "refused before decompressing")
     out = {}
@@ -257,6 +257,11 @@ def size_text(n: float) -> str:
         if n >= scale:
             return f"{n / scale:.4g} {unit}"
     return f"{int(n)} bytes"
+
+
+def _a(what: str) -> str:
+    """`what` with its indefinite article ("an APPL .policy file", "a spec file")."""
+    return ("an " if what[:1].lower() in "aeiou" else "a ") + what
 
 
 def _mib(n: int) -> str:

@@ -123,7 +123,9 @@ class _Reader:
         self.av_attrs: dict | None = None
         self.n_len = self.n_obs = 0
         self.alpha = np.zeros((0, 0))
-        self.rows, self.acts, self.obsv, self.sparse = 0, [], [], 0
+        self.rows, self.sparse, self.entry = 0, 0, 0
+        self.acts: list[int] = []
+        self.obsv: list[int] = []
         self.where = ""
 
     def fail(self, msg: str, line: int | None = None):

@@ -3,10 +3,13 @@
 once, naming the file, instead of blocking or filling the memory."""
 from __future__ import annotations
 
+import ast
 import contextlib
 import os
 import signal
 import sys
+import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -82,7 +85,38 @@ def test_fifo_as_a_policy_exits_2_without_blocking(fifo, capsys):
         assert main(["inspect", str(fifo)]) == 2
         _says(capsys, str(fifo), "FIFO", "policy file")
         assert main(["simulate", str(fifo), "--episodes", "10", "--steps", "5"]) == 2
-        _says(capsys, str(fifo))  # (simulate checks isfile itself: "file not found")
+        _says(capsys, str(fifo), "FIFO", "policy file")  # not "file not found"
+        assert main(["report", str(fifo), "--no-selfcheck", "-o", str(fifo.parent / "r.html")]) == 2
+        _says(capsys, str(fifo), "FIFO", "policy file")
+
+
+@needs_posix
+@pytest.mark.parametrize("what", ["/dev/zero", "fifo", "bom", "junk"])
+def test_a_saved_simulation_is_read_by_the_guarded_reader(what, fifo, tmp_path, capsys):
+    """`report --simulation FILE` exits 2 at once, naming the flag and what the file is."""
+    path = {"/dev/zero": "/dev/zero", "fifo": str(fifo)}.get(what, str(tmp_path / "sim.json"))
+    if what == "bom":
+        (tmp_path / "sim.json").write_bytes(b'\xef\xbb\xbf{"fnr": 0, "fpr": 0}')
+    elif what == "junk":
+        (tmp_path / "sim.json").write_text('{"fnr": 0,\n "fpr": }\n')
+    policy = tmp_path / "p.npz"
+    policy.write_bytes(b"never read: the flag is checked first")
+    with deadline():
+        assert main(["report", str(policy), "--simulation", path, "-o", str(tmp_path / "r.html")]) == 2
+    words = {"/dev/zero": "character device", "fifo": "FIFO", "bom": "byte-order mark (BOM",
+             "junk": "line 2, column 9: not valid JSON"}[what]
+    _says(capsys, f"--simulation {path}", words)
+
+
+def test_a_byte_order_mark_is_named(tmp_path):
+    """TOML and JSON parsers reject a BOM with "Invalid statement" or "got ''"; the reader says
+    what it is, for missions as for every text input."""
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + M.mission_path("tiger").read_bytes())
+    with pytest.raises(MissionError, match=r"bom\.toml: key '<file>': begins with a UTF-8 byte-order mark"):
+        M.load(p)
+    with pytest.raises(fileio.InputFileError, match="byte-order mark"):
+        fileio.read_input_json(p)
 
 
 def test_directory_as_a_policy_exits_2(tmp_path, capsys):
@@ -98,6 +132,48 @@ def test_a_17_mib_mission_exits_2(big, capsys):
     with deadline():
         assert main(["model", "--mission", str(big)]) == 2
     _says(capsys, str(big), "17 MiB", "at most 16 MiB")
+
+
+def _npz_member(name: str, header: dict, data: bytes = b"", compress: bool = False) -> bytes:
+    """An .npz holding one member whose .npy header is `header` followed by `data`."""
+    import io
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    h = io.BytesIO()
+    npy.write_array_header_1_0(h, header)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED) as z:
+        with z.open(name, "w", force_zip64=True) as f:
+            f.write(h.getvalue())
+            f.write(data)
+    return buf.getvalue()
+
+
+def test_npz_sizes_are_checked_before_anything_is_allocated(tmp_path, capsys, monkeypatch):
+    """A member whose .npy header claims 160 GB, and a deflate bomb (100 MiB of zeros in
+    ~100 KB): exit 2 naming the file, the declared size and the limit, and the bomb is never
+    decompressed (the zip directory's sizes are checked before any member is opened)."""
+    import zipfile
+
+    claim = tmp_path / "claim.npz"
+    claim.write_bytes(_npz_member("alpha.npy", {"descr": "<f8", "fortran_order": False,
+                                                "shape": (20_000_000_000,)}, bytes(64)))
+    assert main(["inspect", str(claim)]) == 2
+    _says(capsys, str(claim), "array 'alpha'", "shape (20000000000,)", "149 GiB", "64 bytes")
+    bomb = tmp_path / "bomb.npz"
+    bomb.write_bytes(_npz_member("alpha.npy", {"descr": "<f8", "fortran_order": False,
+                                               "shape": (100 * 2**17,)}, bytes(100 * 2**20), compress=True))
+    assert bomb.stat().st_size < 2**20
+
+    def no_decompressing(*a, **k):
+        raise AssertionError("a member was opened: the bomb was decompressed")
+
+    monkeypatch.setattr(zipfile.ZipFile, "open", no_decompressing)
+    assert main(["inspect", str(bomb)]) == 2
+    _says(capsys, str(bomb), "declares 100 MiB of arrays uncompressed", "ratio of", "at most 64 MiB",
+          "refused before decompressing")
 
 
 def test_a_17_mib_policy_exits_2(big, tmp_path, capsys):
@@ -179,3 +255,142 @@ def test_large_frees_go_back_to_the_system():
 
         if platform.libc_ver()[0] == "glibc":
             assert ok
+
+
+# ---------------------------------------------------------------------------------------------
+# no module opens an input another way
+
+ROOT = Path(__file__).resolve().parents[2]
+SCANNED = ("lifedet", "verify")
+
+# (module, function, kind) -> why it may read a file without lifedet.fileio. Anything not listed
+# here that reads a file fails the test below; an entry nothing matches any more fails too (keep
+# the list honest when a reader is routed through fileio).
+ALLOWED = {
+    # outputs, system files, package data
+    ("lifedet/model.py", "available_memory", "open"): "/proc/meminfo: a system file, not an input",
+    ("lifedet/cachedir.py", "source_digest", "read_bytes"): "the package's own source files",
+    ("verify/selfcheck.py", "run.corrupted", "read_bytes"): "a policy the self-check wrote itself, in its temporary folder",
+    ("lifedet/experiments/backends.py", "run_remote", "read_bytes"):
+        "the result file a job wrote itself, in its temporary folder",
+    # study and executor files: helpers h-study and h-executor (issue 18) route these; drop the
+    # entries with them
+    ("lifedet/experiments/backends.py", "remote_job", "read_bytes"): "issue 18, h-study: a study's policy",
+    ("lifedet/experiments/jobs.py", "load_run", "read_text"): "issue 18, h-study: a cached run file",
+    ("lifedet/experiments/study.py", "read_rows", "read_text"): "issue 18, h-study: rows.jsonl",
+    ("lifedet/experiments/study.py", "StudyFolder.manifest", "read_text"): "issue 18, h-study: study.json",
+    ("lifedet/executor.py", "sha256_file", "open"): "issue 18, h-executor: the executor's files",
+    ("lifedet/executor.py", "ExecutorFiles.sha256", "read_bytes"): "issue 18, h-executor: the executor's files",
+    ("lifedet/executor.py", "find_module", "read_text"): "issue 18, h-executor: the executor's files",
+}
+# a module that is the guarded reader itself
+READER_MODULES = {"lifedet/fileio.py"}
+
+_LOADERS = {("np", "load"), ("numpy", "load"), ("np", "fromfile"), ("np", "loadtxt"),
+            ("np", "genfromtxt"), ("np", "memmap"), ("json", "load"), ("tomllib", "load"),
+            ("pickle", "load"), ("marshal", "load"), ("ET", "parse"), ("ElementTree", "parse"),
+            ("shelve", "open")}
+
+
+def _is_bytesio(node: ast.AST) -> bool:
+    return (isinstance(node, ast.Call) and
+            (getattr(node.func, "attr", None) == "BytesIO" or getattr(node.func, "id", None) == "BytesIO"))
+
+
+def _write_mode(call: ast.Call) -> bool:
+    """An open() whose mode (a literal) only writes: an output, not an input."""
+    modes = [a.value for a in call.args if isinstance(a, ast.Constant) and isinstance(a.value, str)]
+    modes += [k.value.value for k in call.keywords
+              if k.arg == "mode" and isinstance(k.value, ast.Constant) and isinstance(k.value.value, str)]
+    return any(set(m) & set("wax") and "+" not in m for m in modes)
+
+
+def input_reads(source: str) -> list[tuple[str, int, str]]:
+    """(function, line, kind) of every call in `source` that reads a file by itself: open()
+    (and any `.open(` method) not in a write mode, Path.read_text / read_bytes, and the file
+    loaders of numpy, json, tomllib, pickle, ElementTree (np.load of an in-memory BytesIO is
+    not a file read)."""
+    found: list[tuple[str, int, str]] = []
+
+    class Visitor(ast.NodeVisitor):
+        def __init__(self):
+            self.scope: list[str] = []
+
+        def _def(self, node):
+            self.scope.append(node.name)
+            self.generic_visit(node)
+            self.scope.pop()
+
+        visit_FunctionDef = visit_AsyncFunctionDef = visit_ClassDef = _def
+
+        def visit_Call(self, node: ast.Call):
+            f, kind = node.func, None
+            if isinstance(f, ast.Name) and f.id == "open" or isinstance(f, ast.Attribute) and f.attr == "open":
+                if not _write_mode(node):
+                    kind = "open"
+                if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and (f.value.id, "open") in _LOADERS:
+                    kind = f"{f.value.id}.open"
+            elif isinstance(f, ast.Attribute) and f.attr in ("read_text", "read_bytes"):
+                kind = f.attr
+            elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and (f.value.id, f.attr) in _LOADERS:
+                if not (f.attr == "load" and node.args and _is_bytesio(node.args[0])):
+                    kind = f"{f.value.id}.{f.attr}"
+            if kind is not None:
+                found.append((".".join(self.scope) or "<module>", node.lineno, kind))
+            self.generic_visit(node)
+
+    Visitor().visit(ast.parse(source))
+    return found
+
+
+def test_the_scan_finds_every_way_of_reading_a_file():
+    """The scanner below must be able to fail: each reader in this snippet is found, the
+    outputs and in-memory loads are not."""
+    snippet = textwrap.dedent('''
+        import json, tomllib, numpy as np
+        from pathlib import Path
+        def reads(p, q):
+            a = open(p).read()
+            b = Path(p).read_text()
+            c = q.read_bytes()
+            d = np.load(p)
+            e = json.load(open(p, "rb"))
+            with tomllib.load(p) as f: pass
+            with p.open() as g: pass
+            with open(p, "r+") as h: pass
+        class C:
+            def m(self, p):
+                return np.fromfile(p)
+        def writes(p, data):
+            with open(p, "w") as f: f.write(data)
+            with open(p, mode="ab") as f: f.write(data)
+            with p.open("w") as f: pass
+            return np.load(io.BytesIO(data)), json.loads(data)
+    ''')
+    got = input_reads(snippet)
+    assert [(fn, kind) for fn, _, kind in got] == [
+        ("reads", "open"), ("reads", "read_text"), ("reads", "read_bytes"), ("reads", "np.load"),
+        ("reads", "json.load"), ("reads", "open"), ("reads", "tomllib.load"), ("reads", "open"),
+        ("reads", "open"), ("C.m", "np.fromfile")], got
+
+
+def test_no_module_reads_an_input_without_the_guarded_reader():
+    """Every input of lifedet and verify goes through lifedet.fileio (read_input_bytes / _text /
+    _json, read_npz; cache entries through cachedir.open_npz, which calls it): a regular file,
+    a size limit, declared sizes checked. A new `open(`, `read_text`, `np.load(path)`... fails
+    here unless it is an output or listed, with the reason, in ALLOWED."""
+    seen, bad = set(), []
+    for top in SCANNED:
+        for f in sorted((ROOT / top).rglob("*.py")):
+            rel = f.relative_to(ROOT).as_posix()
+            if rel in READER_MODULES:
+                continue
+            for fn, line, kind in input_reads(f.read_text(encoding="utf-8")):
+                key = (rel, fn, kind)
+                if key in ALLOWED:
+                    seen.add(key)
+                else:
+                    bad.append(f"{rel}:{line}: {fn}: {kind}")
+    assert not bad, "inputs read without lifedet.fileio:\n" + "\n".join(bad)
+    stale = sorted(set(ALLOWED) - seen)
+    assert not stale, f"ALLOWED entries that match nothing any more (remove them): {stale}"

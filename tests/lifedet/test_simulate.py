@@ -426,8 +426,26 @@ def test_cli_simulate_json(policy_file, capsys):
     assert out["episodes"] == 200 and out["lambda"] == 0.72
     assert main(["simulate", str(policy_file), "--episodes", "200", "--steps", "50", "--json",
                  "--truth", "orbilander-authors-testnet", "--accumulation-rate", "0.1"]) == 0
-    out2 = json.loads(capsys.readouterr().out)
+    res = capsys.readouterr()
+    out2 = json.loads(res.out)
     assert out2["zero_likelihood"] > 0 and out2["accumulation_rate"] == 0.1
+    # the authors' test network belongs to orbilander-authors, the policy to orbilander: said
+    assert ("warning: --truth orbilander-authors-testnet: 'orbilander-authors-testnet' is the evaluation "
+            "network of mission 'orbilander-authors'" in res.err and "not of 'orbilander'" in res.err), res.err
+
+
+def test_cli_simulate_truth_of_the_planning_mission_is_not_flagged(authors_model, capsys):
+    """The test network with its own planning mission, or a truth that names no mission, is
+    simulated without a word."""
+    from lifedet.cli.simulate import truth_owner
+
+    assert main(["simulate", "--conops", "--mission", "orbilander-authors", "--truth",
+                 "orbilander-authors-testnet", "--episodes", "20", "--steps", "10"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert main(["simulate", "--conops", "--truth", "orbilander-authors", "--episodes", "20", "--steps", "10"]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert truth_owner("orbilander-authors-testnet") == "orbilander-authors"
+    assert truth_owner("orbilander") is None and truth_owner("-testnet") is None
 
 
 def test_cli_simulate_conops_text(capsys):

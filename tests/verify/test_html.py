@@ -194,3 +194,20 @@ def test_spec_files_listed_in_provenance(failing, setup):
     assert len(load_specs(setup / "specs.toml")) == 3
     assert verify_policy  # the library entry point the report builds on
     assert Path(inp.policy_path).name in html
+
+
+def test_a_baseline_of_another_mission_is_blamed_on_the_baseline(setup, tiger_model, tiger_mission, tmp_path, capsys):
+    """The specs fit the policy but not a Tiger baseline: the error names --baseline (and both
+    missions), not the spec file as if it were broken."""
+    from lifedet import solvers
+
+    sol = solvers.run(tiger_model, "sarsop", precision=1e-3)
+    sol.to_policy(tiger_model, tiger_mission.text, None).save(tmp_path / "tiger.npz")
+    (tmp_path / "conf.toml").write_text('[[property]]\nid = "c"\nkind = "declaration_confidence"\n'
+                                        'min_posterior = { biotic = 0.95 }\n')
+    code = main(["report", str(setup / "p072.npz"), str(tmp_path / "conf.toml"), "--no-selfcheck",
+                 "--baseline", str(tmp_path / "tiger.npz"), "-o", str(tmp_path / "r.html")])
+    err = capsys.readouterr().err
+    assert code == 2 and not (tmp_path / "r.html").exists()
+    assert err.startswith(f"lifedet: error: --baseline {tmp_path / 'tiger.npz'}: "), err
+    assert "unknown hidden class" in err and "mission 'tiger'" in err and "'orbilander'" in err, err

@@ -8,7 +8,7 @@ import pytest
 
 from lifedet.errors import InputError
 from verify.properties import KINDS
-from verify.specs import Severity, SpecError, default_specs_dir, load_specs
+from verify.specs import MAX_HORIZON, Severity, SpecError, default_specs_dir, load_specs
 from verify.subject import Scope
 
 
@@ -120,3 +120,61 @@ properties = ["ok"]
 '''
     props = load_specs(_write(tmp_path, text))
     assert props[1].params["mission"] == str(tmp_path / "m.toml")
+
+
+# ---------------------------------------------------------------------------------------------
+# bounded work: horizons, and loading time linear in the file
+
+
+@pytest.mark.parametrize("text, key", [
+    ('kind = "feasible_actions"\nmax_probability = 0.1\nhorizon = 100000\n', "horizon"),
+    ('kind = "feasible_actions"\nhorizon = 9223372036854775807\n', "horizon"),
+    ('kind = "declares_within"\nsteps = 100000\nprobability = 0.5\n', "steps"),
+])
+def test_a_horizon_above_the_maximum_is_refused(tmp_path, text, key):
+    """The bounded iteration costs one pass per step: 100,000 or 2^63 − 1 steps would run
+    without bound, so they are refused, naming the key, the maximum and the alternative."""
+    f = _write(tmp_path, f'[[property]]\nid = "h"\n{text}')
+    with pytest.raises(SpecError) as ei:
+        load_specs(f)
+    msg = str(ei.value)
+    assert f"key '{key}'" in msg and f"{MAX_HORIZON:,}" in msg and ei.value.line is not None, msg
+    if key == "horizon":
+        assert '"sample"' in msg
+    at_max = text.replace("100000", str(MAX_HORIZON)).replace("9223372036854775807", str(MAX_HORIZON))
+    assert load_specs(_write(tmp_path, f'[[property]]\nid = "h"\n{at_max}'))[0].id == "h"
+
+
+def test_spec_loading_scans_each_file_once(tmp_path, monkeypatch):
+    """Lines come from one index per file (`tomlsource.LineIndex`), not a re-scan per property
+    (quadratic: 2,000 properties took 25–52 s, 100,000 never finished)."""
+    from lifedet import tomlsource
+
+    n = 300
+    f = _write(tmp_path, "".join(f'[[property]]\nid = "p{i}"\nkind = "feasible_actions"\n\n' for i in range(n)))
+    scans = []
+    real = tomlsource._scan
+
+    def counted(text):
+        scans.append(1)
+        return real(text)
+
+    monkeypatch.setattr(tomlsource, "_scan", counted)
+    props = load_specs(f)
+    assert len(props) == n and props[-1].line == 4 * (n - 1) + 1
+    assert len(scans) == 1
+
+
+def test_a_spec_that_is_not_a_regular_file_says_what_it_is(tmp_path):
+    """A FIFO is "a FIFO", not "not found" (and the read never blocks); a byte-order mark is
+    named as such."""
+    import os
+
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match=r"pipe\.toml: is a FIFO \(named pipe\), expected a regular spec file"):
+        load_specs(fifo)
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    with pytest.raises(InputError, match=r"bom\.toml: begins with a UTF-8 byte-order mark \(BOM"):
+        load_specs(bom)

@@ -137,8 +137,9 @@ def test_default_policy_round_trip(solved_072, form, tmp_path, capsys):
     same_actions(imported, policy, model.n_volumes)
     assert imported.model_fingerprint == policy.model_fingerprint
     out = tmp_path / f"{form}.npz"
-    code, res = _run(["import-policy", str(path), "--lambda", "0.72", "-o", str(out)], capsys)
+    code, res = _run(["import-policy", str(path), "--lambda", "0.72", "--strict", "-o", str(out)], capsys)
     assert code == 0, res.err
+    assert "warning" not in res.err  # the vectors belong to this model: nothing to say
     code, res = _run(["simulate", str(out), "--episodes", "200", "--steps", "20", "--json"], capsys)
     assert code == 0, res.err
     code, res = _run(["inspect", str(out), "--volume", "30"], capsys)
@@ -197,6 +198,25 @@ def _tiger_model_policy(tmp_path, text, name="p.policy"):
     ('<!DOCTYPE x [<!ENTITY a "b">]><Policy/>', ["--mission", "tiger"], r"DOCTYPE/ENTITY declaration is refused"),
     (b"\x89PNG\r\n\x1a\n\x00\x00\x00", ["--mission", "tiger"], r"binary data"),
     (appl_xml([[0.0, 0.0, 0.0]], [6], [0], 3, 101), [], r"no vector for volume level 1 \(obsValue 1\)"),
+    # junk is refused where it stands, never dropped (an element, text between vectors, a word,
+    # what Python's float() would take but no C number is)
+    (appl_xml([[1.0, 2.0]], [0], [0], 2, 1).replace(" </Vector>", " <b>3</b> </Vector>"), ["--mission", "tiger"],
+     r"p\.policy:4: vector 1 \(<Vector>\): an element <b> inside <Vector>"),
+    (appl_xml([[1.0, 2.0], [2.0, 1.0]], [0, 0], [0, 0], 2, 1).replace("</Vector>\n<Vector", "</Vector>\n7 8\n<Vector", 1),
+     ["--mission", "tiger"], r"p\.policy:5: text '7 8' inside <AlphaVector>"),
+    ('<Policy><AlphaVector vectorLength="2" numObsValue="1">\n<Vector action="0" obsValue="0">1.5\n'
+     "2 junk</Vector></AlphaVector></Policy>", ["--mission", "tiger"],
+     r"p\.policy:3: vector 1 \(<Vector>\), values: 'junk' is not a number"),
+    ('<Policy><AlphaVector vectorLength="2" numObsValue="1"><Vector action="0" obsValue="0">1_0 2</Vector>'
+     "</AlphaVector></Policy>", ["--mission", "tiger"], r"'1_0' is not a number"),
+    ('<Policy><AlphaVector vectorLength="2" numObsValue="1"><SparseVector action="0" obsValue="0">'
+     "<Entry>0 1.0</Entry>x<Entry>1 2</Entry></SparseVector></AlphaVector></Policy>", ["--mission", "tiger"],
+     r"p\.policy:1: vector 1 \(<SparseVector>\): text 'x' inside <SparseVector>"),
+    # a declared size is checked before it is allocated: 10⁹ doubles per vector
+    ('<Policy><AlphaVector vectorLength="1000000000" numObsValue="1"><SparseVector action="0" obsValue="0">'
+     "<Entry>0 1.0</Entry></SparseVector></AlphaVector></Policy>", ["--mission", "tiger"],
+     r'p\.policy:1: declares <AlphaVector vectorLength="1,000,000,000"> for up to 1 vectors: reading it would '
+     r"take an estimated 14.9 GiB; an APPL .policy file may take at most 2 GiB"),
     (appl_xml([[5.0, 5.0, 0.0]] + [[0.0, 0.0, 0.0]] * 101, [0] + [6] * 101, [0] + list(range(101)), 3, 101), [],
      r"vector 1: attribute 'action' = 0 \('HRMS'\) is infeasible at volume 0"),
 ])
@@ -215,3 +235,40 @@ def test_missing_and_foreign_files(tmp_path, capsys):
     assert code == 2 and "file not found" in res.err
     with pytest.raises(InputError, match="is a directory"):
         read_policy(tmp_path)
+
+
+def test_vectors_of_another_lambda_are_flagged(solved_072, tmp_path, capsys):
+    """The λ = 0.935 policy's vectors imported onto the λ = 0.72 model claim more than that
+    model's fast informed upper bound (by 0.21): a warning, or exit 2 with --strict (nothing
+    written); the same vectors onto their own λ import silently (`model_mismatch` is None)."""
+    from lifedet.formats.appl_policy import model_mismatch
+    from lifedet.policy import rebuild_model
+
+    src = Path(__file__).resolve().parents[3] / "reports" / "policies" / "orbilander-lambda-0.935.npz"
+    p935 = AlphaVectorPolicy.load(src)
+    _m, model935 = rebuild_model(p935, str(src))
+    rows, acts, obs = momdp_rows(p935, model935)
+    path = tmp_path / "l0935.policy"
+    path.write_text(appl_xml(rows, acts, obs, 3, model935.n_volumes))
+    out = tmp_path / "p.npz"
+    code, res = _run(["import-policy", str(path), "--strict", "-o", str(out)], capsys)
+    assert code == 2 and not out.exists()
+    assert (f"{path}: the vectors do not belong to this model" in res.err and "fast informed upper bound" in res.err
+            and "λ = 0.72" in res.err and "--strict" in res.err), res.err
+    code, res = _run(["import-policy", str(path), "-o", str(out)], capsys)
+    assert code == 0 and out.exists()
+    assert "warning: " in res.err and "do not belong to this model" in res.err
+    assert model_mismatch(p935, model935) is None
+    mm = model_mismatch(p935, solved_072[1])
+    assert mm is not None and mm["excess"] == pytest.approx(0.208, abs=1e-3) and mm["levels"] == 101
+
+
+def test_import_never_writes_over_its_input(tmp_path, capsys):
+    """-o naming the .policy (here through a symlink ending in .npz) is refused, naming both."""
+    src = tmp_path / "t.policy"
+    src.write_bytes((DATA / "tiger.policy").read_bytes())
+    link = tmp_path / "t.npz"
+    link.symlink_to(src)
+    code, res = _run(["import-policy", str(src), "--pomdp", str(DATA / "tiger.pomdp"), "-o", str(link)], capsys)
+    assert code == 2 and "-o" in res.err and "FILE.policy" in res.err and "same file" in res.err, res.err
+    assert src.read_bytes() == (DATA / "tiger.policy").read_bytes()

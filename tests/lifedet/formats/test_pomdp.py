@@ -350,3 +350,54 @@ def test_interop_readers_refuse_what_is_not_a_regular_file(reader, tmp_path):
         read("/dev/zero")
     with pytest.raises(InputError, match="is a directory"):
         read(tmp_path)
+
+
+PREAMBLE = "discount: 0.95\nvalues: reward\nstates: {S}\nactions: {A}\nobservations: 2\n"
+
+
+@pytest.mark.parametrize("body, claim", [
+    (PREAMBLE.format(S=100_000_000, A=3), "states: 100,000,000"),
+    (PREAMBLE.format(S=4000, A=3) + "T: * uniform\nO: * uniform\n", "'T: * uniform', 48,000,000 T entries"),
+    (PREAMBLE.format(S=100_000, A=3) + "T: 0\n1.0 0.0 0.0\n", "'T: 0' with a 100,000 × 100,000 matrix"),
+    (PREAMBLE.format(S=2, A=3).replace("observations: 2", "observations: 50000000"), "observations: 50,000,000"),
+])
+def test_declared_sizes_are_checked_before_allocating(tmp_path, body, claim):
+    """A few bytes that declare gigabytes (10⁸ states; `T: * uniform` on 4,000 states, 48 M
+    entries, which the old 60 M entry guard let through to fill the memory; a 10¹⁰-entry
+    matrix) are refused at once, naming the file, the line, the claim and the limit, before
+    the names, entries or matrix are allocated."""
+    import time
+
+    p = tmp_path / "big.pomdp"
+    p.write_text(body)
+    t = time.perf_counter()
+    with pytest.raises(InputError) as ei:
+        read_pomdp(p)
+    msg = str(ei.value)
+    assert time.perf_counter() - t < 5, "refused only after allocating"
+    assert msg.startswith(f"{p}:") and f"declares {claim}" in msg and "GiB" in msg, msg
+    assert "at most 2 GiB" in msg and "MAX_PARSE_BYTES" in msg, msg
+
+
+def test_the_memory_estimate_covers_what_the_reader_allocates(tmp_path):
+    """The estimate (`BYTES_PER_*`) is not below what reading takes: traced allocations of a
+    `T: * uniform` file with 3 M entries (69 bytes an entry; the estimate says 80) stay within it."""
+    import tracemalloc
+
+    from lifedet.formats import pomdp as P
+
+    p = tmp_path / "u.pomdp"
+    p.write_text(PREAMBLE.format(S=1000, A=3) + "T: * uniform\nO: * uniform\n")
+    S, A, Ob = 1000, 3, 2
+    n = A * S * S + A * S * Ob
+    text = p.read_text()
+    est = (P.BYTES_PER_TEXT_BYTE * len(text) + 64 * text.count("\n") + P.BYTES_PER_NAME * (A + S + Ob)
+           + P.BYTES_PER_ACTION_STATE * A * S + P.BYTES_PER_ENTRY * n)
+    tracemalloc.start()
+    try:
+        pf = read_pomdp(p)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert pf.T[0].nnz == S * S
+    assert peak <= est, (peak, est)
