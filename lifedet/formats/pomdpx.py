@@ -29,6 +29,7 @@ The initial belief: `start` (default) = volume 0 at the prior, APPL's single roo
 """
 from __future__ import annotations
 
+import math
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -39,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.errors import InputError
-from lifedet.fileio import atomic_path, read_input_bytes
+from lifedet.fileio import atomic_path, read_input_bytes, refuse_claim
 from lifedet.formats import (
     APPL_DROP,
     clean_distribution,
@@ -53,6 +54,8 @@ from lifedet.model import ActionKind, Model
 
 VOL, LIFE, OBS, ACT, REW = "vol", "life", "outcome", "action", "reward"
 MAX_BYTES = 2 * 1024**3
+BYTES_PER_XML_BYTE = 12  # the element tree of a document, per byte of it
+BYTES_PER_CELL = 16  # an expanded table cell, per index array (meshgrid and its flat copy)
 
 
 @dataclass
@@ -277,7 +280,10 @@ def _table(src: str, el: ET.Element, values: dict[str, tuple[str, ...]], kind: s
             _fail(src, f"<{el.tag}> of '{var}': unknown variable '{n}'")
     ncol = 1 if kind == "reward" else len(values[var])
     dims = [len(values[p]) for p in parents]
-    nrow = int(np.prod(dims)) if dims else 1
+    nrow = math.prod(dims)
+    refuse_claim(src, ".pomdpx file", f"a table of '{var}' with {nrow:,} rows (its parents' values)",
+                 8.0 * nrow)
+    expanded = 0  # cells of the general entries so far (the memory check before each one)
     rows_l: list[np.ndarray] = []
     cols_l: list[np.ndarray] = []
     vals_l: list[np.ndarray] = []
@@ -321,6 +327,10 @@ def _table(src: str, el: ET.Element, values: dict[str, tuple[str, ...]], kind: s
                     _fail(src, f"<{el.tag}> of '{var}', entry {e}: '{t}' is not a value of '{name}'")
                 idx.append(np.array([i]))
         text = (entry.findtext("ValueTable" if kind == "reward" else "ProbTable") or "").split()
+        cells = math.prod(len(i) for i in idx)
+        expanded += cells
+        refuse_claim(src, ".pomdpx file", f"<Instance>{' '.join(toks)}</Instance> of '{var}', {cells:,} "
+                     "cells", 8.0 * nrow + BYTES_PER_CELL * (len(idx) + 1) * expanded)
         grids = np.meshgrid(*idx, indexing="ij")
         flat = [g.ravel() for g in grids]
         if text in (["identity"], ["uniform"]):
@@ -383,6 +393,9 @@ def read_pomdpx(path: str | Path) -> PomdpxFile:
     """Parse a `.pomdpx` file with TBL parameters (ValueEnum or NumValues variables)."""
     src = str(path)
     data = read_input_bytes(src, ".pomdpx file", MAX_BYTES)
+    # ElementTree holds the whole document: ~9 bytes per byte of XML measured (the default
+    # mission's 1.47 MB export parses into 13.5 MB)
+    refuse_claim(src, ".pomdpx file", f"{len(data):,} bytes of XML", BYTES_PER_XML_BYTE * len(data))
     try:
         root = ET.fromstring(data)
     except ET.ParseError as e:
@@ -404,6 +417,7 @@ def read_pomdpx(path: str | Path) -> PomdpxFile:
             return tuple(ve.split())
         nv = el.findtext("NumValues")
         if nv is not None and nv.strip().isdigit():
+            refuse_claim(src, ".pomdpx file", f"<NumValues>{int(nv):,}</NumValues>", 64.0 * int(nv))
             return tuple(f"s{i}" for i in range(int(nv)))
         _fail(src, f"<{el.tag}>: expected <ValueEnum> or <NumValues>")
         return ()

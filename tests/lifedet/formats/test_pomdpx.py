@@ -145,3 +145,23 @@ def test_reader_errors(tmp_path):
         read_pomdpx(bad)
     with pytest.raises(InputError, match="file not found"):
         read_pomdpx(tmp_path / "none.pomdpx")
+
+
+def test_declared_sizes_are_checked_before_allocating(tmp_path):
+    """<NumValues> of 10⁹, and a table whose wildcards expand to 10¹² cells, are refused with
+    the claim and the limit before the values or cells are made."""
+    big = tmp_path / "big.pomdpx"
+    big.write_text('<pomdpx><Variable><StateVar vnamePrev="s0" vnameCurr="s1"><NumValues>1000000000'
+                   "</NumValues></StateVar></Variable></pomdpx>")
+    with pytest.raises(InputError, match=r"big\.pomdpx: declares <NumValues>1,000,000,000</NumValues>: .*"
+                                         r"at most 2 GiB"):
+        read_pomdpx(big)
+    wide = tmp_path / "wide.pomdpx"
+    wide.write_text('<pomdpx><Variable><StateVar vnamePrev="s0" vnameCurr="s1"><NumValues>1000000</NumValues>'
+                    '</StateVar><ActionVar vname="a"><NumValues>1</NumValues></ActionVar></Variable>'
+                    "<Discount>0.9</Discount><StateTransitionFunction><CondProb><Var>s1</Var><Parent>a s0</Parent>"
+                    '<Parameter type="TBL"><Entry><Instance>* * *</Instance><ProbTable>uniform</ProbTable>'
+                    "</Entry></Parameter></CondProb></StateTransitionFunction></pomdpx>")
+    with pytest.raises(InputError, match=r"wide\.pomdpx: declares <Instance>\* \* \*</Instance> of 's1', "
+                                         r"1,000,000,000,000 cells"):
+        read_pomdpx(wide)
