@@ -28,8 +28,10 @@ COMMON = ("id", "kind", "scope", "severity", "description", "paired_with")
 # The largest `horizon` (event kinds) and `steps` (declares_within): the bounded interval
 # iteration costs one operator application per step, at λ = 0.935 about 13 ms per step summed
 # over the refinement rounds a property may use (1.7, 1.6, 3.9 and 6.2 ms at 128k to 892k cells,
-# `python benchmarks/horizon.py`), so 10,000 steps (50 of the paper's 200-step campaigns) bound
-# one property's iteration to about two minutes on a 2-core machine. A longer horizon asks in
+# `python benchmarks/horizon.py`; 25 ms with the machine's two cores shared by five jobs, also
+# with the checked kernels of 39b3cba), so 10,000 steps (50 of the paper's 200-step campaigns)
+# bound one property's iteration to two to four minutes on a 2-core machine (it usually stops
+# much earlier, at a fixpoint: 20,000 steps took 8.7 s in all at λ 0.935). A longer horizon asks in
 # effect for "until the first declaration": use horizon = "sample" (an unbounded iteration
 # with a convergence test, whose cost does not grow with a step count).
 MAX_HORIZON = 10_000
