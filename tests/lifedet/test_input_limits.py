@@ -264,24 +264,27 @@ ROOT = Path(__file__).resolve().parents[2]
 SCANNED = ("lifedet", "verify")
 
 # (module, function, kind) -> why it may read a file without lifedet.fileio. Anything not listed
-# here that reads a file fails the test below; an entry nothing matches any more fails too (keep
-# the list honest when a reader is routed through fileio).
+# here that reads a file fails the test below, and so does an entry that nothing matches any more
+# (keep the list honest). Reads of package data through importlib.resources need no entry.
 ALLOWED = {
-    # outputs, system files, package data
+    # system files, package sources, files a command wrote itself
     ("lifedet/model.py", "available_memory", "open"): "/proc/meminfo: a system file, not an input",
     ("lifedet/cachedir.py", "source_digest", "read_bytes"): "the package's own source files",
     ("verify/selfcheck.py", "run.corrupted", "read_bytes"): "a policy the self-check wrote itself, in its temporary folder",
     ("lifedet/experiments/backends.py", "run_remote", "read_bytes"):
         "the result file a job wrote itself, in its temporary folder",
-    # study and executor files: helpers h-study and h-executor (issue 18) route these; drop the
-    # entries with them
-    ("lifedet/experiments/backends.py", "remote_job", "read_bytes"): "issue 18, h-study: a study's policy",
-    ("lifedet/experiments/jobs.py", "load_run", "read_text"): "issue 18, h-study: a cached run file",
-    ("lifedet/experiments/study.py", "read_rows", "read_text"): "issue 18, h-study: rows.jsonl",
-    ("lifedet/experiments/study.py", "StudyFolder.manifest", "read_text"): "issue 18, h-study: study.json",
-    ("lifedet/executor.py", "sha256_file", "open"): "issue 18, h-executor: the executor's files",
-    ("lifedet/executor.py", "ExecutorFiles.sha256", "read_bytes"): "issue 18, h-executor: the executor's files",
-    ("lifedet/executor.py", "find_module", "read_text"): "issue 18, h-executor: the executor's files",
+}
+# Study and executor inputs, which helpers h-study and h-executor route through fileio (issue 18):
+# allowed until then; remove each entry when its read is routed (not checked for staleness, so
+# that merging those branches does not fail this test).
+PENDING = {
+    ("lifedet/experiments/backends.py", "remote_job", "read_bytes"): "a study's policy file",
+    ("lifedet/experiments/jobs.py", "load_run", "read_text"): "a study's cached run file",
+    ("lifedet/experiments/study.py", "read_rows", "read_text"): "rows.jsonl",
+    ("lifedet/experiments/study.py", "StudyFolder.manifest", "read_text"): "study.json",
+    ("lifedet/executor.py", "sha256_file", "open"): "the executor's files",
+    ("lifedet/executor.py", "ExecutorFiles.sha256", "read_bytes"): "the executor's files",
+    ("lifedet/executor.py", "find_module", "read_text"): "the executor's header",
 }
 # a module that is the guarded reader itself
 READER_MODULES = {"lifedet/fileio.py"}
@@ -295,6 +298,19 @@ _LOADERS = {("np", "load"), ("numpy", "load"), ("np", "fromfile"), ("np", "loadt
 def _is_bytesio(node: ast.AST) -> bool:
     return (isinstance(node, ast.Call) and
             (getattr(node.func, "attr", None) == "BytesIO" or getattr(node.func, "id", None) == "BytesIO"))
+
+
+def _package_data(node: ast.AST) -> bool:
+    """A read whose receiver comes from `importlib.resources.files(...)`: package data."""
+    while isinstance(node, (ast.Attribute, ast.Call)):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if (isinstance(f, ast.Attribute) and f.attr == "files" or isinstance(f, ast.Name) and f.id == "files"):
+                return True
+            node = f
+        else:
+            node = node.value
+    return False
 
 
 def _write_mode(call: ast.Call) -> bool:
@@ -331,7 +347,7 @@ def input_reads(source: str) -> list[tuple[str, int, str]]:
                 if isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and (f.value.id, "open") in _LOADERS:
                     kind = f"{f.value.id}.open"
             elif isinstance(f, ast.Attribute) and f.attr in ("read_text", "read_bytes"):
-                kind = f.attr
+                kind = None if _package_data(f.value) else f.attr
             elif isinstance(f, ast.Attribute) and isinstance(f.value, ast.Name) and (f.value.id, f.attr) in _LOADERS:
                 if not (f.attr == "load" and node.args and _is_bytesio(node.args[0])):
                     kind = f"{f.value.id}.{f.attr}"
@@ -345,7 +361,7 @@ def input_reads(source: str) -> list[tuple[str, int, str]]:
 
 def test_the_scan_finds_every_way_of_reading_a_file():
     """The scanner below must be able to fail: each reader in this snippet is found, the
-    outputs and in-memory loads are not."""
+    outputs, in-memory loads and package data are not."""
     snippet = textwrap.dedent('''
         import json, tomllib, numpy as np
         from pathlib import Path
@@ -366,6 +382,8 @@ def test_the_scan_finds_every_way_of_reading_a_file():
             with open(p, mode="ab") as f: f.write(data)
             with p.open("w") as f: pass
             return np.load(io.BytesIO(data)), json.loads(data)
+        def package_data():
+            return resources.files("verify").joinpath("kernels.c").read_bytes()
     ''')
     got = input_reads(snippet)
     assert [(fn, kind) for fn, _, kind in got] == [
@@ -389,7 +407,7 @@ def test_no_module_reads_an_input_without_the_guarded_reader():
                 key = (rel, fn, kind)
                 if key in ALLOWED:
                     seen.add(key)
-                else:
+                elif key not in PENDING:
                     bad.append(f"{rel}:{line}: {fn}: {kind}")
     assert not bad, "inputs read without lifedet.fileio:\n" + "\n".join(bad)
     stale = sorted(set(ALLOWED) - seen)
