@@ -45,6 +45,7 @@ BYTES_PER_ENTRY = 80  # a T/O entry: stored (3 × int32 + float64), joined, de-d
 BYTES_PER_TEXT_BYTE = 4  # the file's bytes, its text, its lines and a line's tokens
 BYTES_PER_NAME = 64  # a state / action / observation name (a str in a tuple; a dict entry if named)
 BYTES_PER_ACTION_STATE = 80  # R(a, s), the rows of T[a] and O[a], their sums, the start vector
+BYTES_PER_REWARD_PAIR = 250  # an (a, s) an R statement by end state or observation covers (300k: 74 MB)
 SUM_TOL = 1e-5  # a T or O row may be off by this much (APPL's own check), then is renormalised
 KEYWORDS = ("discount", "values", "states", "actions", "observations", "start", "T", "O", "R")
 
@@ -256,6 +257,7 @@ class _Parser:
         self.chunks: dict[str, list[tuple[np.ndarray, ...]]] = {k: [] for k in "TO"}
         self.n_entries = {k: 0 for k in "TO"}
         self.r_records: list[tuple] = []
+        self.r_pairs = 0  # (action, start state) pairs of R statements by end state / observation
         self.seq = 0
 
     # -- sizes and names -----------------------------------------------------------------------
@@ -271,7 +273,7 @@ class _Parser:
         A, S, Ob = n.get("actions", 1), n.get("states", 1), n.get("observations", 0)
         entries = self.n_entries["T"] + self.n_entries["O"] + more_entries
         need = (self.text_need + BYTES_PER_NAME * (A + S + Ob) + BYTES_PER_ACTION_STATE * A * S
-                + BYTES_PER_ENTRY * entries)
+                + BYTES_PER_ENTRY * entries + BYTES_PER_REWARD_PAIR * self.r_pairs)
         refuse_claim(f"{self.source}:{self.tok.line}", ".pomdp file", claim, need)
 
     def resolve(self, kind: str, t: str, what: str) -> np.ndarray | None:
@@ -447,10 +449,17 @@ class _Parser:
         self.need_sizes("'R'")
         S, Ob = self.n("states"), self.n("observations")
         tok.expect(":", "after 'R'")
-        a = self.full("actions", self.resolve("actions", tok.next("an action"), "R: action"))
+        at = tok.next("an action")
+        a = self.full("actions", self.resolve("actions", at, "R: action"))
         tok.expect(":", "after the action of 'R' (R: action : start-state ...)")
-        s = self.full("states", self.resolve("states", tok.next("a start state"), "R: start state"))
+        st = tok.next("a start state")
+        s = self.full("states", self.resolve("states", st, "R: start state"))
         self.seq += 1
+        if tok.peek() != ":" or tok.peek(1) != "*" or tok.peek(2) != ":" or tok.peek(3) != "*":
+            # not `R: a : s : * : * v` (one value per (a, s)): every (a, s) pair is kept apart
+            self.r_pairs += len(a) * len(s)
+            self.fits(f"'R: {at} : {st} …', by end state or observation, for {len(a) * len(s):,} "
+                      f"(action, start state) pairs ({self.r_pairs:,} in all)")
         if tok.peek() != ":":
             mat = _numbers(tok, S * Ob, "a reward matrix (end states × observations)", self.size).reshape(S, Ob)
             self.r_records.append((self.seq, a, s, None, None, mat, "matrix"))

@@ -360,11 +360,13 @@ PREAMBLE = "discount: 0.95\nvalues: reward\nstates: {S}\nactions: {A}\nobservati
     (PREAMBLE.format(S=4000, A=3) + "T: * uniform\nO: * uniform\n", "'T: * uniform', 48,000,000 T entries"),
     (PREAMBLE.format(S=100_000, A=3) + "T: 0\n1.0 0.0 0.0\n", "'T: 0' with a 100,000 × 100,000 matrix"),
     (PREAMBLE.format(S=2, A=3).replace("observations: 2", "observations: 50000000"), "observations: 50,000,000"),
+    (PREAMBLE.format(S=1_000_000, A=10) + "R: * : * : 0 : * 1\n",
+     "'R: * : * …', by end state or observation, for 10,000,000 (action, start state) pairs"),
 ])
 def test_declared_sizes_are_checked_before_allocating(tmp_path, body, claim):
     """A few bytes that declare gigabytes (10⁸ states; `T: * uniform` on 4,000 states, 48 M
     entries, which the old 60 M entry guard let through to fill the memory; a 10¹⁰-entry
-    matrix) are refused at once, naming the file, the line, the claim and the limit, before
+    matrix; rewards by end state for 10⁷ (action, state) pairs) are refused at once, naming the file, the line, the claim and the limit, before
     the names, entries or matrix are allocated."""
     import time
 
