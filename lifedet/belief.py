@@ -23,6 +23,7 @@ pits the two against each other.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -67,12 +68,13 @@ def expit(l):
     scipy computes 1 / (1 + exp(−l)) with the C library's exp; numpy's own (SIMD) exp differs
     from it in the last bit on ~4 % of inputs, so short arrays and scalars use the same formula
     with `math.exp` (the C library's), element by element — no `import scipy.special` (0.3 s)
-    for `solve` — and long arrays call scipy's ufunc, which gives the same bits faster
+    for `solve` — and long arrays (or any, once scipy.special is imported anyway) call scipy's
+    ufunc, which gives the same bits faster
     (tests/lifedet/test_belief.py checks both on every belief the committed policies visit)."""
     if np.ndim(l) == 0:
         return np.float64(1.0 / (1.0 + _exp(-float(l))))
     a = np.asarray(l, dtype=float)
-    if a.size >= SCIPY_FROM:
+    if a.size >= SCIPY_FROM or "scipy.special" in sys.modules:  # imported already: use it
         from scipy.special import expit as _expit
 
         return _expit(a)

@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.special  # noqa: F401  (belief.expit then uses scipy's ufunc: the same bits, faster on short arrays)
 
 from lifedet import belief as B
 from lifedet.errors import InputError
@@ -133,11 +134,12 @@ class CellGrid:
     def of_logodds(self, l: np.ndarray) -> np.ndarray:
         """The cell whose closure holds each log-odds value (±inf: the certainty points)."""
         l = np.asarray(l, dtype=float)
-        with np.errstate(invalid="ignore"):
-            i = np.floor((l - self.lprior) / self.h + self.K)
-        c = np.where(i < 0, 1, np.where(i >= 2 * self.K, 2 * self.K + 2, 2 + np.nan_to_num(i, nan=0.0)))
-        c = np.where(l == -np.inf, 0, np.where(l == np.inf, self.n - 1, c))
-        return c.astype(np.int64)
+        c = np.clip(np.floor((l - self.lprior) * (1.0 / self.h) + self.K), -1, 2 * self.K) + 2
+        c = c.astype(np.int64)
+        if not np.isfinite(l).all():
+            c[l == -np.inf] = 0
+            c[l == np.inf] = self.n - 1
+        return c
 
     def of_belief(self, b: np.ndarray) -> np.ndarray:
         b = np.asarray(b, dtype=float)
@@ -245,6 +247,7 @@ class RuledSarsop:
         self.ulo = np.repeat(v_lo, self.J, axis=0)
         self.uhi = np.repeat(v_hi, self.J, axis=0)
         self.uprior = np.max(fib @ m.prior, axis=0).repeat(self.J)  # the prior point per state
+        self.points: list[dict[float, float]] = [{} for _ in range(self.S)]  # exact beliefs backed up
         self.cL = np.array([self.low[self.state(x, 0)].value(self.prior_b) for x in range(self.X)])
         self.cU = self.uprior[::self.J].copy()
 
@@ -263,11 +266,18 @@ class RuledSarsop:
     # -- values ----------------------------------------------------------------------------
 
     def upper_at(self, s: int, b: np.ndarray) -> np.ndarray:
-        """The upper bound at beliefs b of state s: the line of each belief's cell (the prior
-        point's own value at the prior of counter level 0)."""
+        """The upper bound at beliefs b of state s: the line of each belief's cell, or a point's
+        own backed-up value where b is exactly a belief backed up before (trials revisit the
+        same posteriors, bit for bit), and the prior's value at the prior of counter level 0."""
         b = np.asarray(b, dtype=float)
         c = self.grid.of_belief(b)
         v = _line_at(self.ulo[s, c], self.uhi[s, c], self.grid.blo[c], self.grid.bhi[c], b)
+        pts = self.points[s]
+        if pts:
+            for i, bi in enumerate(b.tolist()):
+                u = pts.get(bi)
+                if u is not None and u < v[i]:
+                    v[i] = u
         if s % self.J == 0:
             v = np.where(b == self.prior_b, np.minimum(v, self.uprior[s]), v)
         return v
@@ -426,9 +436,12 @@ class RuledSarsop:
         self._cell_backup(s, int(self.grid.of_belief(np.array([b]))[0]))
         qU, kids = self._upper_q(s, b)
         a_up = int(np.argmax(qU))
-        if j == 0 and b == self.prior_b and qU[a_up] < self.uprior[s]:
-            self.uprior[s] = qU[a_up]
-            self.cU[x] = qU[a_up]
+        u = float(qU[a_up])
+        if u < self.points[s].get(b, np.inf):
+            self.points[s][b] = u
+        if j == 0 and b == self.prior_b and u < self.uprior[s]:
+            self.uprior[s] = u
+            self.cU[x] = u
         return qU, a_up, kids
 
     def gap(self, s: int, b: float, qmax: float | None = None) -> float:
