@@ -294,9 +294,11 @@ def test_hostile_names_cannot_end_a_comment_or_a_string(hand_policy, default_mod
 # ---------------------------------------------------------------------------------------------
 # byte-identical output: the generator's text, pinned by digests of what it wrote before its C
 # moved into jinja2 templates (tests/data/executor-golden.json, written once by the old code).
-# The cases run in a child with PYTHONHASHSEED=0 and an empty model cache: pgmpy's elimination
-# order follows set iteration, so a model built from scratch can differ in a last bit of one
-# likelihood between processes (the fingerprint rounds it away; the executor's LLRs do not).
+# The cases run in a child with its own, empty model cache. The digests were written again once,
+# when the likelihoods stopped depending on the hash seed (lifedet.bayesnet queries a numbered
+# network): the last bit of some likelihoods moved, and with them the executor's LLR tables; with
+# the previous bayesnet.py and PYTHONHASHSEED=0 the templated generator still reproduced the
+# original digests exactly (checked before rewriting them).
 
 GOLDEN = Path(__file__).resolve().parents[1] / "data" / "executor-golden.json"
 ROOT = Path(__file__).resolve().parents[2]
