@@ -81,7 +81,8 @@ def exit_code(inp: Inputs) -> int:
 
 def banner(inp: Inputs) -> dict:
     rows = inp.report.rows
-    if inp.selfcheck is not None and not inp.selfcheck.passed:
+    so = inp.report.meta.get("second_opinion")
+    if (inp.selfcheck is not None and not inp.selfcheck.passed) or (so is not None and not so["agree"]):
         word, cls = "TOOL CHECK FAILED", "tool"
     elif any(r.blocking for r in rows) or exit_code(inp) == ExitCode.VIOLATION:
         word, cls = "FAIL", "fail"
@@ -339,6 +340,22 @@ def simulation_section(inp: Inputs) -> dict | None:
 # rendering
 
 
+def second_opinion_section(so: dict | None) -> dict | None:
+    """Storm's numbers beside ours for the tool-confidence section (`verify.storm`)."""
+    if not so:
+        return None
+    from lifedet.jsonsafe import number
+
+    def iv(a, b) -> str:  # ten digits: the engines agree far beyond the verdicts' four
+        return f"[{number(a):.10g}, {number(b):.10g}]"
+
+    return {"engine": so["engine"], "agree": so["agree"], "seconds": so.get("seconds"),
+            "rows": [{"id": r["id"], "quantity": r["quantity"], "ours": iv(r["ours"]["lower"], r["ours"]["upper"]),
+                      "storm": iv(r["storm"]["min"], r["storm"]["max"]), "method": r["storm"]["method"],
+                      "states": r["model"]["states"], "agree": r["agree"], "problems": r["problems"]}
+                     for r in so["rows"]]}
+
+
 def build(inp: Inputs) -> dict:
     """Everything the template shows, as plain data."""
     from lifedet import figures
@@ -368,7 +385,8 @@ def build(inp: Inputs) -> dict:
         "cases": [{"name": c.name, "expected": c.expected, "observed": c.observed, "caught": c.caught}
                   for c in inp.selfcheck.cases]}
     meta = inp.report.meta
-    return {"title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
+    return {"second_opinion": second_opinion_section(meta.get("second_opinion")),
+            "title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
             "banner": banner(inp), "properties": property_rows(inp), "failures": failures(inp, figures),
             "findings": findings(inp), "figures": figs, "alpha_volume": alpha_x, "stats": stats,
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),

@@ -43,6 +43,9 @@ class Report:
 
     @property
     def exit_code(self) -> int:
+        so = self.meta.get("second_opinion")
+        if so is not None and not so["agree"]:  # another engine contradicts a proved interval
+            return ExitCode.INTERNAL
         return exit_code(self.rows, self.strict)
 
 
@@ -141,12 +144,31 @@ def render_table(report: Report) -> str:
     lines.append(f"{len(report.rows)} properties: {c[Status.PROVED]} proved, {c[Status.VIOLATED]} violated, "
                  f"{c[Status.INCONCLUSIVE]} inconclusive; exit {report.exit_code}"
                  + (f" (policy {_clean(m.get('policy', ''))}, λ = {m.get('lambda')})" if m else ""))
+    if m.get("second_opinion"):
+        lines += [""] + second_opinion_lines(m["second_opinion"])
     for r in report.rows:
         if r.verdict.status == Status.VIOLATED and r.verdict.trace is not None:
             lines.append("")
             lines.append(f"trace for {_clean(r.prop.id)} ({r.prop.scope.value}):")
             lines += ["  " + _clean(t) for t in format_trace(r.verdict.trace)]
     return "\n".join(lines)
+
+
+def second_opinion_lines(so: dict) -> list[str]:
+    """Storm's interval beside ours, one line per quantity (`verify.storm.second_opinion`)."""
+    from lifedet.jsonsafe import number
+
+    def iv(a, b) -> str:
+        return f"[{_sci(number(a))}, {_sci(number(b))}]"
+
+    out = [f"second opinion ({so['engine']}): "
+           + ("every proved interval contains Storm's value" if so["agree"] else
+              f"DISAGREES on {', '.join(_clean(i) for i in so['disagreements'])}")]
+    for r in so["rows"]:
+        out.append(f"  {'agree   ' if r['agree'] else 'DISAGREE'}  {_clean(r['id']):<52} ours "
+                   f"{iv(r['ours']['lower'], r['ours']['upper']):<24} Storm {iv(r['storm']['min'], r['storm']['max'])}")
+        out += [f"            {_clean(p)}" for p in r["problems"]]
+    return out
 
 
 def _sci(v: float) -> str:

@@ -17,14 +17,22 @@ from verify.report import Report
 
 def verify_policy(policy_path: str | Path, specs: str | Path | None = None, *,
                   mission_path: str | None = None, allow_mismatch: bool = False,
-                  strict: bool = False) -> Report:
-    """Load a policy and specs, rebuild the model, check every property: a `Report`."""
+                  strict: bool = False, second_opinion: str | None = None) -> Report:
+    """Load a policy and specs, rebuild the model, check every property: a `Report`.
+    `second_opinion="storm"` has Storm re-compute every proved interval (`verify.storm`;
+    its rows in `meta["second_opinion"]`, a disagreement makes the exit code 3)."""
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
     from verify import properties as P
     from verify import report as R
     from verify.specs import default_specs_dir, load_specs
     from verify.subject import Subject
 
+    if second_opinion not in (None, "storm"):
+        raise ValueError(f"unknown second opinion {second_opinion!r} (expected 'storm')")
+    if second_opinion == "storm":
+        from verify.storm import load_stormpy
+
+        load_stormpy()  # missing: an input problem, reported before the run
     t0 = time.perf_counter()
     policy = AlphaVectorPolicy.load(policy_path)
     specs_path = default_specs_dir() if specs is None else specs
@@ -33,6 +41,12 @@ def verify_policy(policy_path: str | Path, specs: str | Path | None = None, *,
     t_model = time.perf_counter() - t0
     subject = Subject(model, policy, mission, thresholds=P.thresholds_of(props))
     results = P.run(subject, props)
+    t_run = time.perf_counter()
+    opinion = None
+    if second_opinion == "storm":
+        from verify import storm
+
+        opinion = storm.second_opinion(subject, results)
     rows = tuple(R.Row(p, v, dt) for p, v, dt in results)
     meta = {
         "policy": str(policy_path), "specs": str(specs_path),
@@ -47,6 +61,9 @@ def verify_policy(policy_path: str | Path, specs: str | Path | None = None, *,
         "timing": {"model_s": round(t_model, 3), "total_s": round(time.perf_counter() - t0, 3),
                    **{k: round(v, 3) for k, v in subject.timings.items()}},
     }
+    if opinion is not None:
+        meta["timing"]["second_opinion_s"] = round(time.perf_counter() - t_run, 3)
+        meta["second_opinion"] = opinion
     return R.Report(rows, meta, strict=strict)
 
 

@@ -2,8 +2,9 @@
 
 Exit codes: 0 nothing critical or major violated, 1 a critical or major property violated (or,
 with --strict, any property inconclusive), 2 unusable input (bad policy or spec file, model
-fingerprint mismatch without --allow-mismatch), 3 an internal error (or, with --html, the
-tool's self-check on seeded defects failed).
+fingerprint mismatch without --allow-mismatch, --second-opinion storm without stormpy), 3 an
+internal error (or, with --html, the tool's self-check on seeded defects failed; or, with
+--second-opinion storm, Storm contradicts a proved interval).
 """
 from __future__ import annotations
 
@@ -31,6 +32,9 @@ def register(sub) -> None:
     p.add_argument("--junit", metavar="FILE", default=None, help="write JUnit XML to FILE "
                    "(one testcase per property)")
     p.add_argument("--strict", action="store_true", help="exit 1 on inconclusive verdicts too")
+    p.add_argument("--second-opinion", choices=["storm"], default=None,
+                   help="re-compute every proved interval with the model checker Storm on the same "
+                        "abstraction (needs the extra: pip install 'lifedet[storm]'); exit 3 if it disagrees")
     p.add_argument("--html", metavar="FILE", default=None,
                    help="also write the validation report of this run (with the tool self-check; "
                         "exit 3 if that check fails)")
@@ -38,15 +42,24 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lifedet.errors import ExitCode, InputError
     from lifedet.fileio import write_text
     from lifedet.memory import return_large_frees
     from verify import report as R
     from verify.run import verify_policy
 
     return_large_frees()  # the verifier's arrays go back to the system when dropped
+    if args.second_opinion == "storm":
+        from verify.storm import StormMissing, load_stormpy
+
+        try:
+            load_stormpy()
+        except StormMissing as e:
+            raise InputError(f"--second-opinion storm: {e}") from None
 
     rep = verify_policy(args.policy, args.specs, mission_path=args.mission,
-                        allow_mismatch=args.allow_mismatch, strict=args.strict)
+                        allow_mismatch=args.allow_mismatch, strict=args.strict,
+                        second_opinion=args.second_opinion)
     text = R.render_table(rep)
     if args.json_out:
         write_text(args.json_out, R.dumps(rep) + "\n")
@@ -57,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr)
     else:
         print(text)
+    code = rep.exit_code
     if args.html:
         from verify import html as H
         from verify.run import report_policy
@@ -66,5 +80,11 @@ def run(args: argparse.Namespace) -> int:
                                   command=H.command_line(), verified=rep)
         write_text(args.html, page)
         print(f"report: {args.html} ({H.banner(inp)['word']})", file=sys.stderr)
-        return H.exit_code(inp)
-    return rep.exit_code
+        code = H.exit_code(inp)
+    opinion = rep.meta.get("second_opinion")
+    if opinion is not None and not opinion["agree"]:
+        print("lifedet: internal error: second opinion disagrees: Storm contradicts the proved "
+              f"interval of {', '.join(opinion['disagreements'])} (details in the JSON: second_opinion.rows)",
+              file=sys.stderr)
+        return ExitCode.INTERNAL
+    return code
