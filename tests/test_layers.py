@@ -35,7 +35,7 @@ LAYERS = {
     "verify.abstraction": 8,
     "verify.subject": 9,
     "verify.properties": 10, "verify.specs": 10, "verify.executor": 10,
-    "verify.report": 11, "verify.selfcheck": 11, "verify.html": 11,
+    "verify.report": 11, "verify.selfcheck": 11, "verify.html": 11, "verify.storm": 11,
     "verify.run": 12, "verify.study": 12,
     "lifedet.cli": 13, "lifedet.__main__": 13,
 }
