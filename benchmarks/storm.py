@@ -122,8 +122,10 @@ def verify_pair(policy: Path, work: Path) -> None:
 def largest(policy: Path, max_refine: int, cap: float, max_seconds: float) -> None:
     print(f"largest abstraction Storm takes (λ 0.935 closed loop, grid refined k times; address space "
           f"capped at {cap:g} GiB, {max_seconds:g} s per size):")
-    print(f"  {'k':>2} {'cells':>9} {'reachable':>9} {'hyperedges':>10} {'quantity':<30} {'states':>9} "
-          f"{'transitions':>11} {'ours s':>7} {'export s':>8} {'Storm s':>8} {'peak MiB':>8}")
+    print("  (build: our abstraction; ours: our interval iteration of the quantity; export: to Storm's "
+          "format and into Storm; Storm: its model checking, minimum and maximum)")
+    print(f"  {'k':>2} {'cells':>9} {'reachable':>9} {'hyperedges':>10} {'build s':>7} {'quantity':<30} "
+          f"{'states':>9} {'transitions':>11} {'ours s':>7} {'export s':>8} {'Storm s':>8} {'peak MiB':>8}")
     best = None
     for k in range(max_refine + 1):
         rec, wall, err = _run(_LARGEST, [str(k), str(policy), str(cap)], timeout=max_seconds)
@@ -131,7 +133,8 @@ def largest(policy: Path, max_refine: int, cap: float, max_seconds: float) -> No
             print(f"  {k:>2} failed after {wall:.0f} s: {err}")
             break
         for r in rec["rows"]:
-            print(f"  {k:>2} {rec['cells']:>9,} {rec['reachable']:>9,} {rec['hyperedges']:>10,} {r['id']:<30} "
+            print(f"  {k:>2} {rec['cells']:>9,} {rec['reachable']:>9,} {rec['hyperedges']:>10,} "
+                  f"{rec['build_s']:>7.2f} {r['id']:<30} "
                   f"{r['states']:>9,} {r['transitions']:>11,} {r['ours_s']:>7.2f} {r['export_s']:>8.2f} "
                   f"{r['storm_s']:>8.2f} {rec['rss_mib']:>8.0f}" + ("" if r["agree"] else "  DISAGREES"))
         best = rec

@@ -37,28 +37,38 @@ itself. (A box of per-hyperedge intervals [min(p_lo, p_hi), max(p_lo, p_hi)] —
 MDP — would be a looser relaxation; Storm's interval models, robust or cooperative, are not
 needed.) So Storm's Pmin and Pmax (Rmin, Rmax) are the least fixpoints (for N steps: the N-step
 values) of the very operators our iteration applies, in exact arithmetic and without our
-outward rounding: lower ≤ Pmin ≤ Pmax ≤ upper, start by start. Our rounding widens every sum
-by at least the relative error p_rel of the float p_h (`Abstraction.p_rel`), and Storm is given
-those floats, so the containment holds for Storm's model as well as for the real probabilities.
+outward rounding: lower ≤ Pmin ≤ Pmax ≤ upper, start by start (our lower iterate rises from 0
+to the least fixpoint, our upper one falls from a sound overestimate; both operators are
+monotone). So ours contains Storm's, and equals it up to our rounding where our iteration
+converged: not the direction of a relaxation (where Storm's would contain ours and could hide
+an error), so a lower bound too high or an upper bound too low shows, by any margin above the
+tolerance. Our rounding widens every sum by at least the relative error p_rel of the float p_h
+(`Abstraction.p_rel`), and Storm is given those floats, so the containment holds for Storm's
+model as well as for the real probabilities.
 Both engines read the same abstraction: agreement checks the iteration (and its rounding,
 sweep order, stopping rule, the checkers' inputs), not the abstraction's soundness — the exact
 closed loops of small models (`exact_closed_loop`) check that.
 
 **Tolerance.** In exact mode (`exact=True`: rational numbers, Storm's exact environment; small
-models only) there is none. In floating point Storm does not round outward:
+models only: the rationals of 400 steps grow too long for the full abstraction) there is none.
+In floating point Storm does not round outward; what it computes carries:
 
-* N steps are N·(2 + 1) multiply-and-add passes; each value is a sum of at most m non-negative
-  products (m the longest row plus the hyperedges merged into one entry), so it errs by at most
-  the relative γ = (m + 1)·2⁻⁵³, and K Storm steps by (1 + γ)^K − 1 (all terms are non-negative:
-  the error is relative, also at 1e-31), plus K·m·2⁻¹⁰⁷⁴ for underflow;
-* unbounded values come from Storm's sound value iteration (`PRECISION` relative), an interval
-  that holds in exact arithmetic; it is widened by the float error of `FLOAT_UPDATES` updates on
-  a path, FLOAT_UPDATES·(m + 1)·2⁻⁵³ relative (Storm stops well before: the closed loop is a
-  chain of small strongly connected components).
+* "within N steps": K = 2N − 1 passes of one multiply-and-add per row; a row's value is a sum
+  of at most m non-negative products (m: the longest row plus the hyperedges merged into one
+  of its entries), so each pass errs by at most the relative γ = (m + 1)·2⁻⁵³ and K passes by
+  (1 + γ)^K − 1 — a bound derived, not estimated, and relative (all terms are non-negative), so
+  it holds at 1e-31 too — plus K·m·2⁻¹⁰⁷⁴ for underflow;
+* unbounded values: Storm's sound environment (topological solver, sound iterations) returns
+  an interval at relative precision `PRECISION` that holds in exact arithmetic; it is widened by
+  the float error of `FLOAT_UPDATES` updates on a path, FLOAT_UPDATES·(m + 1)·2⁻⁵³ relative. That
+  is an allowance, not a derivation (Storm reports no iteration count): the closed loop is
+  nearly acyclic (at λ = 0.935 Storm finds 1.05 states per strongly connected component and
+  chains of 35 components), so far fewer updates lie on any path.
 
 Our lower bound above Storm's minimum (or our upper bound below Storm's maximum) beyond that
 tolerance is a disagreement; so is a verdict interval that is not the one re-derived here. How
-much wider ours is than Storm's is reported, not judged.
+much wider ours is than Storm's (our outward rounding, and the stopping rule of `IV.unbounded`)
+is reported, not judged: a looser interval is still a true one.
 """
 from __future__ import annotations
 
@@ -150,7 +160,7 @@ class Export:
     """The MDP handed to Storm for one query."""
 
     model: Any  # a stormpy SparseMdp (float or Rational)
-    state: np.ndarray  # Storm state of each graph node (−1: not exported)
+    state: np.ndarray  # Storm state of each graph node (the sink "done" where the iteration holds 0)
     formulas: tuple[str, str]  # (minimum, maximum)
     exact: bool
     steps: int | None  # Storm's step bound
@@ -472,9 +482,11 @@ def compare(q: Query, sv: StormValues, limit: int = 5) -> Comparison:
     else:
         L, U = q.lower.tolist(), q.upper.tolist()
     where = q.describe or (lambda c: {"node": int(c)})
+    def widen(x, sign: int):  # Storm's bound moved out by the float tolerance (exact: unchanged)
+        return x if ex.exact or x == math.inf else x * (1 + sign * rel) + sign * ab
+
     for i, c in enumerate(q.starts.tolist()):
-        top_min = sv.min_hi[i] * (1 + rel) + ab if sv.min_hi[i] != math.inf else math.inf
-        low_max = sv.max_lo[i] * (1 - rel) - ab if sv.max_lo[i] != math.inf else math.inf
+        top_min, low_max = widen(sv.min_hi[i], 1), widen(sv.max_lo[i], -1)
         if L[i] > top_min:
             problems.append(f"start {_where(where(c))}: our lower bound {float(L[i]):.17g} exceeds Storm's "
                             f"minimum {float(sv.min_hi[i]):.17g}")
@@ -491,7 +503,7 @@ def compare(q: Query, sv: StormValues, limit: int = 5) -> Comparison:
                             f"[{lo!r}, {hi!r}]: the second opinion did not check the verdict's quantity")
         if q.trace_lower and rlo > lo:
             smax = max((float(x) for x in sv.max_hi), default=0.0)
-            if rlo > smax * (1 + rel) + ab:
+            if rlo > widen(smax, 1):
                 problems.append(f"the verdict's lower bound {rlo!r} (a replayed trace) exceeds Storm's maximum {smax!r}")
     return Comparison(q, sv, tuple(problems))
 

@@ -97,6 +97,8 @@ TINY_MP = {"biotic": 0.995, "abiotic": 0.995}  # it declares e.g. biotic at 0.99
 
 @needs_storm
 def test_exact_storm_agrees_with_every_interval_on_the_capacity_3_model(tiny):
+    from verify import storm
+
     mission, model, policy = tiny
     s = Subject(model, policy, mission, thresholds=(0.995, 0.005))
     props = _interval_kinds(TINY_MP, 12)
@@ -109,6 +111,12 @@ def test_exact_storm_agrees_with_every_interval_on_the_capacity_3_model(tiny):
             lo, hi = c.query.interval()
             smin, smax = c.storm_interval()
             assert lo <= smin <= smax <= hi
+            # the float model (Storm's binary format) gives the exact values within its tolerance
+            f = storm.compare(c.query, storm.check(c.query))
+            rel, _ = f.storm.exported.tolerance()
+            for a, b in zip(f.storm_interval(), (smin, smax)):
+                assert abs(a - b) <= max(rel, storm.PRECISION) * 2 * abs(b), (pid, a, b)
+            assert f.agree
             seen += 1
     assert seen == len(props) + 1  # mean steps has two quantities (steps and volume)
 
