@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lifedet.cli import common as C
 from lifedet.cli.common import npz_path
 
 NAME = "check-executor"
@@ -27,11 +28,12 @@ ORDER = 76
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="prove a generated C executor equal to the verified regions and update",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("directory", metavar="DIR", help="folder written by `lifedet export-executor`")
-    p.add_argument("policy", metavar="POLICY", type=npz_path, help="the policy.npz it was generated from")
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help="rebuild the model from this mission instead of the one embedded in the policy")
-    p.add_argument("--specs", metavar="SPECS", default=None,
+    C.input_arg(p, "directory", metavar="DIR", help="folder written by `lifedet export-executor`")
+    C.input_arg(p, "policy", metavar="POLICY", type=npz_path, help="the policy.npz it was generated from")
+    C.tag(p.add_argument("--mission", metavar="FILE", default=None,
+                         help="rebuild the model from this mission instead of the one embedded in the policy"),
+          C.MISSION_INPUT)
+    C.input_arg(p, "--specs", metavar="SPECS", default=None,
                    help="spec folder or file whose belief thresholds cut the abstraction's cells, as "
                         "`lifedet verify POLICY SPECS` does (default: the shipped pre-launch set)")
     p.add_argument("--cc", default="cc", help="the C compiler (default: cc)")

@@ -134,7 +134,7 @@ def label(action: argparse.Action) -> str:
     """How a message names an argument: its flags (`-o/--output`) or its metavar (`POLICY`)."""
     if action.option_strings:
         return "/".join(action.option_strings)
-    return str(action.metavar or action.dest).upper()
+    return str(action.metavar) if action.metavar else str(action.dest).upper()
 
 
 def tagged_paths(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[dict, dict, dict]:

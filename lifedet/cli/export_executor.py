@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 
+from lifedet.cli import common as C
 from lifedet.cli.common import npz_path
 
 NAME = "export-executor"
@@ -20,13 +21,22 @@ ORDER = 75
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="generate the policy's onboard executor as a C99 module (.h + .c)",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", metavar="POLICY", type=npz_path, help="policy.npz written by `lifedet solve`")
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help="rebuild the model from this mission instead of the one embedded in the policy")
-    p.add_argument("-o", "--out", metavar="DIR", required=True, help="folder to write the module into")
+    C.input_arg(p, "policy", metavar="POLICY", type=npz_path, help="policy.npz written by `lifedet solve`")
+    C.tag(p.add_argument("--mission", metavar="FILE", default=None,
+                         help="rebuild the model from this mission instead of the one embedded in the policy"),
+          C.MISSION_INPUT)
+    C.tag(p.add_argument("-o", "--out", metavar="DIR", required=True, help="folder to write the module into"), C.OUTPUT_DIR)
     p.add_argument("--prefix", default="lifedet_",
                    help="prefix of the file names and of every C identifier (default: lifedet_)")
     p.set_defaults(func=run)
+
+
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The two files the module is written to: DIR/<prefix>executor.h and .c."""
+    import os
+
+    return {f"-o/--out ({args.prefix}executor.{ext})": os.path.join(args.out, f"{args.prefix}executor.{ext}")
+            for ext in ("h", "c")}, {}
 
 
 def run(args: argparse.Namespace) -> int:

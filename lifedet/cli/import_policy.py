@@ -7,6 +7,7 @@ import json
 import sys
 import time
 
+from lifedet.cli import common as C
 from lifedet.cli.common import add_mission, add_overrides, load_mission_with_overrides, npz_path
 from lifedet.errors import ExitCode, InputError
 
@@ -19,16 +20,16 @@ BOUND_TIMEOUT = 60.0
 def register(sub) -> None:
     p = sub.add_parser(NAME, help="read an APPL .policy (pomdpsol, SARSOP.jl) into a policy.npz",
                        description=__doc__)
-    p.add_argument("policy_file", metavar="FILE.policy")
+    C.input_arg(p, "policy_file", metavar="FILE.policy")
     add_mission(p, "the mission the policy was solved for: the one exported (default: the "
                    "Orbilander mission); give the same --lambda / --accumulation-rate as to export")
     add_overrides(p)
-    p.add_argument("--pomdp", metavar="FILE", default=None,
+    C.input_arg(p, "--pomdp", metavar="FILE", default=None,
                    help="the model is this Cassandra .pomdp file (as `lifedet solve --pomdp`), "
                         "instead of a mission")
     p.add_argument("--solver-name", default="appl-pomdpsol", metavar="NAME",
                    help="recorded as the policy's solver name (default: appl-pomdpsol)")
-    p.add_argument("-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
+    C.output_arg(p, "-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2) vectors that evidently belong to another model or λ "
                         "(above the model's upper bound somewhere) instead of warning")

@@ -25,7 +25,7 @@ from lifedet.fileio import OutputFileError, atomic_path, check_output_path, writ
 
 # commands whose paths their own helpers guard (issue 18: h-study, h-executor, h-inputs); drop
 # a name here once its flags are tagged, and this file covers it too
-EXEMPT = {"study", "experiment", "export-executor", "check-executor", "import-policy"}
+EXEMPT = {"study", "experiment"}
 PATHY = re.compile(r"FILE|DIR|POLICY|SPECS|MISSION|\.npz|\.json")
 CONTENT = b"an input that must survive\n"
 
@@ -130,6 +130,8 @@ def test_an_output_aimed_at_an_input_is_refused(tmp_path, monkeypatch, capsys, n
         inp = str(hard)
     elif how == "in-folder":  # the input is the folder holding the file (a spec folder, a study)
         inp = str(target.parent)
+    if i.type is C.npz_path and not inp.endswith(".npz"):
+        pytest.skip(f"{C.label(i)} must end in .npz, and {name} writes {target.name}: the case cannot arise")
     before = target.stat().st_mtime_ns
     code = main(_argv(name, {in_dest: inp, out_dest: out}, tmp_path))
     err = capsys.readouterr().err
