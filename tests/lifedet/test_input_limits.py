@@ -282,9 +282,6 @@ PENDING = {
     ("lifedet/experiments/jobs.py", "load_run", "read_text"): "a study's cached run file",
     ("lifedet/experiments/study.py", "read_rows", "read_text"): "rows.jsonl",
     ("lifedet/experiments/study.py", "StudyFolder.manifest", "read_text"): "study.json",
-    ("lifedet/executor.py", "sha256_file", "open"): "the executor's files",
-    ("lifedet/executor.py", "ExecutorFiles.sha256", "read_bytes"): "the executor's files",
-    ("lifedet/executor.py", "find_module", "read_text"): "the executor's header",
 }
 # a module that is the guarded reader itself
 READER_MODULES = {"lifedet/fileio.py"}

@@ -190,3 +190,34 @@ def test_reachability_certificates_catch_a_missing_cell():
         checks.check_bounds(np.array([0.5]), np.array([0.4]), "t", cap=1.0)
     with pytest.raises(checks.ToolCheckFailed, match=re.escape("outside [0, 1]")):
         checks.check_bounds(np.array([0.5]), np.array([1.5]), "t", cap=1.0)
+
+
+def test_a_tampered_model_cache_entry_cannot_change_a_verdict(tmp_path, monkeypatch, capsys):
+    """A careful tamperer rewrites a cached model's likelihoods *and* the fingerprint the entry
+    records, so the cache hands out the tampered model; the policy records the fingerprint of
+    the model it was solved for, so `verify` refuses (exit 2) instead of verifying another model."""
+    from lifedet import mission as M
+    from lifedet import modelcache
+    from lifedet.model import build_model
+    from lifedet.policy import AlphaVectorPolicy
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("LIFEDET_CACHE_DIR", str(cache))
+    policy = AlphaVectorPolicy.load(P072)
+    mission = M.loads(policy.mission_toml, source="<policy>")
+    model = build_model(mission)  # writes the entry
+    (entry,) = sorted((cache / "models").glob("*.npz"))
+    with np.load(entry, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    lik = arrays["likelihood_4"].copy()  # the microscope: make it more convincing than it is
+    lik[:, 1] = np.roll(lik[:, 1], 1)
+    arrays["likelihood_4"] = lik
+    tables = tuple(arrays[f"likelihood_{i}"] for i in range(int(arrays["n_tables"])))
+    forged = build_model(mission, likelihoods=tables)
+    assert forged.fingerprint != model.fingerprint
+    arrays["fingerprint"] = np.array(forged.fingerprint)
+    np.savez(entry, **arrays)
+    assert modelcache.load(mission) is not None  # the entry is accepted as it stands
+    assert main(["verify", str(P072), str(_spec(tmp_path))]) == 2
+    assert "fingerprint mismatch" in capsys.readouterr().err
+    assert main(["--no-cache", "verify", str(P072), str(_spec(tmp_path))]) == 1  # from the mission itself
