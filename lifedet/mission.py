@@ -18,7 +18,6 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -27,6 +26,8 @@ from lifedet.cpds import SUM_TOL, Node, check_rows, load_nodes, read_nested
 from lifedet.distributions import DISCRETISATIONS
 from lifedet.errors import MissionError
 from lifedet.tomlsource import Reader, set_value, short, tname
+from lifedet.uncertaintytable import Uncertainty
+from lifedet.uncertaintytable import parse as parse_uncertainty
 
 FORMAT_VERSION = 1
 
@@ -116,7 +117,7 @@ class Mission:
     reward: Reward | None
     discount: float
     choices: Choices
-    uncertainty: Any = field(default=None, repr=False)  # lifedet.uncertainty.Uncertainty, or None
+    uncertainty: Uncertainty | None = field(default=None, repr=False)  # the [uncertainty] table
 
     @property
     def n_volumes(self) -> int:
@@ -313,9 +314,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
 
     uncertainty = None
     if "uncertainty" in data:  # how far each CPD may be off (not part of the model)
-        from lifedet.uncertainty import parse
-
-        uncertainty = parse(r, data["uncertainty"], nodes)
+        uncertainty = parse_uncertainty(r, data["uncertainty"], nodes)
 
     hidden_states = hn.states
     decls = tuple(Declaration(name=f"declare-{s}", declares=k) for k, s in enumerate(hidden_states))

@@ -1,5 +1,8 @@
 """The import layers of docs/architecture.md, enforced: a module imports only from its own
-layer or below (function-level imports included), and module-level imports form no cycle.
+layer or below (function-level imports included), and imports form no cycle — neither at
+module level nor through imports inside functions (a function-level circle is a design circle
+too: two modules that each need the other belong together, or one of them holds code that
+belongs to the other).
 
 A failure names the importing module, the imported one and both layers; fix the design (move
 the code down, or pass the data in) rather than the table, unless the architecture itself
@@ -21,9 +24,8 @@ LAYERS = {
     "lifedet.distributions": 0, "lifedet.belief": 0, "lifedet.cachedir": 0,
     "lifedet.memory": 0, "lifedet.jsonsafe": 0,
     "lifedet.tomlsource": 1, "lifedet.cpdcache": 1,
-    "lifedet.cpds": 2, "lifedet.mission": 2,
-    "lifedet.uncertainty": 2,
-    "lifedet.bayesnet": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
+    "lifedet.cpds": 2, "lifedet.mission": 2, "lifedet.uncertaintytable": 2,
+    "lifedet.bayesnet": 3, "lifedet.uncertainty": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
     "lifedet.policy": 4,
     "lifedet.solvers": 5, "lifedet.testnet": 5, "lifedet.metrics": 5, "lifedet.conops": 5,
     "lifedet.simulate": 5, "lifedet.plots": 5, "lifedet.formats": 5, "lifedet.executor": 5,
@@ -92,11 +94,24 @@ def _layer(mod: str) -> int | None:
 MODULES = _modules()
 
 
-def _resolve(name: str) -> str | None:
+def _resolve(name: str, modules: dict[str, Path] = MODULES) -> str | None:
     """The module an imported name belongs to (`lifedet.model.Model` -> `lifedet.model`)."""
-    while name and name not in MODULES:
+    while name and name not in modules:
         name = name.rpartition(".")[0]
     return name or None
+
+
+def _import_graph(modules: dict[str, Path], module_level_only: bool) -> nx.DiGraph:
+    """importer -> imported module, for every import (or only the module-level ones); a
+    package's own parents are left out (importing `a.b` runs `a/__init__` first anyway)."""
+    g = nx.DiGraph()
+    for mod, path in modules.items():
+        for name, top in _imports(path):
+            target = _resolve(name, modules)
+            if (top or not module_level_only) and target and target != mod \
+                    and not mod.startswith(target + "."):
+                g.add_edge(mod, target)
+    return g
 
 
 def test_every_module_has_a_layer():
@@ -125,14 +140,27 @@ def test_no_upward_import(mod):
 
 
 def test_no_import_cycles_at_module_level():
-    g = nx.DiGraph()
-    for mod, path in MODULES.items():
-        for name, top in _imports(path):
-            target = _resolve(name)
-            if top and target and target != mod and not mod.startswith(target + "."):
-                g.add_edge(mod, target)
-    cycles = list(nx.simple_cycles(g))
+    cycles = list(nx.simple_cycles(_import_graph(MODULES, module_level_only=True)))
     assert not cycles, f"import cycles: {cycles[:5]}"
+
+
+def test_no_import_cycles_through_function_level_imports():
+    cycles = list(nx.simple_cycles(_import_graph(MODULES, module_level_only=False)))
+    assert not cycles, (f"import circles (function-level imports included): {cycles[:5]}; move "
+                        "what one side needs to the side it belongs to")
+
+
+def test_the_checker_sees_a_function_level_circle(tmp_path):
+    """The circle test itself can fail: two modules importing each other inside functions (the
+    shape of the old mission <-> uncertainty and backends <-> jobs circles) form a cycle, one
+    direction alone does not."""
+    (tmp_path / "a.py").write_text("def f():\n    from lifedet.b import g\n    return g\n")
+    (tmp_path / "b.py").write_text("from lifedet import a\n\ndef g():\n    return a\n")
+    mods = {"lifedet.a": tmp_path / "a.py", "lifedet.b": tmp_path / "b.py"}
+    assert list(nx.simple_cycles(_import_graph(mods, module_level_only=False))) != []
+    assert list(nx.simple_cycles(_import_graph(mods, module_level_only=True))) == []
+    (tmp_path / "a.py").write_text("def f():\n    return 1\n")
+    assert list(nx.simple_cycles(_import_graph(mods, module_level_only=False))) == []
 
 
 def test_the_checker_sees_an_upward_import(tmp_path):

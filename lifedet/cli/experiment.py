@@ -1,4 +1,8 @@
-"""`lifedet experiment`: the paper's figures and tables, reproducible with one command."""
+"""`lifedet experiment`: the paper's figures and tables, reproducible with one command.
+
+Solves and rollouts run on the same backends as a robustness study (a local pool of spawned
+workers, restarted after a worker died, or a Dask cluster); Ctrl-C stops the workers and exits
+130, keeping every finished job in DIR/.cache for the next run."""
 from __future__ import annotations
 
 import argparse
@@ -53,7 +57,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = E.Config(episodes=args.episodes, steps=args.steps, seed=args.seed,
                    **({"precision": args.precision} if args.precision is not None else {}))
     t0 = time.perf_counter()
-    result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet, scheduler=args.scheduler)
+    try:
+        result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet, scheduler=args.scheduler)
+    except KeyboardInterrupt:  # the workers are stopped; what finished is in the cache
+        print(f"lifedet: interrupted: the finished solves and rollouts are kept in "
+              f"{os.path.join(args.out, '.cache')}; the same command continues from them",
+              file=sys.stderr)
+        return ExitCode.INTERRUPTED
     print(E.format_summary(result))
     print(f"wrote {os.path.join(args.out, 'index.html')} ({result.computed} computed, "
           f"{result.cached} cached, {time.perf_counter() - t0:.0f} s)", file=sys.stderr)

@@ -6,13 +6,20 @@ and writes one row per draw as it arrives, a summary and figures to --out. Runs 
 cores (--jobs) or a Dask cluster (--scheduler). Exit 0 when the study is complete (a study
 measures; `lifedet verify` is the gate), 2 on unusable input, 130 when interrupted (the rows
 so far are kept; --resume completes the study).
+
+Every row carries a digest of its content and of the study's identity: on --resume (and in
+`lifedet report --study`) a row that fails it — edited by hand, cut short, from another study —
+is left out with a warning and computed again. --draws is at most 10,000 (MAX_DRAWS).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
+import warnings
+from collections.abc import Iterator
 
 from lifedet.cli.common import flagged, nonnegative_int, positive_float, positive_int
 from lifedet.errors import ExitCode, InputError
@@ -31,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
                    help="folder of property spec files or one file (default: the shipped set)")
     p.add_argument("--draws", type=positive_int, default=None, metavar="N",
-                   help="perturbed models to draw (required unless --resume)")
+                   help="perturbed models to draw, at most 10000 (required unless --resume)")
     p.add_argument("--seed", type=nonnegative_int, default=0, metavar="S",
                    help="seed of the draws and of every rollout (default 0)")
     p.add_argument("--resolve", action="store_true",
@@ -63,15 +70,46 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+@contextlib.contextmanager
+def _row_warnings() -> Iterator[None]:
+    """Rows left out of a study (`StudyRowWarning`) as `lifedet: warning: ...` lines."""
+    from lifedet.experiments.study import StudyRowWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", StudyRowWarning)
+        shown = warnings.showwarning
+
+        def show(message, category, *rest, **kw):
+            if issubclass(category, StudyRowWarning):
+                print(f"lifedet: warning: {message}", file=sys.stderr)
+            else:
+                shown(message, category, *rest, **kw)
+
+        warnings.showwarning = show
+        yield
+
+
 def run(args: argparse.Namespace) -> int:
+    with _row_warnings():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from lifedet.experiments import study as ST
+    from lifedet.fileio import refuse_overwrite
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
 
     if not os.path.isfile(args.policy):
         raise InputError(f"{args.policy}: file not found (expected a policy .npz from `lifedet solve`)")
+    if args.draws is not None:
+        ST.check_draws(args.draws, "--draws")
+    inputs = {"POLICY.npz": args.policy, "SPECS": args.specs, "--mission": args.mission}
+    refuse_overwrite({"--out": args.out}, inputs)
+    for name in ST.FILES:  # nor may a file the study writes be one of them
+        refuse_overwrite({"--out": os.path.join(args.out, name)}, inputs)
     draws = args.draws
     if draws is None:
-        man = ST.StudyFolder(args.out).manifest() if args.resume else None
+        man = flagged("--out", ST.StudyFolder(args.out).manifest) if args.resume else None
         if man is None:
             raise InputError("--draws: required (unless --resume finds a study in --out)")
         draws = int(man["draws"])
@@ -100,7 +138,9 @@ def run(args: argparse.Namespace) -> int:
         res = ST.run(inp, args.policy, args.out, jobs=jobs, scheduler=args.scheduler,
                      resume=args.resume, quiet=args.quiet)
     except KeyboardInterrupt:
-        kept = len(ST.read_rows(os.path.join(args.out, ST.ROWS_JSONL)))
+        folder = ST.StudyFolder(args.out)
+        man = folder.manifest()
+        kept = 0 if man is None else len(folder.rows(man))
         print(f"lifedet: interrupted: {kept} of {draws} draws kept in {args.out}; the same command "
               "with --resume completes the study", file=sys.stderr)
         return ExitCode.INTERRUPTED

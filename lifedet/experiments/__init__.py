@@ -17,14 +17,17 @@ how much of the paper's 30–70 % error rates each choice explains.
 
 Every rollout uses the same seed (`Config.seed`, common random numbers across policies) and is
 cached in DIR/.cache by (model fingerprint, policy hash or ConOps parameters, truth, seed,
-settings); policies are cached by (model fingerprint, solver settings). Work runs on a process
-pool with a progress bar; outputs are written atomically: runs.csv, results.json, the SVG
-figures and index.html. The pool spawns fresh interpreters, so a script calling
-`run(..., jobs > 1)` needs the usual `if __name__ == "__main__":` guard.
+settings); policies are cached by (model fingerprint, solver settings). Work runs on the
+backends of the robustness studies (`backends`: in process, a local pool of spawned workers
+that restarts after a worker died and stops its workers on Ctrl-C, or a Dask cluster) with a
+progress bar; outputs are written atomically: runs.csv, results.json, the SVG figures and
+index.html. The pool spawns fresh interpreters, so a script calling `run(..., jobs > 1)` needs
+the usual `if __name__ == "__main__":` guard.
 
-Modules: `config` (what to run), `plan` (which jobs and rows), `jobs` (the work items and the
-pool), `summary` (the headline numbers), `outputs` (the files). This module stays light — the
-CLI reads `WHICH` when it builds its parser — so the other names load on first use.
+Modules: `config` (what to run), `plan` (which jobs and rows), `jobs` (the work items and how
+they run on a backend), `backends` (where work runs), `summary` (the headline numbers),
+`outputs` (the files), `study/` (the robustness study). This module stays light — the CLI
+reads `WHICH` when it builds its parser — so the other names load on first use.
 """
 from __future__ import annotations
 
@@ -75,9 +78,16 @@ def run(which: str, cfg: Config, out: str | Path, *, jobs: int = 1, quiet: bool 
     keys = [p.key for p in cfg.pairings]
     if len(set(keys)) != len(keys):
         raise InputError("experiment: pairing keys must be unique")
+    if scheduler is not None:  # an unreachable cluster is an input error, before any file
+        from lifedet.experiments.backends import probe_scheduler
+
+        probe_scheduler(scheduler)
     cache = out / ".cache"
-    (cache / "policies").mkdir(parents=True, exist_ok=True)
-    (cache / "runs").mkdir(parents=True, exist_ok=True)
+    try:
+        (cache / "policies").mkdir(parents=True, exist_ok=True)
+        (cache / "runs").mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"output folder {out}: cannot create its cache ({e.strerror or e})") from None
     built: dict[str, tuple] = {}
     plan = P.Plan(cfg=cfg, cache=cache, preps={p.key: P.prepare(p, built) for p in cfg.pairings})
     do_pareto, do_off = which in ("pareto", "all"), which in ("offnominal", "all")

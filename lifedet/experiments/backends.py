@@ -8,7 +8,7 @@ item needs (a mission, likelihood tables, a policy, a verifier) — travels once
 not once per item: as the pool's initializer argument, or scattered to every Dask worker.
 
 * **local** (`jobs` workers): a `ProcessPoolExecutor` in the spawn context (no worker inherits
-  a process holding pgmpy or matplotlib; `lifedet.experiments.jobs` does the same). A worker
+  a process holding pgmpy or matplotlib). A worker
   that dies (killed, out of memory) breaks the pool; the items that had not finished are
   resubmitted to a fresh pool, up to `MAX_RESTARTS` times. Workers ignore SIGINT: on Ctrl-C
   the parent stops them and the caller keeps whatever already arrived.
@@ -26,15 +26,12 @@ import multiprocessing
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any, TypeVar
 
 from lifedet.errors import InputError
@@ -65,7 +62,7 @@ def run_unordered(fn: Callable[[Any, T], R], shared: Any, items: Sequence[T], *,
     level function (it is pickled by reference). Closing the iterator (or an exception, e.g.
     KeyboardInterrupt, while it waits) stops the workers."""
     if not items:
-        return iter(())
+        return (r for r in ())
     if scheduler is not None:
         return _dask(fn, shared, items, scheduler, tag)
     if jobs <= 1 or len(items) == 1:
@@ -213,6 +210,12 @@ def connect(address: str):
         raise InputError(f"cannot reach the Dask scheduler at {address}: {e}") from None
 
 
+def probe_scheduler(address: str) -> None:
+    """An `InputError` unless the Dask scheduler at `address` answers: a caller checks it
+    before it creates or changes any output, so a wrong address leaves nothing behind."""
+    connect(address).close()
+
+
 def _dask(fn: Callable, shared: Any, items: Sequence, address: str, tag: str) -> Iterator:
     from distributed import as_completed
 
@@ -232,40 +235,3 @@ def _dask(fn: Callable, shared: Any, items: Sequence, address: str, tag: str) ->
             client.cancel(futures)
         with contextlib.suppress(Exception):
             client.close()
-
-
-# ---------------------------------------------------------------------------------------------
-# `lifedet experiment --scheduler`: jobs that write a cache file, run where no file is shared
-
-
-@dataclass(frozen=True)
-class RemoteJob:
-    """An experiment job and, for a rollout of a stored policy, that policy's bytes: a Dask
-    worker may not see this machine's files, so it reads nothing and writes only its own
-    temporary folder; the result file comes back as bytes."""
-
-    job: Any  # lifedet.experiments.jobs.Job
-    policy: bytes | None = None
-
-
-def remote_job(job: Any) -> RemoteJob:
-    from lifedet.experiments.jobs import PolicySpec, RunJob
-
-    if isinstance(job, RunJob) and isinstance(job.controller, PolicySpec):
-        return RemoteJob(job, Path(job.controller.path).read_bytes())
-    return RemoteJob(job)
-
-
-def run_remote(_shared: None, rj: RemoteJob) -> tuple[str, bytes]:
-    """Run one job in a temporary folder; (the job's cache path, the file it wrote)."""
-    from lifedet.experiments.jobs import PolicySpec, work
-
-    job = rj.job
-    with tempfile.TemporaryDirectory(prefix="lifedet-job-") as d:
-        local = replace(job, path=str(Path(d) / Path(job.path).name))
-        if rj.policy is not None:
-            pol = Path(d) / "policy.npz"
-            pol.write_bytes(rj.policy)
-            local = replace(local, controller=PolicySpec(str(pol)))
-        work(local)
-        return job.path, Path(local.path).read_bytes()

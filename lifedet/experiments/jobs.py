@@ -1,23 +1,28 @@
-"""Work items and the process pool that runs them.
+"""The experiments' work items, and how they run on the backends of `lifedet.experiments.backends`.
 
 A job carries everything a fresh interpreter needs (the effective mission text, the planning
-model's likelihood tables, the controller) so the pool can spawn instead of fork: no worker
-inherits a process holding pgmpy or matplotlib. Each job writes its result into the cache
-atomically; the parent reads the cache back, so an interrupted run loses only unfinished jobs.
+model's likelihood tables, the controller) so it runs in a spawned worker (no worker inherits a
+process holding pgmpy or matplotlib) or on a Dask worker. Each job writes its result into the
+cache atomically; the parent reads the cache back, so an interrupted run loses only unfinished
+jobs. The jobs run through the same backends as a robustness study: a local pool that restarts
+after a worker died and stops its workers on Ctrl-C, or a Dask cluster (where a job reads no
+file of this machine and its result comes back as bytes: `RemoteJob`).
 """
 from __future__ import annotations
 
+import contextlib
 import json
-import multiprocessing
+import tempfile
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from lifedet.errors import InputError
+from lifedet.experiments.backends import run_unordered
 from lifedet.experiments.config import SOLVER
-from lifedet.fileio import write_text
+from lifedet.fileio import read_input_bytes, read_input_text, write_bytes, write_text
 from lifedet.metrics import Metrics
 
 
@@ -106,41 +111,64 @@ def work(job: Job) -> None:
     write_run(job.path, job.key, met)
 
 
+def run_job(_shared: None, job: Job) -> str:
+    """One job on a worker that shares this machine's disk (in process or the local pool): it
+    writes its result into the cache itself; returns the cache path."""
+    work(job)
+    return job.path
+
+
+@dataclass(frozen=True)
+class RemoteJob:
+    """An experiment job and, for a rollout of a stored policy, that policy's bytes: a Dask
+    worker may not see this machine's files, so it reads nothing and writes only its own
+    temporary folder; the result file comes back as bytes."""
+
+    job: Job
+    policy: bytes | None = None
+
+
+def remote_job(job: Job) -> RemoteJob:
+    if isinstance(job, RunJob) and isinstance(job.controller, PolicySpec):
+        return RemoteJob(job, read_input_bytes(job.controller.path, "policy file"))
+    return RemoteJob(job)
+
+
+def run_remote(_shared: None, rj: RemoteJob) -> tuple[str, bytes]:
+    """Run one job in a temporary folder; (the job's cache path, the file it wrote)."""
+    job = rj.job
+    with tempfile.TemporaryDirectory(prefix="lifedet-job-") as d:
+        local = replace(job, path=str(Path(d) / Path(job.path).name))
+        if rj.policy is not None and isinstance(local, RunJob):
+            pol = Path(d) / "policy.npz"
+            pol.write_bytes(rj.policy)
+            local = replace(local, controller=PolicySpec(str(pol)))
+        work(local)
+        return job.path, read_input_bytes(local.path, "job result")
+
+
 def execute(jobs: Sequence[Job], workers: int, label: str, quiet: bool,
             scheduler: str | None = None) -> None:
     """Run `jobs` on `workers` spawned processes (in process for one worker or one job), or on
-    the Dask scheduler at `scheduler` (`lifedet.experiments.backends`), with a progress bar;
-    the first failure cancels what has not started and is re-raised."""
+    the Dask scheduler at `scheduler`, with a progress bar. The first failure stops the workers
+    and is re-raised; so does Ctrl-C (the jobs that finished are in the cache already)."""
     from lifedet.progress import ProgressBar
 
     if not jobs:
         return
     bar = ProgressBar(len(jobs), label, quiet=quiet)
-    if scheduler is not None:  # results come back as bytes: the workers may not share our disk
-        from lifedet.experiments.backends import remote_job, run_remote, run_unordered
-        from lifedet.fileio import write_bytes
-
-        for path, data in run_unordered(run_remote, None, [remote_job(j) for j in jobs],
-                                        scheduler=scheduler, tag=f"lifedet-{label}"):
+    if scheduler is None:
+        with contextlib.closing(run_unordered(run_job, None, list(jobs), jobs=workers)) as done:
+            for _ in done:
+                bar.update()
+        return
+    # the results come back as bytes: the workers may not share our disk
+    remote = [remote_job(j) for j in jobs]
+    with contextlib.closing(run_unordered(run_remote, None, remote, scheduler=scheduler,
+                                          tag=f"lifedet-{label}")) as results:
+        for path, data in results:
             write_bytes(path, data)
             bar.update()
-        return
-    if workers <= 1 or len(jobs) == 1:
-        for j in jobs:
-            work(j)
-            bar.update()
-        return
-    ctx = multiprocessing.get_context("spawn")  # no fork of a process holding pgmpy/matplotlib
-    ex = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx)
-    try:
-        futures = [ex.submit(work, j) for j in jobs]
-        for f in as_completed(futures):
-            f.result()
-            bar.update()
-    except BaseException:
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
 
 
 def write_run(path: str | Path, key: str, metrics: Metrics) -> None:
@@ -152,8 +180,8 @@ def load_run(path: str | Path, key: str) -> Metrics | None:
     """Cached metrics, or None if absent, unreadable or for another key (then the run is
     recomputed)."""
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        data = json.loads(read_input_text(path, "cached run"))
+    except (InputError, json.JSONDecodeError):
         return None
     if not isinstance(data, dict) or data.get("key") != key or not isinstance(data.get("metrics"), dict):
         return None

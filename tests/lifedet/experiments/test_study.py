@@ -1,17 +1,22 @@
-"""`lifedet study robustness` (lifedet/experiments/study.py, backends.py, verify/study.py):
+"""`lifedet study robustness` (lifedet/experiments/study/, backends.py, verify/study.py):
 identical rows on one process, a local pool and a real local Dask cluster; a worker killed
 mid-study loses nothing; zero uncertainty reproduces the nominal model exactly; Ctrl-C leaves a
-valid partial study that --resume completes without recomputing finished draws.
+valid partial study that --resume completes without recomputing finished draws; a row that
+fails its digest never enters a summary; every study file is read through the guarded reader
+and a bad one exits 2 naming it; a policy that never declares goes through every output with
+its unbounded bound written "inf".
 
 Small on purpose (a loaded 2-core machine): four quick properties, 200 episodes × 40 steps."""
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -51,8 +56,18 @@ severity = "major"
 min_outcomes = 1
 """
 SIZE = ["--episodes", "200", "--steps", "40"]
-FILES = (ST.ROWS_JSONL, ST.ROWS_CSV, ST.NOMINAL_JSON, ST.MANIFEST, ST.SUMMARY_JSON, ST.SUMMARY_TXT,
-         ST.FIG_RATES, ST.FIG_FAILURES)
+FILES = ST.FILES
+
+
+def _rows(out: Path) -> list[ST.DrawRow]:
+    """The usable rows of the study in `out` (digests checked)."""
+    folder = ST.StudyFolder(out)
+    return folder.rows(folder.manifest())
+
+
+def _nominal(out: Path) -> ST.DrawRow:
+    folder = ST.StudyFolder(out)
+    return folder.nominal(folder.manifest())
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +125,11 @@ def test_a_study_writes_rows_summary_and_figures(one_process, setup):
     assert json.loads(files[ST.SUMMARY_JSON]) == json.loads(json.dumps(s.to_dict()))
     assert "evidence-before-declaration-resets" in files[ST.SUMMARY_TXT].decode()
     assert files[ST.FIG_RATES].startswith(b"<?xml") and files[ST.FIG_FAILURES].startswith(b"<?xml")
-    nominal = ST.read_rows(out / ST.NOMINAL_JSON)[0]
+    nominal = _nominal(out)
     assert nominal.draw == ST.NOMINAL and nominal.model_fingerprint == setup[4].fingerprint
+    # every row carries the digest of its content and of this study's identity
+    assert json.loads(files[ST.MANIFEST])["identity"] == ST.identity(_inputs(setup))
+    assert all(len(r["digest"]) == 64 for r in rows)
 
 
 def test_a_local_pool_gives_the_same_bytes(one_process, setup):
@@ -125,8 +143,8 @@ def test_zero_uncertainty_reproduces_the_nominal_model(setup, tmp_path):
     zero = M.loads(text[:text.index("\n[uncertainty]")] + "\n[uncertainty]\n", source="<zero>")
     res = ST.run(_inputs(setup, draws=2, mission=zero, resolve=True), str(setup[1]), tmp_path,
                  jobs=1, quiet=True)
-    nominal = ST.read_rows(tmp_path / ST.NOMINAL_JSON)[0]
-    rows = ST.read_rows(tmp_path / ST.ROWS_JSONL)
+    nominal = _nominal(tmp_path)
+    rows = _rows(tmp_path)
     assert len(rows) == 2
     for r in rows:
         assert r.fixed == nominal.fixed and r.properties == nominal.properties
@@ -148,33 +166,73 @@ def test_resume_refuses_another_study_and_fresh_runs_refuse_a_full_folder(one_pr
     assert res.computed == 0 and res.resumed == 4
 
 
+@contextlib.contextmanager
+def _running(cmd: list[str]) -> Iterator[subprocess.Popen]:
+    """A subprocess with piped output that is ended and reaped on the way out, whatever the
+    test did (no process left running, no pipe left open)."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+
+
+def _lines(path: Path) -> int:
+    """Whole lines written so far (a study appends each row whole)."""
+    try:
+        return path.read_text(encoding="utf-8").count("\n")
+    except FileNotFoundError:
+        return 0
+
+
 def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     t = time.monotonic()
-    while len(ST.read_rows(path)) < n:
+    while _lines(path) < n:
         if proc.poll() is not None:
             raise AssertionError(f"the study ended early: {proc.communicate()}")
         if time.monotonic() - t > timeout:
-            proc.kill()
             raise AssertionError("no rows in time")
         time.sleep(0.2)
 
 
+# The CLI in a subprocess whose draws from `HOLD_FROM` on wait (in an interruptible sleep) until
+# SIGINT arrives: the interrupt then always lands mid-study, however fast the machine.
+HOLD_FROM = 2
+HELD = f"""
+import sys, time
+from lifedet.experiments.study import runner
+real = runner.run_draw
+def held(inp, index):
+    if index >= {HOLD_FROM}:
+        time.sleep(600)
+    return real(inp, index)
+runner.run_draw = held
+from lifedet.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_ctrl_c_leaves_a_valid_partial_study_that_resume_completes(one_process, setup, tmp_path):
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen(_cli(setup, out, "--draws", "4", "--jobs", "1"), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    _wait_rows(out / ST.ROWS_JSONL, 2, proc)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    cmd = _cli(setup, out, "--draws", "4", "--jobs", "1")
+    with _running([sys.executable, "-c", HELD, *cmd[3:]]) as proc:
+        _wait_rows(out / ST.ROWS_JSONL, HOLD_FROM, proc)
+        time.sleep(0.2)  # draw HOLD_FROM is waiting now
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     kept = (out / ST.ROWS_JSONL).read_text().splitlines()
-    assert 2 <= len(kept) < 4 and "--resume completes the study" in err
+    assert len(kept) == HOLD_FROM and "--resume completes the study" in err
+    assert f"{HOLD_FROM} of 4 draws kept" in err
     assert all(json.loads(x) for x in kept)  # every line whole
     assert "PARTIAL" in (out / ST.SUMMARY_TXT).read_text()
     r = subprocess.run(_cli(setup, out, "--resume", "--jobs", "1"), capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr
     assert f"({4 - len(kept)} draws computed, {len(kept)} resumed" in r.stderr
+    assert "warning" not in r.stderr  # the kept rows pass their digests
     done = (out / ST.ROWS_JSONL).read_text().splitlines()
     assert done[:len(kept)] == kept  # the finished rows are untouched
     assert (out / ST.ROWS_JSONL).read_bytes() == (one_process[0] / ST.ROWS_JSONL).read_bytes()
@@ -188,22 +246,40 @@ def _pool_workers(pid: int) -> list[int]:
             if "spawn_main" in " ".join(p.cmdline())]
 
 
-def _study_with_a_pool(setup, out, draws: int):
+@contextlib.contextmanager
+def _study_with_a_pool(setup, out, draws: int) -> Iterator[tuple[subprocess.Popen, list[int]]]:
     """`lifedet study` on a local pool of 2, once its first draw is written: (process, the
-    pool's worker pids), at least one worker."""
-    proc = subprocess.Popen(_cli(setup, out, "--draws", str(draws), "--jobs", "2"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
-    workers = _pool_workers(proc.pid)
-    assert workers
-    return proc, workers
+    pool's worker pids), at least one worker. Whatever happens, the study and its workers are
+    ended on the way out."""
+    workers: list[int] = []
+    try:
+        with _running(_cli(setup, out, "--draws", str(draws), "--jobs", "2")) as proc:
+            _wait_rows(out / ST.ROWS_JSONL, 1, proc)
+            workers = _pool_workers(proc.pid)
+            assert workers
+            yield proc, workers
+    finally:
+        _reap(workers, wait=5.0)
+
+
+def _reap(pids: list[int], wait: float) -> list[int]:
+    """Wait up to `wait` s for the processes `pids` to end, then SIGKILL those left: the pids
+    that were left."""
+    deadline = time.monotonic() + wait
+    while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in pids):
+        time.sleep(0.2)
+    left = [w for w in pids if os.path.exists(f"/proc/{w}")]
+    for w in left:  # do not leave them to the rest of the suite
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(w, signal.SIGKILL)
+    return left
 
 
 def test_a_local_worker_killed_mid_study_loses_nothing(one_process, setup, tmp_path):
     out = tmp_path / "killed-local"
-    proc, workers = _study_with_a_pool(setup, out, draws=3)
-    os.kill(max(workers), signal.SIGKILL)
-    _, err = proc.communicate(timeout=300)
+    with _study_with_a_pool(setup, out, draws=3) as (proc, workers):
+        os.kill(max(workers), signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     three = (one_process[0] / ST.ROWS_JSONL).read_text().splitlines()[:3]
     assert (out / ST.ROWS_JSONL).read_text().splitlines() == three
@@ -213,19 +289,20 @@ def test_pool_workers_end_with_a_killed_parent(setup, tmp_path):
     """SIGKILL on the study itself (no chance to stop its pool): its workers exit on their own
     instead of finishing their draw and blocking on the dead pipe forever."""
     out = tmp_path / "parent-killed"
-    proc, workers = _study_with_a_pool(setup, out, draws=6)
-    proc.kill()
-    proc.communicate(timeout=60)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and any(os.path.exists(f"/proc/{w}") for w in workers):
-        time.sleep(0.2)
-    left = [w for w in workers if os.path.exists(f"/proc/{w}")]
-    for w in left:  # do not leave them to the rest of the suite
-        os.kill(w, signal.SIGKILL)
+    with _study_with_a_pool(setup, out, draws=6) as (proc, workers):
+        proc.kill()
+        proc.communicate(timeout=60)
+        left = _reap(workers, wait=20.0)
     assert not left, f"pool workers {left} outlived their killed parent"
 
 # ---------------------------------------------------------------------------------------------
 # a real Dask cluster on 127.0.0.1: `dask scheduler` and two `dask worker` processes
+
+
+# the running environment's Dask (not whatever `dask` is first on PATH): its scheduler and
+# worker command-line modules, run by this interpreter
+DASK_SCHEDULER = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+DASK_WORKER = [sys.executable, "-m", "distributed.cli.dask_worker"]
 
 
 @pytest.fixture(scope="module")
@@ -237,33 +314,39 @@ def dask_cluster(tmp_path_factory):
     d = tmp_path_factory.mktemp("dask")
     sched_file = d / "scheduler.json"
     env = dict(os.environ)
-    procs = [subprocess.Popen(["dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
-                               "--no-dashboard", "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
-                              start_new_session=True)]
+    procs: list[subprocess.Popen] = []
+
+    def start(cmd: list[str]) -> None:
+        procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.DEVNULL, env=env, start_new_session=True))
+
     try:
+        start([*DASK_SCHEDULER, "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+               "--scheduler-file", str(sched_file)])
         t = time.monotonic()
         while not sched_file.exists():
+            assert procs[0].poll() is None, "the scheduler exited"
             assert time.monotonic() - t < 60, "the scheduler did not start"
             time.sleep(0.2)
         for _ in range(2):
-            procs.append(subprocess.Popen(
-                ["dask", "worker", "--scheduler-file", str(sched_file), "--nthreads", "1",
-                 "--host", "127.0.0.1", "--no-dashboard", "--local-directory", str(d)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True))
+            start([*DASK_WORKER, "--scheduler-file", str(sched_file), "--nthreads", "1",
+                   "--host", "127.0.0.1", "--no-dashboard", "--local-directory", str(d)])
         address = json.loads(sched_file.read_text())["address"]
         with Client(address, timeout=30) as c:
             c.wait_for_workers(2, timeout=90)
         yield address
     finally:
-        for p in reversed(procs):  # only the processes this fixture started
-            if p.poll() is None:
+        # only the process groups this fixture started (each worker's nanny and its worker
+        # process), even if their leader has exited already
+        for p in reversed(procs):
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGTERM)
         for p in procs:
             try:
                 p.wait(20)
             except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
                 p.wait(10)
 
 
@@ -277,15 +360,14 @@ def test_a_dask_worker_killed_mid_study_loses_nothing(one_process, setup, dask_c
     from distributed import Client
 
     out = tmp_path / "killed-dask"
-    proc = subprocess.Popen(_cli(setup, out, "--draws", "5", "--scheduler", dask_cluster),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_rows(out / ST.ROWS_JSONL, 1, proc)
-    with Client(dask_cluster, timeout=30) as c:
-        pids = c.run(os.getpid)
-    os.kill(max(pids.values()), signal.SIGKILL)  # a worker process (its nanny restarts it)
-    _, err = proc.communicate(timeout=300)
+    with _running(_cli(setup, out, "--draws", "5", "--scheduler", dask_cluster)) as proc:
+        _wait_rows(out / ST.ROWS_JSONL, 1, proc)
+        with Client(dask_cluster, timeout=30) as c:
+            pids = c.run(os.getpid)
+        os.kill(max(pids.values()), signal.SIGKILL)  # a worker process (its nanny restarts it)
+        _, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
-    rows = ST.read_rows(out / ST.ROWS_JSONL)
+    rows = _rows(out)
     assert [r.draw for r in rows] == list(range(5))
     four = (one_process[0] / ST.ROWS_JSONL).read_text().splitlines()
     assert (out / ST.ROWS_JSONL).read_text().splitlines()[:4] == four  # draw i ignores N
