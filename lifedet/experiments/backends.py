@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, TypeVar
@@ -57,15 +57,13 @@ def check_scheduler(address: str) -> None:
 
 
 def run_unordered(fn: Callable[[Any, T], R], shared: Any, items: Sequence[T], *, jobs: int = 1,
-                  scheduler: str | None = None, tag: str = "lifedet") -> Iterator[R]:
+                  scheduler: str | None = None, tag: str = "lifedet") -> Generator[R, None, None]:
     """`fn(shared, item)` for every item, yielded in completion order. `fn` must be a module
     level function (it is pickled by reference). Closing the iterator (or an exception, e.g.
     KeyboardInterrupt, while it waits) stops the workers."""
-    if not items:
-        return (r for r in ())
-    if scheduler is not None:
+    if scheduler is not None and items:
         return _dask(fn, shared, items, scheduler, tag)
-    if jobs <= 1 or len(items) == 1:
+    if jobs <= 1 or len(items) <= 1:
         return (fn(shared, it) for it in items)
     return _pool(fn, shared, items, jobs)
 
@@ -115,7 +113,7 @@ def _worker_env() -> Iterator[None]:
             os.environ.pop(k, None)
 
 
-def _pool(fn: Callable, shared: Any, items: Sequence, jobs: int) -> Iterator:
+def _pool(fn: Callable, shared: Any, items: Sequence, jobs: int) -> Generator[Any, None, None]:
     ctx = multiprocessing.get_context("spawn")
     pending = dict(enumerate(items))
     restarts = 0
@@ -166,6 +164,16 @@ def _stop(ex: ProcessPoolExecutor) -> None:
     for p in procs:
         with contextlib.suppress(Exception):
             p.join(5)
+    # The queue's feeder thread may be blocked writing a large item (an experiment job carries
+    # its likelihood tables) into the workers' pipe, which nobody reads now; it would block the
+    # interpreter's exit forever. Close our end of the pipe, as CPython does for a broken pool
+    # (gh-94777), so that the write fails, and do not wait for that thread.
+    queue = getattr(ex, "_call_queue", None)
+    if queue is not None:
+        with contextlib.suppress(Exception):
+            queue._reader.close()
+        with contextlib.suppress(Exception):
+            queue.cancel_join_thread()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -216,7 +224,7 @@ def probe_scheduler(address: str) -> None:
     connect(address).close()
 
 
-def _dask(fn: Callable, shared: Any, items: Sequence, address: str, tag: str) -> Iterator:
+def _dask(fn: Callable, shared: Any, items: Sequence, address: str, tag: str) -> Generator[Any, None, None]:
     from distributed import as_completed
 
     client = connect(address)

@@ -81,9 +81,11 @@ def _network_digest(mission: Any) -> str:
 def _shown(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
-    if isinstance(v, (int, float, str)) or v is None:
-        return "null" if v is None else repr(v)
-    return {dict: "an object", list: "a list"}.get(type(v), type(v).__name__)
+    if v is None:
+        return "null"
+    if isinstance(v, (int, float, str)):
+        return repr(v)
+    return "an object" if isinstance(v, dict) else "a list" if isinstance(v, list) else type(v).__name__
 
 
 class _Fields:

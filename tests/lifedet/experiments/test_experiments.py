@@ -1,13 +1,17 @@
 """The experiment pipeline (lifedet/experiments/) end to end on a tiny configuration: CSV,
 figures and index.html, the cache on a second run (and a cache file written by hand in the
-stored format), reproducible output, escaped HTML."""
+stored format), reproducible output, escaped HTML; Ctrl-C on the local pool (the backends of
+the studies) stops the workers and keeps the finished jobs."""
 from __future__ import annotations
 
 import csv
 import dataclasses
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from importlib import resources
 
@@ -192,3 +196,45 @@ def test_non_dominated_leaves_undefined_points_off_the_front():
 
     nan = float("nan")
     assert non_dominated([0.1, nan, 0.2], [5.0, 9.0, nan], True) == [True, False, False]
+
+
+def test_ctrl_c_stops_the_workers_and_keeps_the_finished_jobs(tmp_path):
+    """`lifedet experiment` runs its jobs on the studies' local pool: on SIGINT it stops the
+    spawned workers at once (they ignore SIGINT; the parent ends them), exits 130 saying where
+    the finished jobs are, and every policy it cached is whole."""
+    psutil = pytest.importorskip("psutil", reason="psutil (a dask dependency) finds the pool's workers")
+    from lifedet.policy import AlphaVectorPolicy
+
+    out = tmp_path / "exp"
+    policies = out / ".cache" / "policies"
+    cmd = [sys.executable, "-m", "lifedet", "experiment", "pareto", "--out", str(out), "--jobs", "2",
+           "--episodes", "50", "--steps", "20", "--precision", "1e-3", "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers: list[int] = []
+    try:
+        t = time.monotonic()
+        while not list(policies.glob("*.npz")):  # 2 × 61 λ to solve: the sweep is far from done
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() - t < 120, "no policy solved in time"
+            time.sleep(0.1)
+        workers = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)
+                   if "spawn_main" in " ".join(p.cmdline())]
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(psutil.pid_exists(w) for w in workers):
+        time.sleep(0.1)
+    left = [w for w in workers if psutil.pid_exists(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert f"interrupted: the finished solves and rollouts are kept in {out / '.cache'}" in err
+    assert workers and not left, f"workers {left} outlived the interrupted experiment"
+    done = list(policies.glob("*.npz"))
+    assert done and len(done) < 2 * 61 and not list(policies.glob(".*"))  # no temporary left
+    for p in done:
+        AlphaVectorPolicy.load(p)

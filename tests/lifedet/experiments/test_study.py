@@ -433,10 +433,8 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path, capsys):
 
     out = tmp_path / "study"
     shutil.copytree(one_process[0], out)
-    man = json.loads((out / ST.MANIFEST).read_text())
     evil = '<script>alert(1)</script>"><img src=x onerror=alert(2)>'
-    man["identity"]["uncertainty"]["description"] = evil
-    (out / ST.MANIFEST).write_text(json.dumps(man))
+    _rekey(out, lambda man: man["identity"]["uncertainty"].__setitem__("description", evil))
     policy = setup[5]
     study = ST.report_section(out, policy)
     assert study["same_policy"] and study["draws"] == 4
@@ -463,3 +461,256 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path, capsys):
     assert main(["report", str(setup[1]), str(one), "--study", str(tmp_path / "none"), "--no-selfcheck",
                  "-o", str(tmp_path / "x.html")]) == 2
     assert "--study" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# integrity of the study folder
+
+
+def _copy(one_process, tmp_path, name: str) -> Path:
+    import shutil
+
+    out = tmp_path / name
+    shutil.copytree(one_process[0], out)
+    return out
+
+
+def _rekey(out: Path, edit) -> None:
+    """Edit the manifest of the study in `out` and write its rows again for the edited identity:
+    the folder of a study that really had that identity (its rows pass their digests)."""
+    folder = ST.StudyFolder(out)
+    man = folder.manifest()
+    rows, nominal = folder.rows(man), folder.nominal(man)
+    edit(man)
+    (out / ST.MANIFEST).write_text(json.dumps(man))
+    resolve = man["identity"]["config"]["resolve"]
+    folder.rewrite(rows, man["identity"], resolve)
+    folder.append(nominal, man["identity"], resolve)
+
+
+def test_an_edited_row_never_enters_the_summary_and_resume_recomputes_it(one_process, setup, tmp_path, capsys):
+    out = _copy(one_process, tmp_path, "edited")
+    lines = (out / ST.ROWS_JSONL).read_text().splitlines()
+    edited = json.loads(lines[1])  # draw 1: its feasible-actions verdict turned VIOLATED by hand
+    assert edited["draw"] == 1
+    prop = next(p for p in edited["properties"] if p["id"] == "feasible-actions-reachable")
+    assert prop["status"] == "PROVED"
+    prop["status"] = "VIOLATED"
+    lines[1] = json.dumps(edited, sort_keys=True)  # the old digest kept
+    old_format = json.loads(lines[2])  # draw 2 as rows were written before they had digests
+    del old_format["digest"]
+    lines[2] = json.dumps(old_format, sort_keys=True)
+    (out / ST.ROWS_JSONL).write_text("\n".join(lines) + "\n")
+
+    with pytest.warns(ST.StudyRowWarning, match=r"2 lines not used \(line 2: draw 1 fails its digest"
+                                                r".*line 3: draw 2 has no digest"):
+        s = ST.load_summary(out)
+    assert s.draws_done == 2 and not s.complete
+    feasible = next(p for p in s.properties if p.id == "feasible-actions-reachable")
+    assert feasible.violated.k == 0 and feasible.violated.n == 2  # the edit is not believed
+    with pytest.warns(ST.StudyRowWarning):
+        section = ST.report_section(out, setup[5])
+    assert section["draws"] == 2 and not section["complete"]
+
+    # the same content re-serialised (another key order, other spacing) still passes
+    row0 = json.loads(lines[0])
+    assert [r.draw for r in ST.read_rows(_one_line(tmp_path, json.dumps(row0, indent=2).replace("\n", "")),
+                                         ST.study_key(ST.identity(_inputs(setup))), 1 << 20)] == [0]
+    # ... but not as a row of another study (another seed)
+    with pytest.warns(ST.StudyRowWarning, match="fails its digest"):
+        assert ST.read_rows(out / ST.ROWS_JSONL, ST.study_key(ST.identity(_inputs(setup, seed=1))), 1 << 20) == []
+
+    assert main(_cli(setup, out, "--resume", "--jobs", "1")[3:]) == 0
+    err = capsys.readouterr().err
+    assert "lifedet: warning:" in err and "fails its digest" in err and "has no digest" in err
+    assert "(2 draws computed, 2 resumed" in err
+    assert (out / ST.ROWS_JSONL).read_bytes() == (one_process[0] / ST.ROWS_JSONL).read_bytes()
+    assert (out / ST.SUMMARY_JSON).read_bytes() == (one_process[0] / ST.SUMMARY_JSON).read_bytes()
+
+
+def _one_line(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "one-row.jsonl"
+    p.write_text(text + "\n")
+    return p
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda m: m.__setitem__("draws", "two"), "draws"),
+    (lambda m: m.pop("draws"), "draws"),
+    (lambda m: m.__setitem__("draws", 10**9), "draws"),
+    (lambda m: m.__setitem__("identity", [m["identity"]]), "identity"),
+    (lambda m: m["identity"].__setitem__("properties", "all"), "identity.properties"),
+    (lambda m: m["identity"]["config"].__setitem__("resolve", "no"), "identity.config.resolve"),
+])
+def test_a_malformed_manifest_exits_2_naming_file_and_field(one_process, setup, tmp_path, capsys, edit, field):
+    out = _copy(one_process, tmp_path, "bad-manifest")
+    man = json.loads((out / ST.MANIFEST).read_text())
+    edit(man)
+    (out / ST.MANIFEST).write_text(json.dumps(man))
+    assert main(_cli(setup, out, "--resume")[3:]) == 2  # --draws from the manifest
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{out / ST.MANIFEST}: field '{field}': expected" in err, err
+    assert main(["report", str(setup[1]), str(setup[2]), "--study", str(out), "--no-selfcheck",
+                 "-o", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"field '{field}'" in err and not (tmp_path / "r.html").exists()
+
+
+@pytest.mark.parametrize("name, make", [
+    (ST.ROWS_JSONL, lambda p: os.mkfifo(p)),
+    (ST.NOMINAL_JSON, lambda p: os.mkfifo(p)),
+    (ST.MANIFEST, lambda p: os.symlink("/dev/zero", p)),
+    (ST.ROWS_JSONL, lambda p: os.mkdir(p)),
+])
+def test_a_study_file_that_is_not_a_regular_file_exits_2_without_waiting(one_process, setup, tmp_path, name, make):
+    out = _copy(one_process, tmp_path, "special")
+    (out / name).unlink()
+    make(out / name)
+    r = subprocess.run(_cli(setup, out, "--resume", "--draws", "4"), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert str(out / name) in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_a_folder_that_cannot_be_written_exits_2(one_process, setup, tmp_path, capsys, monkeypatch):
+    out = _copy(one_process, tmp_path, "read-only")
+    if os.geteuid() != 0:  # a real read-only folder (root writes anyway: then a failing write)
+        os.chmod(out, 0o555)
+    else:
+        from lifedet.experiments.study import folder as F
+
+        def refuse(path, text):
+            raise PermissionError(13, "Permission denied", str(path))
+        monkeypatch.setattr(F, "write_text", refuse)
+    try:
+        assert main(_cli(setup, out, "--resume")[3:]) == 2
+    finally:
+        os.chmod(out, 0o755)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{out}: cannot write" in err and "Permission denied" in err
+
+
+def test_draws_above_the_bound_and_outputs_onto_inputs_exit_2_creating_nothing(setup, tmp_path, capsys):
+    import shutil
+
+    _, pol, specs, *_ = setup
+    out = tmp_path / "never"
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", str(ST.MAX_DRAWS + 1),
+                 "--out", str(out)]) == 2
+    assert f"--draws: expected an integer in [1, {ST.MAX_DRAWS}]" in capsys.readouterr().err
+    assert not out.exists()
+    before = pol.read_bytes()
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--out", str(pol)]) == 2
+    assert "--out" in capsys.readouterr().err and pol.read_bytes() == before
+    inside = tmp_path / "inside"
+    inside.mkdir()
+    shutil.copy(specs, inside / ST.ROWS_CSV)  # the spec file where the study would write rows.csv
+    assert main(["study", "robustness", str(pol), str(inside / ST.ROWS_CSV), "--draws", "2",
+                 "--out", str(inside)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {inside / ST.ROWS_CSV} is the same file as SPECS" in err
+    assert (inside / ST.ROWS_CSV).read_text() == specs.read_text() and sorted(os.listdir(inside)) == [ST.ROWS_CSV]
+
+
+def test_an_unreachable_scheduler_leaves_no_folder(setup, tmp_path, capsys, monkeypatch):
+    if not BK.dask_available():
+        pytest.skip("Dask is not installed (pip install 'lifedet[cluster]')")
+    monkeypatch.setattr(BK, "CONNECT_TIMEOUT_S", 1)
+    _, pol, specs, *_ = setup
+    out = tmp_path / "never"
+    assert main(["study", "robustness", str(pol), str(specs), "--draws", "2", "--out", str(out),
+                 "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    assert "cannot reach the Dask scheduler" in capsys.readouterr().err and not out.exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# unbounded values: a policy that never declares
+
+
+LIVELOCK_SPECS = """
+[[property]]
+id = "mean-steps"
+kind = "mean_steps_to_declaration"
+scope = "resets"
+severity = "major"
+max_steps = 50
+
+[[property]]
+id = "declares-eventually"
+kind = "declares_eventually"
+scope = "reachable"
+severity = "critical"
+"""
+
+
+def _strict(text: str):
+    """JSON as a strict reader sees it: NaN / Infinity tokens are refused."""
+    def refuse(token):
+        raise AssertionError(f"non-standard JSON token {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value encountered in subtract:RuntimeWarning")  # verify: inf - inf
+def test_a_policy_that_never_declares_goes_through_every_output(setup, hand_policy, tmp_path):
+    from verify.run import report_policy
+
+    _, _, _, mission, model, _ = setup
+    livelock = hand_policy(model, mission, {x: [([0.0, 0.0], "accumulate")] for x in range(model.n_volumes)})
+    pol = tmp_path / "livelock.npz"
+    livelock.save(pol)
+    specs = tmp_path / "livelock.toml"
+    specs.write_text(LIVELOCK_SPECS)
+    out = tmp_path / "study"
+    inp = ST.inputs(livelock, mission, model.likelihoods, draw_verifier(specs),
+                    ST.StudyConfig(draws=2, episodes=50, steps=20))
+    res = ST.run(inp, str(pol), out, quiet=True)
+    mean = next(p for p in res.summary.properties if p.id == "mean-steps")
+    assert mean.nominal == "VIOLATED" and mean.violated.k == 2
+    assert mean.upper.maximum == float("inf") and mean.upper.median == float("inf")
+
+    rows = [_strict(x) for x in (out / ST.ROWS_JSONL).read_text().splitlines()]
+    for r in rows + [_strict((out / ST.NOMINAL_JSON).read_text())]:
+        m = next(p for p in r["properties"] if p["id"] == "mean-steps")
+        assert m["upper"] == "inf" and m["lower"] >= 1999 and m["status"] == "VIOLATED"
+        assert r["fixed"]["declarations"] == 0 and r["fixed"]["fnr"]["value"] is None
+    assert [r.properties[0].upper for r in _rows(out)] == [float("inf")] * 2  # read back
+    csv_rows = (out / ST.ROWS_CSV).read_text().splitlines()
+    assert len(csv_rows) == 3 and all(",VIOLATED,VIOLATED," in x for x in csv_rows[1:])
+    summary = _strict((out / ST.SUMMARY_JSON).read_text())
+    upper = next(p for p in summary["properties"] if p["id"] == "mean-steps")["upper"]
+    assert upper["maximum"] == upper["median"] == upper["nominal"] == "inf"
+    assert "mean-steps" in (out / ST.SUMMARY_TXT).read_text()
+
+    section = ST.report_section(out, livelock)
+    row = next(p for p in section["properties"] if p["id"] == "mean-steps")
+    assert row["upper_note"] == "inf in every draw"
+    one = tmp_path / "one.toml"
+    one.write_text("[[property]]" + LIVELOCK_SPECS.split("[[property]]")[2])
+    _, page = report_policy(pol, one, selfcheck=False, study=section)
+    assert "inf in every draw" in page[page.index('<h2 id="study">'):]
+
+
+def test_unbounded_values_are_summarised_as_values_not_as_undefined(one_process):
+    """A proved upper bound of inf is a value: quantiles reach it (numpy's interpolation gives
+    NaN between two infinities), the summary text shows it; finite data keeps numpy's numbers."""
+    import numpy as np
+
+    from lifedet.experiments.study.summary import quantiles
+
+    finite = np.array([3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0])
+    assert quantiles(finite) == [float(x) for x in np.quantile(finite, [0.05, 0.25, 0.5, 0.75, 0.95])]
+    assert quantiles(np.array([1.0, 2.0, np.inf, np.inf])) == pytest.approx([1.15, 1.75, *[float("inf")] * 3])
+    assert quantiles(np.array([np.inf])) == [float("inf")] * 5
+    d = ST.Distribution.of([10.0, float("inf"), float("nan")], float("inf"))
+    assert (d.n, d.undefined, d.minimum, d.maximum, d.nominal, d.mean) == (2, 1, 10.0, float("inf"), float("inf"), float("inf"))
+
+    rows = ST.StudyFolder(one_process[0]).rows(ST.StudyFolder(one_process[0]).manifest())
+    man = ST.StudyFolder(one_process[0]).manifest()
+    from dataclasses import replace
+
+    bounded = [replace(r, properties=tuple(replace(p, upper=float("inf")) if (r.draw, p.id) == (3, "misclassification-5pct")
+                                           else p for p in r.properties)) for r in rows]
+    s = ST.summarise(bounded, None, man)
+    assert "worst inf" in ST.format_summary(s)
+    from lifedet import jsonsafe
+
+    assert _strict(jsonsafe.dumps(s.to_dict()))
