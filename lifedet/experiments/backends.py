@@ -8,10 +8,10 @@ item needs (a mission, likelihood tables, a policy, a verifier) — travels once
 not once per item: as the pool's initializer argument, or scattered to every Dask worker.
 
 * **local** (`jobs` workers): a `ProcessPoolExecutor` in the spawn context (no worker inherits
-  a process holding pgmpy or matplotlib). A worker
-  that dies (killed, out of memory) breaks the pool; the items that had not finished are
-  resubmitted to a fresh pool, up to `MAX_RESTARTS` times. Workers ignore SIGINT: on Ctrl-C
-  the parent stops them and the caller keeps whatever already arrived.
+  a process holding pgmpy or matplotlib). A worker that dies (killed, out of memory) breaks
+  the pool; the items that had not finished are resubmitted to a fresh pool, up to
+  `MAX_RESTARTS` times. Workers ignore SIGINT: on Ctrl-C the parent stops them and the caller
+  keeps whatever already arrived.
 * **dask**: `distributed.Client(address)`; a worker lost mid-task has its tasks rescheduled by
   the scheduler (up to its `allowed-failures`). Each worker process runs one item at a time
   (a process-wide lock): the verifier's z3 and pgmpy are not thread-safe, so start workers with

@@ -1,4 +1,5 @@
-"""The `[uncertainty]` table (lifedet/uncertainty.py): validation with key and line, and the
+"""The `[uncertainty]` table (its schema and parser in lifedet/uncertaintytable.py, below the
+mission; the draws in lifedet/uncertainty.py, above it): validation with key and line, and the
 draws: reproducible from (seed, i) alone, the nominal model's shapes and support, the nominal
 mission itself when nothing is uncertain, and no effect on the model fingerprint."""
 from __future__ import annotations
@@ -33,6 +34,19 @@ def test_the_default_mission_ships_a_documented_table(default_mission):
     for n in u.nodes:  # every node line says where its numbers come from
         line = next(x for x in block.splitlines() if x.startswith(f"{n.node} ="))
         assert "#" in line, line
+
+
+def test_loading_a_mission_parses_the_table_without_the_draws():
+    """The mission loader needs only the schema and parser: the draws (and what they import)
+    stay out of every command that merely loads a mission."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from lifedet import mission as M; m = M.load(); "
+            "print(type(m.uncertainty).__module__, 'lifedet.uncertainty' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["lifedet.uncertaintytable", "False"]
+    assert U.Uncertainty is type(M.load().uncertainty)  # the draws module re-exports the types
 
 
 def test_the_table_is_not_part_of_the_model(default_mission, default_model):

@@ -6,7 +6,7 @@ by hand, cut short, or copied from another study — is never used: the folder d
 `StudyRowWarning` and `--resume` computes that draw again. The digest is over the *content*
 (keys sorted, numbers as parsed), so re-indenting or reordering a line changes nothing, while
 any changed value does. It detects edits and mix-ups, not forgery: anyone who can write the
-folder can also recompute a sha256 (docs/security.md: a study folder is trusted as its writer).
+folder can also recompute a sha256, so a study folder is as trustworthy as whoever can write it.
 
 Unbounded values (a proved upper bound of `inf` expected steps, from a policy that never
 declares) are written as the string "inf" (`lifedet.jsonsafe`), in rows.jsonl and rows.csv.
