@@ -271,17 +271,6 @@ ALLOWED = {
     ("lifedet/model.py", "available_memory", "open"): "/proc/meminfo: a system file, not an input",
     ("lifedet/cachedir.py", "source_digest", "read_bytes"): "the package's own source files",
     ("verify/selfcheck.py", "run.corrupted", "read_bytes"): "a policy the self-check wrote itself, in its temporary folder",
-    ("lifedet/experiments/backends.py", "run_remote", "read_bytes"):
-        "the result file a job wrote itself, in its temporary folder",
-}
-# Study and executor inputs, which helpers h-study and h-executor route through fileio (issue 18):
-# allowed until then; remove each entry when its read is routed (not checked for staleness, so
-# that merging those branches does not fail this test).
-PENDING = {
-    ("lifedet/experiments/backends.py", "remote_job", "read_bytes"): "a study's policy file",
-    ("lifedet/experiments/jobs.py", "load_run", "read_text"): "a study's cached run file",
-    ("lifedet/experiments/study.py", "read_rows", "read_text"): "rows.jsonl",
-    ("lifedet/experiments/study.py", "StudyFolder.manifest", "read_text"): "study.json",
 }
 # a module that is the guarded reader itself
 READER_MODULES = {"lifedet/fileio.py"}
@@ -404,7 +393,7 @@ def test_no_module_reads_an_input_without_the_guarded_reader():
                 key = (rel, fn, kind)
                 if key in ALLOWED:
                     seen.add(key)
-                elif key not in PENDING:
+                else:
                     bad.append(f"{rel}:{line}: {fn}: {kind}")
     assert not bad, "inputs read without lifedet.fileio:\n" + "\n".join(bad)
     stale = sorted(set(ALLOWED) - seen)
