@@ -10,6 +10,7 @@ import os
 import sys
 import time
 
+from lifedet.cli import common as C
 from lifedet.cli.common import flagged, positive_float, positive_int
 from lifedet.cli.simulate import add_rollout_size
 from lifedet.errors import ExitCode
@@ -28,8 +29,8 @@ def register(sub) -> None:
                     "the authors' model with the authors' test network. Results are cached in "
                     "DIR/.cache, so a rerun computes only what changed.")
     p.add_argument("which", choices=E.WHICH)
-    p.add_argument("--out", metavar="DIR", default=os.path.join("reports", "experiments"),
-                   help="output folder (default reports/experiments)")
+    C.tag(p.add_argument("--out", metavar="DIR", default=os.path.join("reports", "experiments"),
+                   help="output folder (default reports/experiments)"), C.OUTPUT_DIR)
     add_rollout_size(p)
     p.add_argument("--precision", type=positive_float, default=None, metavar="P",
                    help="SARSOP root-gap target (default: the solver default)")

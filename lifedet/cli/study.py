@@ -21,6 +21,7 @@ import time
 import warnings
 from collections.abc import Iterator
 
+from lifedet.cli import common as C
 from lifedet.cli.common import flagged, nonnegative_int, positive_float, positive_int
 from lifedet.errors import ExitCode, InputError
 
@@ -34,8 +35,8 @@ def register(sub) -> None:
         NAME, help="robustness of a fixed policy to expert uncertainty (many perturbed models)",
         description=__doc__.split("\n\n")[1])
     p.add_argument("which", choices=WHICH)
-    p.add_argument("policy", metavar="POLICY.npz", help="policy file from `lifedet solve`")
-    p.add_argument("specs", metavar="SPECS", nargs="?", default=None,
+    C.input_arg(p, "policy", metavar="POLICY.npz", help="policy file from `lifedet solve`")
+    C.input_arg(p, "specs", metavar="SPECS", nargs="?", default=None,
                    help="folder of property spec files or one file (default: the shipped set)")
     p.add_argument("--draws", type=positive_int, default=None, metavar="N",
                    help="perturbed models to draw, at most 10000 (required unless --resume)")
@@ -43,8 +44,8 @@ def register(sub) -> None:
                    help="seed of the draws and of every rollout (default 0)")
     p.add_argument("--resolve", action="store_true",
                    help="also re-solve SARSOP on each draw (the price of not knowing the model)")
-    p.add_argument("--out", metavar="DIR", default=os.path.join("reports", "study"),
-                   help="output folder (default reports/study)")
+    C.tag(p.add_argument("--out", metavar="DIR", default=os.path.join("reports", "study"),
+                         help="output folder (default reports/study)"), C.OUTPUT_DIR)
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=positive_int, default=None, metavar="J",
                        help="local worker processes (default: every core)")
@@ -54,9 +55,9 @@ def register(sub) -> None:
                             "install 'lifedet[cluster]')")
     p.add_argument("--resume", action="store_true",
                    help="complete the study in --out without recomputing its finished draws")
-    p.add_argument("--mission", metavar="FILE", default=None,
-                   help="mission (and its [uncertainty] table) instead of the one embedded in "
-                        "the policy; the model fingerprint is checked")
+    C.tag(p.add_argument("--mission", metavar="FILE", default=None,
+                         help="mission (and its [uncertainty] table) instead of the one embedded in "
+                              "the policy; the model fingerprint is checked"), C.MISSION_INPUT)
     p.add_argument("--allow-mismatch", action="store_true",
                    help="with --mission: proceed although the fingerprint differs")
     p.add_argument("--episodes", type=positive_int, default=10_000, metavar="N",
@@ -89,6 +90,13 @@ def _row_warnings() -> Iterator[None]:
         yield
 
 
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The files a study writes inside --out (each must not be an input either)."""
+    from lifedet.experiments import study as ST
+
+    return {f"--out ({name})": os.path.join(args.out, name) for name in ST.FILES}, {}
+
+
 def run(args: argparse.Namespace) -> int:
     with _row_warnings():
         return _run(args)
@@ -96,17 +104,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from lifedet.experiments import study as ST
-    from lifedet.fileio import refuse_overwrite
     from lifedet.policy import AlphaVectorPolicy, rebuild_model
 
     if not os.path.isfile(args.policy):
         raise InputError(f"{args.policy}: file not found (expected a policy .npz from `lifedet solve`)")
     if args.draws is not None:
         ST.check_draws(args.draws, "--draws")
-    inputs = {"POLICY.npz": args.policy, "SPECS": args.specs, "--mission": args.mission}
-    refuse_overwrite({"--out": args.out}, inputs)
-    for name in ST.FILES:  # nor may a file the study writes be one of them
-        refuse_overwrite({"--out": os.path.join(args.out, name)}, inputs)
     draws = args.draws
     if draws is None:
         man = flagged("--out", ST.StudyFolder(args.out).manifest) if args.resume else None

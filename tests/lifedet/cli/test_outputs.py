@@ -25,7 +25,7 @@ from lifedet.fileio import OutputFileError, atomic_path, check_output_path, writ
 
 # commands whose paths their own helpers guard (issue 18: h-study, h-executor, h-inputs); drop
 # a name here once its flags are tagged, and this file covers it too
-EXEMPT = {"study", "experiment"}
+EXEMPT: set[str] = set()
 PATHY = re.compile(r"FILE|DIR|POLICY|SPECS|MISSION|\.npz|\.json")
 CONTENT = b"an input that must survive\n"
 
@@ -71,7 +71,9 @@ def _argv(name: str, values: dict[str, str], tmp: Path) -> list[str]:
             continue
         v = values.get(a.dest)
         if not a.option_strings:
-            if v is None and a.nargs != "?":
+            if v is None and a.choices:  # a sub-command's choice (`study robustness`)
+                v = sorted(a.choices)[0]
+            elif v is None and a.nargs != "?":
                 v = str(tmp / f"placeholder-{a.dest}.npz")
                 Path(v).write_bytes(b"placeholder")
             if v is not None:

@@ -607,7 +607,7 @@ def test_draws_above_the_bound_and_outputs_onto_inputs_exit_2_creating_nothing(s
     assert main(["study", "robustness", str(pol), str(inside / ST.ROWS_CSV), "--draws", "2",
                  "--out", str(inside)]) == 2
     err = capsys.readouterr().err
-    assert f"--out {inside / ST.ROWS_CSV} is the same file as SPECS" in err
+    assert f"--out (rows.csv) {inside / ST.ROWS_CSV} is the same file as SPECS" in err
     assert (inside / ST.ROWS_CSV).read_text() == specs.read_text() and sorted(os.listdir(inside)) == [ST.ROWS_CSV]
 
 
