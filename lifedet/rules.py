@@ -28,7 +28,7 @@ keeps it, accumulation and declarations — new samples — reset it to 0). It b
 the observed state of the *policy and its bounds* (vectors per (volume, counter)), so their
 size grows by a factor k + 1; the model's arrays do not change (its build is untouched, so
 linear in k trivially), and the counter is exactly the one the verifier's
-`evidence_before_declaration` property tracks (`verify.abstraction.graph.CounterProduct`).
+`evidence_before_declaration` property tracks (`verify.abstraction.counter.CounterProduct`).
 """
 from __future__ import annotations
 

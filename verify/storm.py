@@ -85,7 +85,8 @@ from lifedet.errors import InputError
 from lifedet.model import ActionKind, Model
 from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction import iteration as IV
-from verify.abstraction.graph import _ranges, counter_product
+from verify.abstraction.counter import counter_product
+from verify.abstraction.graph import _ranges
 from verify.subject import Scope, Subject, mask_digest, threshold_margin
 
 INSTALL = "pip install 'lifedet[storm]'  (or: pip install 'stormpy>=2.0,<2.1')"

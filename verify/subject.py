@@ -20,16 +20,9 @@ import numpy as np
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction.cells import Partition, Resolution, build_partition
-from verify.abstraction.graph import (
-    Abstraction,
-    build_abstraction,
-    outcome_groups,
-    reach_backward,
-    reach_forward,
-    same_but_kernel,
-    with_kernel,
-)
+from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, same_but_kernel, with_kernel
 from verify.abstraction.iteration import levels as sweep_order
+from verify.abstraction.reach import reach_backward, reach_forward
 from verify.regions.exact import ExactRegions, certify
 
 

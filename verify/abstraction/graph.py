@@ -27,7 +27,6 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse import csgraph
 
 from lifedet.belief import OutcomeGroups, group_outcomes
 from lifedet.model import ActionKind, Model
@@ -129,41 +128,6 @@ def _cell_graph(n: int, hstart: np.ndarray, tstart: np.ndarray, tgt: np.ndarray)
     return sp.csr_matrix((np.ones(len(tgt), dtype=np.int8), tgt, indptr), shape=(n, n))
 
 
-def reach_mask(adj: sp.csr_matrix, starts: np.ndarray) -> np.ndarray:
-    """Nodes reachable from any of `starts` (bool mask), by one BFS from a virtual root."""
-    n = adj.shape[0]
-    starts = np.unique(np.asarray(starts, dtype=np.int64))
-    adj = adj.tocsr()
-    # the graph plus a root row n → starts, assembled from adj's own index arrays (one copy of
-    # the indices; stacking sparse blocks would convert the whole graph to COO and back)
-    idx = np.result_type(adj.indices.dtype, np.int32 if n + 1 < 2 ** 31 else np.int64)
-    indptr = np.concatenate([adj.indptr, [adj.indptr[-1] + len(starts)]]).astype(idx, copy=False)
-    indices = np.concatenate([adj.indices.astype(idx, copy=False), starts.astype(idx)])
-    big = sp.csr_matrix((np.ones(len(indices), dtype=np.int8), indices, indptr), shape=(n + 1, n + 1))
-    order = csgraph.breadth_first_order(big, n, directed=True, return_predecessors=False)
-    mask = np.zeros(n + 1, dtype=bool)
-    mask[order] = True
-    return mask[:n]
-
-
-def _native_reach(base: "Abstraction", starts: np.ndarray, n_nodes: int, k: int,
-                  product: bool) -> np.ndarray | None:
-    """Reachability by the compiled breadth-first search over `base`'s arrays (its counter
-    product with levels 0..k if `product`), or None where the kernel or the dtypes are not
-    there (the numpy search runs instead)."""
-    from verify.abstraction import native
-
-    fn = native.function("reach")
-    if fn is None or not native_ready(base):
-        return None
-    mask = np.zeros(n_nodes, dtype=np.uint8)
-    queue = np.empty(n_nodes, dtype=np.int64)
-    st = np.ascontiguousarray(np.asarray(starts, dtype=np.int64))
-    fn(len(st), st, base.n_cells, k, base.hstart, base.kind.ctypes.data if product else None,
-       base.tstart, base.tgt, mask, queue)
-    return mask.view(bool)
-
-
 def native_ready(ab) -> bool:
     """Whether the compiled kernels may read `ab`'s arrays in place: an Abstraction whose
     arrays have the dtypes the C code declares (int64 hstart, 32-bit tstart and tgt, int8
@@ -175,83 +139,10 @@ def native_ready(ab) -> bool:
     return all(getattr(ab, f).dtype == t and getattr(ab, f).flags.c_contiguous for f, t in want.items())
 
 
-def reach_backward(ab, targets: np.ndarray) -> np.ndarray:
-    """Cells of `ab` from which a cell of the mask `targets` is reachable (the targets
-    included): the same mask as `reach_mask(ab.adjacency.T.tocsr(), targets)`, by the compiled
-    search over a reversed index of one 32-bit entry per edge where available."""
-    from verify.abstraction import native
-
-    fn = native.function("reach_back")
-    if fn is None or not native_ready(ab):
-        out = reach_mask(ab.adjacency.T.tocsr(), np.flatnonzero(targets)) if targets.any() \
-            else np.zeros(len(targets), dtype=bool)
-        checks.check_backward(_hstart_of(ab), ab.tstart, ab.tgt, targets, out, "backward reachability")
-        return out
-    C = ab.n_cells
-    mask = np.ascontiguousarray(targets, dtype=np.uint8).copy()
-    fn(C, ab.hstart, ab.tstart, ab.tgt, np.empty(C + 1, dtype=np.int64), np.empty(ab.n_edges, dtype=np.int32),
-       mask, np.empty(C, dtype=np.int64))
-    out = mask.view(bool)
-    checks.check_backward(ab.hstart, ab.tstart, ab.tgt, targets, out, "backward reachability")
-    return out
-
-
-def runs_meet(ab, h: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """For each hyperedge h[i]: does its target run contain a cell of the mask R."""
-    from verify.abstraction import native
-
-    fn = native.function("runs_any")
-    h = np.ascontiguousarray(h, dtype=np.int64)
-    if fn is None or not native_ready(ab):
-        if not len(h):
-            return np.zeros(0, dtype=bool)
-        n_e = ab.tstart[h + 1] - ab.tstart[h]
-        return np.logical_or.reduceat(R[ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]],
-                                      np.cumsum(n_e) - n_e)
-    out = np.empty(len(h), dtype=np.uint8)
-    fn(len(h), h, ab.tstart, ab.tgt, np.ascontiguousarray(R, dtype=np.uint8), out)
-    checks.check_runs_meet(h, ab.tstart, ab.tgt, R, out.view(bool), "run test")
-    return out.view(bool)
-
-
-def reach_forward(ab, starts: np.ndarray) -> np.ndarray:
-    """Cells (or product nodes) of `ab` reachable from `starts` along its hyperedges: the same
-    mask as `reach_mask(ab.adjacency, starts)`, by the compiled breadth-first search where
-    available, else one breadth-first layer at a time over the hyperedge arrays — no cell
-    graph is built either way (at λ 0.935 that graph, and scipy's float64 copy of it, are the
-    largest arrays a run holds)."""
-    mask = _native_reach(ab, starts, ab.n_cells, 0, False)
-    if mask is None:
-        mask = _reach_numpy(ab, starts)
-    if isinstance(ab, CounterProduct):
-        b = ab.base
-        checks.check_forward(b.hstart, b.tstart, b.tgt, starts, mask, "counter-product reachability", b.kind, ab.k)
-    else:
-        checks.check_forward(_hstart_of(ab), ab.tstart, ab.tgt, starts, mask, "forward reachability")
-    return mask
-
-
 def _hstart_of(ab) -> np.ndarray:
     """hstart of an abstraction-like graph (test graphs may carry only `src`)."""
     h = getattr(ab, "hstart", None)
     return np.searchsorted(ab.src, np.arange(ab.n_cells + 1), side="left") if h is None else h
-
-
-def _reach_numpy(ab, starts: np.ndarray) -> np.ndarray:
-    n = ab.n_cells
-    hstart = getattr(ab, "hstart", None)
-    if hstart is None:
-        hstart = np.searchsorted(ab.src, np.arange(n + 1), side="left")
-    mask = np.zeros(n, dtype=bool)
-    frontier = np.unique(np.asarray(starts, dtype=np.int64))
-    mask[frontier] = True
-    while len(frontier):
-        h = _ranges(hstart[frontier], hstart[frontier + 1] - 1)
-        t = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)]
-        t = np.unique(t[~mask[t]])
-        mask[t] = True
-        frontier = t
-    return mask
 
 
 def build_abstraction(model: Model, policy: AlphaVectorPolicy, part: Partition,
@@ -557,128 +448,3 @@ def _runs(part: Partition, xn: np.ndarray, u: np.ndarray, v: np.ndarray) -> tupl
         first[idx] = a + np.searchsorted(part.hi[a:e], u[idx], side="left")
         last[idx] = a + np.searchsorted(part.lo[a:e], v[idx], side="right") - 1
     return first, last
-
-
-# ---------------------------------------------------------------------------------------------
-# the product with a counter (evidence since the sample started)
-
-
-@dataclass(frozen=True)
-class CounterProduct:
-    """The abstraction × a counter j = 0..k of informative outcomes since the sample started
-    (saturating at k): node j·C + c. An OUTCOME edge counts up, a SILENT one keeps the count,
-    accumulation and declarations (new samples) reset it to 0. Same interface as
-    `Abstraction` for the interval iteration (`src`, `p_lo`, `p_hi`, `tstart`, `tgt`, …).
-
-    Node j·C + c has the hyperedges of c, in c's order, with targets moved to the level
-    `level_of(kind, j)`. Nothing is stored for it: the compiled kernel and `reach` read the
-    base abstraction's arrays; the flat arrays (k + 1 copies of the base's, the largest a run
-    would hold) are built only if a numpy path asks for them."""
-
-    base: Abstraction
-    k: int
-
-    @property
-    def n_cells(self) -> int:
-        return (self.k + 1) * self.base.n_cells
-
-    @property
-    def p_rel(self) -> float:
-        return self.base.p_rel
-
-    def level_of(self, kind: np.ndarray, j) -> np.ndarray:
-        """The counter level after a hyperedge of `kind` taken at level j."""
-        return np.where(kind == EdgeKind.OUTCOME, np.minimum(np.asarray(j) + 1, self.k),
-                        np.where(kind == EdgeKind.SILENT, j, 0))
-
-    def reach(self, starts: np.ndarray) -> np.ndarray:
-        """Product nodes reachable from `starts` (the same mask as `reach_forward` on the flat
-        arrays), over the base abstraction's arrays: the compiled search where available,
-        else one breadth-first layer at a time."""
-        mask = _native_reach(self.base, starts, self.n_cells, self.k, True)
-        if mask is None:
-            mask = self._reach_numpy(starts)
-        b = self.base
-        checks.check_forward(b.hstart, b.tstart, b.tgt, starts, mask, "counter-product reachability", b.kind, self.k)
-        return mask
-
-    def _reach_numpy(self, starts: np.ndarray) -> np.ndarray:
-        ab, C = self.base, self.base.n_cells
-        mask = np.zeros(self.n_cells, dtype=bool)
-        frontier = np.unique(np.asarray(starts, dtype=np.int64))
-        mask[frontier] = True
-        while len(frontier):
-            j, c = np.divmod(frontier, C)
-            n_h = ab.hstart[c + 1] - ab.hstart[c]
-            h = _ranges(ab.hstart[c], ab.hstart[c + 1] - 1)
-            jn = self.level_of(ab.kind[h], np.repeat(j, n_h))
-            n_e = ab.tstart[h + 1] - ab.tstart[h]
-            t = ab.tgt[_ranges(ab.tstart[h], ab.tstart[h + 1] - 1)] + np.repeat(jn, n_e) * C
-            t = np.unique(t[~mask[t]])
-            mask[t] = True
-            frontier = t
-        return mask
-
-    # the flat arrays, for the numpy paths only
-
-    @cached_property
-    def _flat(self) -> dict[str, np.ndarray]:
-        ab, k = self.base, self.k
-        C, H, E = ab.n_cells, ab.n_hyperedges, ab.n_edges
-        if not H:
-            return {"src": ab.src, "p_lo": ab.p_lo, "p_hi": ab.p_hi, "tstart": ab.tstart, "tgt": ab.tgt}
-        src = np.empty((k + 1) * H, dtype=np.int64)
-        tstart = np.empty((k + 1) * H + 1, dtype=IDX)
-        tgt = np.empty((k + 1) * E, dtype=np.int64)
-        for j in range(k + 1):  # level j's copy written in place
-            hs, es = slice(j * H, (j + 1) * H), slice(j * E, (j + 1) * E)
-            np.add(ab.src, j * C, out=src[hs])
-            np.add(ab.tstart[:-1], j * E, out=tstart[hs])
-            tgt[es] = ab.tgt
-            tgt[es] += np.repeat(self.level_of(ab.kind, j) * C, np.diff(ab.tstart))
-        tstart[-1] = (k + 1) * E
-        return {"src": src, "p_lo": np.tile(ab.p_lo, k + 1), "p_hi": np.tile(ab.p_hi, k + 1),
-                "tstart": tstart, "tgt": tgt}
-
-    @property
-    def src(self) -> np.ndarray:
-        return self._flat["src"]
-
-    @property
-    def p_lo(self) -> np.ndarray:
-        return self._flat["p_lo"]
-
-    @property
-    def p_hi(self) -> np.ndarray:
-        return self._flat["p_hi"]
-
-    @property
-    def tstart(self) -> np.ndarray:
-        return self._flat["tstart"]
-
-    @property
-    def tgt(self) -> np.ndarray:
-        return self._flat["tgt"]
-
-    @cached_property
-    def adjacency(self) -> sp.csr_matrix:
-        return _cell_graph(self.n_cells, self.hstart, self.tstart, self.tgt)
-
-    @cached_property
-    def hstart(self) -> np.ndarray:
-        """Hyperedges of node v: hstart[v]:hstart[v+1] (`src` is sorted: level after level)."""
-        return np.searchsorted(self.src, np.arange(self.n_cells + 1), side="left")
-
-    def lift(self, mask: np.ndarray, levels: range | None = None) -> np.ndarray:
-        """A cell mask copied to the counter levels `levels` (default all), False elsewhere."""
-        out = np.zeros(self.n_cells, dtype=bool)
-        C = self.base.n_cells
-        for j in (range(self.k + 1) if levels is None else levels):
-            out[j * C:(j + 1) * C] = mask
-        return out
-
-
-def counter_product(ab: Abstraction, k: int) -> CounterProduct:
-    if (k + 1) * max(ab.n_cells, ab.n_edges) >= 2 ** 31:
-        raise ValueError(f"a counter product of {(k + 1) * ab.n_cells} nodes: more than 32-bit indices hold")
-    return CounterProduct(base=ab, k=k)

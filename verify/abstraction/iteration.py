@@ -45,7 +45,8 @@ from verify.abstraction.checks import (
     reference_apply,
     sample,
 )
-from verify.abstraction.graph import CounterProduct, _ranges, native_ready
+from verify.abstraction.counter import CounterProduct
+from verify.abstraction.graph import _ranges, native_ready
 from verify.arithmetic import ROUNDING, TINY, ULP  # noqa: F401 (ROUNDING re-exported)
 
 

@@ -6,7 +6,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from lifedet.model import ActionKind
-from verify.abstraction.graph import Abstraction, EdgeKind, counter_product
+from verify.abstraction.counter import counter_product
+from verify.abstraction.graph import Abstraction, EdgeKind
 from verify.properties.common import need_two_classes
 from verify.properties.risk import Event, check_event
 from verify.properties.search import Candidates, likely_paths

@@ -10,7 +10,8 @@ from scipy.sparse import csgraph
 from lifedet.model import ActionKind
 from verify.abstraction import iteration as IV
 from verify.abstraction.cells import Partition
-from verify.abstraction.graph import Abstraction, runs_meet
+from verify.abstraction.graph import Abstraction
+from verify.abstraction.reach import runs_meet
 from verify.properties.common import need_two_classes, per_start, quantitative
 from verify.properties.search import Candidates, likely_paths, scope_starts, search, summary
 from verify.regions import exact as RG

@@ -30,7 +30,8 @@ import numpy as np
 
 from verify.abstraction import iteration as IV
 from verify.abstraction.checks import check_bounds
-from verify.abstraction.graph import Abstraction, reach_backward
+from verify.abstraction.graph import Abstraction
+from verify.abstraction.reach import reach_backward
 from verify.arithmetic import down
 from verify.properties.common import need_two_classes, per_start
 from verify.properties.search import Candidates, search, summary

@@ -105,7 +105,8 @@ def test_disabled_by_the_environment(monkeypatch):
 def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
     """The counter product stores nothing of its own: its reachability and its kernel, read
     from the base abstraction, equal those of the k + 1 materialised copies."""
-    from verify.abstraction.graph import _reach_numpy, counter_product, reach_forward
+    from verify.abstraction.counter import counter_product
+    from verify.abstraction.reach import _reach_numpy, reach_forward
 
     mission, model, _, policy = solved_072
     s = Subject(model, policy, mission)
@@ -133,7 +134,8 @@ def test_counter_product_read_in_place_equals_its_flat_arrays(solved_072, k):
 def test_compiled_backward_reach_and_run_tests_equal_the_sparse_graph_ones(solved_072):
     """`reach_backward` (a reversed index in C) equals the backward search on scipy's cell
     graph, and `runs_meet` equals numpy's reduction over the flattened runs."""
-    from verify.abstraction.graph import _ranges, reach_backward, reach_mask, runs_meet
+    from verify.abstraction.graph import _ranges
+    from verify.abstraction.reach import reach_backward, reach_mask, runs_meet
 
     mission, model, _, policy = solved_072
     s = Subject(model, policy, mission)
