@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lifedet.policy import open_policy
+
 # this folder holds verify.py: keep it off the path so `import verify` finds the package
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
@@ -110,7 +112,7 @@ def solve(lam: float, out: Path) -> Path:
     model = build_model(mission)
     sol = solvers.run(model, "sarsop", precision=1e-6, timeout=120)
     path = out / f"policy-{lam}.npz"
-    sol.to_policy(model, mission.text, lam).save(path)
+    sol.to_policy(model, mission).save(path)
     return path
 
 
@@ -234,7 +236,6 @@ def main() -> int:
         return 2
 
     from lifedet.executor import build_tables, export_executor
-    from lifedet.policy import AlphaVectorPolicy, rebuild_model
     from verify.executor import check_executor
 
     tmp = Path(tempfile.mkdtemp(prefix="lifedet-bench-executor-"))
@@ -244,16 +245,16 @@ def main() -> int:
     for path in paths:
         t = time.perf_counter()
         out = tmp / f"executor-{path.stem}"
-        files = export_executor(path, out)
+        case = open_policy(path)
+        files = export_executor(case, out)
         t_export = time.perf_counter() - t
-        policy = AlphaVectorPolicy.load(path)
-        mission, model = rebuild_model(policy, str(path))
+        policy, mission, model = case.policy, case.mission, case.model
         tables = build_tables(policy, model, str(path))
         sz = sizes(cc, files, tables, tmp)
         x, l, b, k = trace(policy, model, mission, args.episodes)
         c_look, c_upd, c_both = c_cost(cc, files, x, l, k, tmp)
         py = python_cost(policy, model, x, l, b, k, min(args.python_decisions, len(x)))
-        lam = policy.solver.get("lambda")
+        lam = case.lam
         print(f"\n{path.name} (λ = {lam}): {len(policy.alpha)} alpha vectors, {sz['entries']} region entries "
               f"(after merging same-action regions), {sz['outcomes']} outcomes in {sz['groups']} LLR groups; "
               f"export {t_export:.2f} s")
@@ -263,7 +264,7 @@ def main() -> int:
               f"per outcome would be {sz['full_llr_table_bytes']:,})")
         print(f"  per decision over {len(x):,} decisions: C lookup {c_look:.1f} ns, update {c_upd:.1f} ns, "
               f"lookup + update {c_both:.1f} ns")
-        chk = check_executor(out, path, cc=cc)
+        chk = check_executor(out, case, cc=cc)
         print(f"  check-executor: {'EQUAL' if chk.ok else 'DIFFERENT'}; text identical to the generator's "
               f"({chk.code_lines:,} lines) in {chk.text_seconds:.2f} s, then {chk.action_queries:,} action and "
               f"{chk.update_queries:,} update queries compiled; {chk.seconds:.1f} s in all")

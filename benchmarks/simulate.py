@@ -44,7 +44,7 @@ def main() -> None:
     t0 = time.perf_counter()
     mission = M.load().with_overrides(lam=0.72)
     model = build_model(mission)
-    policy = solvers.run(model, "sarsop", precision=1e-6).to_policy(model, mission.text, 0.72)
+    policy = solvers.run(model, "sarsop", precision=1e-6).to_policy(model, mission)
     testnet = M.load("orbilander-authors-testnet")
     print(f"setup (model, SARSOP λ = 0.72 to 1e-6): {time.perf_counter() - t0:.2f} s; "
           f"{N} episodes × {T} steps = {N * T:,} episode-steps per run\n")

@@ -120,7 +120,7 @@ def main() -> None:
     t0 = time.perf_counter()
     mission = M.load().with_overrides(lam=0.72)
     model = build_model(mission)
-    policy = solvers.run(model, "sarsop", precision=1e-6).to_policy(model, mission.text, 0.72)
+    policy = solvers.run(model, "sarsop", precision=1e-6).to_policy(model, mission)
     verifier = draw_verifier(args.specs)
     inp = ST.inputs(policy, mission, model.likelihoods, verifier,
                     ST.StudyConfig(draws=k, episodes=args.episodes, steps=args.steps))

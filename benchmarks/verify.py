@@ -102,7 +102,7 @@ def main() -> int:
         model = build_model(mission)
         sol = solvers.run(model, "sarsop", precision=1e-6)
         pol = tmp / f"policy-{lam:g}.npz"
-        sol.to_policy(model, mission.text, lam).save(pol)
+        sol.to_policy(model, mission).save(pol)
         _command(pol, {})  # warm the model cache and the compiled kernel
         runs = [_command(pol, {}) for _ in range(max(1, args.repeat))]
         walls = sorted(r[0] for r in runs)

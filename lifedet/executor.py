@@ -638,23 +638,20 @@ def provenance(policy: AlphaVectorPolicy, policy_path: str | Path, mission, mode
                       lifedet_version=lifedet_version(), command=normalised_command(p, mission_path, prefix))
 
 
-def export_executor(policy_path: str | Path, out_dir: str | Path, mission_path: str | None = None,
-                    prefix: str = DEFAULT_PREFIX) -> ExecutorFiles:
-    """Generate the module for the policy file and write both files atomically into `out_dir`.
-    An output folder that cannot be used (a file, read-only, under a file) or an output that
-    would replace an input is an InputError naming -o, before anything is written."""
-    from lifedet.policy import rebuild_model
-
+def export_executor(case, out_dir: str | Path, prefix: str = DEFAULT_PREFIX) -> ExecutorFiles:
+    """Generate the module for an opened policy (`lifedet.policy.PolicyCase`) and write both
+    files atomically into `out_dir`. An output folder that cannot be used (a file, read-only,
+    under a file) or an output that would replace an input is an InputError naming -o, before
+    anything is written."""
     check_prefix(prefix)
-    p = str(policy_path)
+    p, mission_path = case.source, case.mission_path
     out = Path(out_dir)
     names = (f"{prefix}executor.h", f"{prefix}executor.c")
     for n in names:
         refuse_overwrite({"-o": out / n}, {"POLICY": p, "--mission": mission_path})
-    policy = AlphaVectorPolicy.load(p)
-    mission, model = rebuild_model(policy, p, mission_path)
+    policy, mission, model = case.policy, case.mission, case.model
     tables = build_tables(policy, model, p)
-    files = render(tables, provenance(policy, p, mission, model, mission_path, prefix), model, prefix)
+    files = render(tables, provenance(policy, p, mission, model, mission_path, prefix, case.sha256), model, prefix)
     if out.exists() and not out.is_dir():
         raise InputError(f"-o {out}: exists and is not a directory (expected a folder for the module)")
     try:

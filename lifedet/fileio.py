@@ -268,14 +268,20 @@ def read_npz(path: str | os.PathLike, what: str = "input file", limit: int = MAX
     decompressing and decompression never goes past them), and each member's `.npy` header
     (its shape × item size must fit in the member's declared size). Every defect is an
     `InputFileError` naming the file and the array."""
+    p = os.fspath(path)
+    return npz_arrays(read_input_bytes(p, what, limit), p, what, max_array_bytes)
+
+
+def npz_arrays(data: bytes, p: str, what: str = "input file",
+               max_array_bytes: int = MAX_NPZ_ARRAY_BYTES) -> dict:
+    """`read_npz` on bytes already read (named `p` in messages): the caller that needs the
+    bytes too (a policy's sha256) reads the file once."""
     import io
     import math
     import zipfile
 
     from numpy.lib import format as npy
 
-    p = os.fspath(path)
-    data = read_input_bytes(p, what, limit)
     if not data.startswith(b"PK"):
         if data.startswith(b"\x93NUMPY"):
             raise InputFileError(p, f"is a single .npy array; expected an .npz archive ({what})")

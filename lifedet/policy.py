@@ -25,6 +25,7 @@ point region (where the tie rule decides), and the open intervals between them.
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import math
@@ -225,8 +226,8 @@ class AlphaVectorPolicy:
 
     # -- file I/O ------------------------------------------------------------------------------
 
-    def save(self, path: str | Path) -> None:
-        """Write atomically; np.savez output is byte-identical for identical inputs."""
+    def to_bytes(self) -> bytes:
+        """The `.npz` file's bytes; np.savez output is byte-identical for identical inputs."""
         arrays = {
             "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
             "alpha": np.ascontiguousarray(self.alpha, dtype=np.float64),
@@ -239,18 +240,29 @@ class AlphaVectorPolicy:
         }
         buf = io.BytesIO()
         np.savez(buf, **arrays)
+        return buf.getvalue()
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically (`to_bytes`)."""
         with atomic_path(path) as tmp:
-            tmp.write_bytes(buf.getvalue())
+            tmp.write_bytes(self.to_bytes())
 
     @classmethod
     def load(cls, path: str | Path) -> "AlphaVectorPolicy":
-        """Read and validate; every defect is an InputError naming the file and the array."""
-        from lifedet.fileio import read_npz
+        """Read and validate (commands use `open_policy`, which also rebuilds the model)."""
+        from lifedet.fileio import read_input_bytes
 
-        p = str(path)
-        # a regular file of at most 16 MiB; the zip directory's sizes and every .npy header are
-        # checked before anything is decompressed or allocated (an InputError naming the file)
-        arrays = read_npz(p, "policy file")
+        return cls.from_bytes(read_input_bytes(str(path), "policy file"), str(path))
+
+    @classmethod
+    def from_bytes(cls, raw: bytes, p: str) -> "AlphaVectorPolicy":
+        """The one reader of policy files: parse and validate `raw` (the bytes of file `p`);
+        every defect is an InputError naming the file and the array."""
+        from lifedet.fileio import npz_arrays
+
+        # the zip directory's sizes and every .npy header are checked before anything is
+        # decompressed or allocated (an InputError naming the file)
+        arrays = npz_arrays(raw, p, "policy file")
         missing = [k for k in REQUIRED if k not in arrays]
         if missing:
             raise InputError(f"{p}: not a lifedet policy: missing array(s) {', '.join(missing)}")
@@ -341,3 +353,66 @@ def rebuild_model(policy: AlphaVectorPolicy, source: str = "<policy>", mission_p
                                   f"for {policy.model_fingerprint[:16]}…, the mission gives "
                                   f"{model.fingerprint[:16]}…")
     return mission, model
+
+
+# ---------------------------------------------------------------------------------------------
+# a policy opened once
+
+
+@dataclass(frozen=True)
+class PolicyCase:
+    """A policy file opened once, with what every command derives from it: the policy, the
+    mission and model it is checked against, the name it came by and the sha256 of its bytes.
+    Commands take one of these (`open_policy`, or `in_memory` for a policy just solved), so no
+    command reads a policy file twice or rebuilds its model twice."""
+
+    policy: AlphaVectorPolicy
+    mission: Any = field(repr=False)  # lifedet.mission.Mission
+    model: Any = field(repr=False)  # lifedet.model.Model
+    source: str = "<policy>"  # the path given, or a label for a policy in memory
+    sha256: str = ""
+    mission_path: str | None = None  # the --mission it is checked against (None: the embedded one)
+    open_s: float = 0.0  # time to read the file and rebuild the model (the verdict JSON's model_s)
+    data: bytes = field(default=b"", repr=False)  # the file's bytes (the self-check corrupts a copy)
+
+    @property
+    def lam(self) -> float | None:
+        """λ of the mission the policy is checked against (the one copy: the mission's)."""
+        return self.mission.reward.lam if getattr(self.mission, "reward", None) is not None else None
+
+    @property
+    def mission_source(self) -> str:
+        return self.mission_path or "embedded in the policy"
+
+    @property
+    def fingerprint_match(self) -> bool:
+        return self.model.fingerprint == self.policy.model_fingerprint
+
+    @property
+    def name(self) -> str:
+        return Path(self.source).name
+
+
+def open_policy(path: str | Path, mission_path: str | None = None, allow_mismatch: bool = False) -> PolicyCase:
+    """Read a policy file once (the guarded reader: a regular file of bounded size, no pickles),
+    validate it and rebuild the model it was solved for (`rebuild_model`)."""
+    import time
+
+    from lifedet.fileio import read_input_bytes
+
+    t0 = time.perf_counter()
+    p = str(path)
+    data = read_input_bytes(p, "policy file")
+    policy = AlphaVectorPolicy.from_bytes(data, p)
+    mission, model = rebuild_model(policy, p, mission_path, allow_mismatch)
+    return PolicyCase(policy=policy, mission=mission, model=model, source=p,
+                      sha256=hashlib.sha256(data).hexdigest(),
+                      mission_path=mission_path, open_s=time.perf_counter() - t0, data=data)
+
+
+def in_memory(policy: AlphaVectorPolicy, mission, model, source: str) -> PolicyCase:
+    """The case of a policy held in memory (`lifedet demo` solves and verifies without reading
+    its file back): the digest is that of the bytes `save` writes."""
+    data = policy.to_bytes()
+    return PolicyCase(policy=policy, mission=mission, model=model, source=source,
+                      sha256=hashlib.sha256(data).hexdigest(), data=data)

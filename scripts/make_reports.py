@@ -17,6 +17,9 @@ import os
 import sys
 from pathlib import Path
 
+from lifedet.policy import open_policy
+from verify.specs import open_specs
+
 ROOT = Path(__file__).resolve().parents[1]
 REPORTS = ROOT / "reports"
 LAMBDAS = (0.72, 0.935)
@@ -66,7 +69,7 @@ def solve(lam: float) -> None:
     mission = M.load().with_overrides(lam=lam)
     model = build_model(mission)
     sol = solvers.run(model, "sarsop", precision=1e-6, seed=0)
-    sol.to_policy(model, mission.text, lam).save(policy_path(lam))
+    sol.to_policy(model, mission).save(policy_path(lam))
 
 
 def render(lam: float) -> str:
@@ -74,7 +77,6 @@ def render(lam: float) -> str:
     import os
 
     from lifedet.experiments.study import report_section
-    from lifedet.policy import AlphaVectorPolicy
     from verify.run import report_policy
 
     old = os.getcwd()
@@ -82,9 +84,10 @@ def render(lam: float) -> str:
     try:
         base = policy_path(LAMBDAS[0]).relative_to(ROOT) if lam != LAMBDAS[0] else None
         st = study_path(lam)
-        study = None if st is None else report_section(st.relative_to(ROOT),
-                                                       AlphaVectorPolicy.load(policy_path(lam)))
-        _, html = report_policy(policy_path(lam).relative_to(ROOT), simulate=True, baseline=base,
+        case = open_policy(policy_path(lam).relative_to(ROOT))
+        study = None if st is None else report_section(st.relative_to(ROOT), case.policy)
+        _, html = report_policy(case, open_specs(), simulate=True,
+                                baseline=None if base is None else open_policy(base),
                                 command=command(lam), study=study)
     finally:
         os.chdir(old)

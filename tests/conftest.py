@@ -84,8 +84,7 @@ def _solve(model, mission, lam=None, precision=1e-6):
         mission = mission.with_overrides(lam=lam)
         model = build_model(mission, likelihoods=model.likelihoods)
     sol = solvers.run(model, "sarsop", precision=precision, timeout=120)
-    lam_v = mission.reward.lam if mission.reward else None
-    return mission, model, sol, sol.to_policy(model, mission.text, lam_v)
+    return mission, model, sol, sol.to_policy(model, mission)
 
 
 @pytest.fixture(scope="session")

@@ -974,15 +974,15 @@ def _recorded_identity(rec: dict[str, str] | None, policy_sha: str, model: Model
                              actual=_printable(rec["model_fingerprint"])))
 
 
-def check_executor(directory: str | Path, policy_path: str | Path, *, mission_path: str | None = None,
-                   thresholds: tuple[float, ...] = (), cc: str = "cc") -> ExecutorCheck:
-    """Prove the module in `directory` equal to the policy: its text identical to the
+def check_executor(directory: str | Path, case, *, thresholds: tuple[float, ...] = (),
+                   cc: str = "cc") -> ExecutorCheck:
+    """Prove the module in `directory` equal to the opened policy `case` (a
+    `lifedet.policy.PolicyCase`): its text identical to the
     generator's, then its compiled behaviour equal to the verified regions and the reference
     update (see the module docstring). `thresholds` (beliefs) are cut into the abstraction's
     cells as `lifedet verify` does for its spec set. Unusable input (no module, a file that is
     not a regular file in the folder, a forbidden include, a bad policy, no compiler) raises
     InputError; a difference is a failing result, never an exception."""
-    from lifedet.policy import rebuild_model
     from verify.subject import Subject
 
     t0 = time.perf_counter()
@@ -990,15 +990,14 @@ def check_executor(directory: str | Path, policy_path: str | Path, *, mission_pa
     header, source = files.read()
     for path, data in ((files.header, header), (files.source, source)):
         check_includes(str(path), data.decode("utf-8", "replace"), files.prefix)
-    p = str(policy_path)
-    policy = AlphaVectorPolicy.load(p)
-    mission, model = rebuild_model(policy, p, mission_path)
+    p, mission_path = case.source, case.mission_path
+    policy, mission, model = case.policy, case.mission, case.model
     if model.n_hidden != 2:
         raise InputError(f"{p}: the C executor is defined for two hidden classes")
     exe = shutil.which(cc)
     if exe is None:
         raise InputError(f"no C compiler: '{cc}' is not on PATH (install one, e.g. gcc)")
-    policy_sha = E.sha256_file(p)
+    policy_sha = case.sha256
     found, notes = _Found(), []
     rec = E.recorded_provenance(source.decode("utf-8", "replace").replace("\r\n", "\n"), files.prefix)
     _recorded_identity(rec, policy_sha, model, found)

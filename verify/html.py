@@ -15,7 +15,6 @@ holds the date, the timings and the git commit of the checkout that produced it.
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import platform
 import subprocess
 import sys
@@ -39,23 +38,37 @@ RUN_LINE = "run-line"  # the one line that differs between two renders of the sa
 
 @dataclass(frozen=True)
 class Baseline:
-    """The previously signed policy and its verification, for re-certification."""
+    """The previously signed policy (an opened `PolicyCase`) and its verification, for
+    re-certification."""
 
-    path: str
+    case: Any
     report: Report
-    policy: Any
-    mission: Any
-    model: Any
+
+    @property
+    def path(self) -> str:
+        return self.case.source
+
+    @property
+    def policy(self) -> Any:
+        return self.case.policy
+
+    @property
+    def mission(self) -> Any:
+        return self.case.mission
+
+    @property
+    def model(self) -> Any:
+        return self.case.model
 
 
 @dataclass(frozen=True)
 class Inputs:
+    """Everything the page is rendered from: the verified case (`lifedet.policy.PolicyCase`),
+    the spec set it was checked against (`verify.specs.SpecSet`) and the optional sections."""
+
     report: Report
-    policy_path: str
-    policy: Any
-    mission: Any
-    model: Any
-    spec_files: tuple[Path, ...]
+    case: Any
+    specs: Any
     selfcheck: SelfCheck | None = None
     simulation: dict | None = None  # {"policy": metrics, "conops": metrics, "settings": {...}}
     baseline: Baseline | None = None
@@ -64,6 +77,26 @@ class Inputs:
     study: dict | None = None  # lifedet.experiments.study.report_section(...)
     alpha_volume: int | None = None
     extra_timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def policy(self) -> Any:
+        return self.case.policy
+
+    @property
+    def mission(self) -> Any:
+        return self.case.mission
+
+    @property
+    def model(self) -> Any:
+        return self.case.model
+
+    @property
+    def policy_path(self) -> str:
+        return self.case.source
+
+    @property
+    def spec_files(self) -> tuple[Path, ...]:
+        return tuple(f.path for f in self.specs.files)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -225,12 +258,6 @@ def findings(inp: Inputs) -> list[str]:
 # provenance and comparison
 
 
-def _sha256(path: str | Path) -> str:
-    from lifedet.fileio import read_input_bytes
-
-    return hashlib.sha256(read_input_bytes(path, "input file")).hexdigest()
-
-
 def _git_commit() -> str | None:
     root = Path(__file__).resolve().parents[1]
     if not (root / ".git").exists():
@@ -257,8 +284,8 @@ def _versions() -> list[tuple[str, str]]:
 def provenance(inp: Inputs) -> dict:
     solver = {k: v for k, v in inp.policy.solver.items() if k not in ("timing", "root_lower", "root_upper")}
     rl, ru = inp.policy.solver.get("root_lower"), inp.policy.solver.get("root_upper")
-    return {"policy": Path(inp.policy_path).name, "policy_sha256": _sha256(inp.policy_path),
-            "specs": [{"file": str(p.name), "sha256": _sha256(p)} for p in inp.spec_files],
+    return {"policy": Path(inp.policy_path).name, "policy_sha256": inp.case.sha256,
+            "specs": [{"file": str(f.path.name), "sha256": f.sha256} for f in inp.specs.files],
             "model_fingerprint": inp.report.meta.get("model_fingerprint"),
             "policy_fingerprint": inp.report.meta.get("policy_fingerprint"),
             "mission": inp.mission.name, "mission_source": inp.report.meta.get("mission_source"),
@@ -303,7 +330,7 @@ def baseline_section(inp: Inputs, figures) -> dict | None:
     if b.policy.n_volumes == inp.policy.n_volumes and inp.model.n_hidden == 2:
         diff = figures.action_diff_svg(b.policy, inp.policy, inp.model,
                                        title="where the baseline's and this policy's actions differ")
-    return {"path": Path(b.path).name, "sha256": _sha256(b.path), "changed": changed, "mission_keys": keys,
+    return {"path": Path(b.path).name, "sha256": b.case.sha256, "changed": changed, "mission_keys": keys,
             "fingerprint_was": b.model.fingerprint, "fingerprint_now": inp.model.fingerprint,
             "same_model": b.model.fingerprint == inp.model.fingerprint, "diff": diff}
 
@@ -394,7 +421,7 @@ def build(inp: Inputs) -> dict:
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
             "selfcheck": sc, "baseline": baseline_section(inp, figures), "provenance": provenance(inp),
             "study": study_section(inp), "interrupted": interrupted_note(pol.solver),
-            "executor": inp.executor, "lam": pol.solver.get("lambda"),
+            "executor": inp.executor, "lam": inp.case.lam,
             "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "actions": list(m.action_names),
                                                    "hidden": list(m.hidden_states), "discount": m.discount}}
 

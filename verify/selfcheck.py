@@ -36,7 +36,6 @@ import time
 import zipfile
 from dataclasses import dataclass, field
 from fractions import Fraction
-from pathlib import Path
 
 import numpy as np
 
@@ -146,12 +145,14 @@ def _volume3_exact(model: Model, horizon: int) -> Fraction:
     return f[0]
 
 
-def run(model: Model, policy: AlphaVectorPolicy, mission, policy_bytes: bytes | None = None) -> SelfCheck:
-    """Every seeded case, built for the model under review; a case the model cannot carry is
-    reported not applicable, with the reason."""
+def run(case) -> SelfCheck:
+    """Every seeded case, built for the model under review (`case`: the opened
+    `lifedet.policy.PolicyCase`); a case the model cannot carry is reported not applicable,
+    with the reason."""
+    model, policy, mission = case.model, case.policy, case.mission
     cases: list[Case] = []
 
-    def case(name: str, expected: str, fn) -> None:
+    def case_(name: str, expected: str, fn) -> None:
         t = time.perf_counter()
         applicable = True
         try:
@@ -163,23 +164,14 @@ def run(model: Model, policy: AlphaVectorPolicy, mission, policy_bytes: bytes | 
         cases.append(Case(name, expected, observed, caught, time.perf_counter() - t, detail, applicable))
 
     def corrupted():
-        import tempfile
-
+        data = case.data or policy.to_bytes()
         seen = []
-        with tempfile.TemporaryDirectory() as d:
-            data = policy_bytes
-            if data is None:
-                policy.save(Path(d) / "policy.npz")
-                data = (Path(d) / "policy.npz").read_bytes()
-            for label, blob in (("truncated", data[: len(data) // 2]),
-                                ("flipped", _flip_array_byte(data))):
-                p = Path(d) / f"{label}.npz"
-                p.write_bytes(blob)
-                try:
-                    AlphaVectorPolicy.load(p)
-                    seen.append(f"{label}: loaded")
-                except InputError:
-                    seen.append(f"{label}: refused")
+        for label, blob in (("truncated", data[: len(data) // 2]), ("flipped", _flip_array_byte(data))):
+            try:
+                AlphaVectorPolicy.from_bytes(blob, f"<{label} copy of the policy>")
+                seen.append(f"{label}: loaded")
+            except InputError:
+                seen.append(f"{label}: refused")
         return ", ".join(seen), all(s.endswith("refused") for s in seen), ""
 
     if model.n_hidden != 2:
@@ -191,7 +183,7 @@ def run(model: Model, policy: AlphaVectorPolicy, mission, policy_bytes: bytes | 
                                ("threshold island", "threshold_structure VIOLATED"),
                                ("known probability", "interval contains the exact value")):
             cases.append(Case(name, expected, f"not applicable: {why}", False, 0.0, "", False))
-        case("corrupted policy file", "refused as unusable input", corrupted)
+        case_("corrupted policy file", "refused as unusable input", corrupted)
         return SelfCheck(tuple(cases))
 
     kinds = model.kind
@@ -277,16 +269,16 @@ def run(model: Model, policy: AlphaVectorPolicy, mission, policy_bytes: bytes | 
                 f"{v.status.name}, bounds {v.lower}, {v.upper} miss {float(exact):.6g}"), \
             inside and v.status == Status.VIOLATED, ""
 
-    case("infeasible instrument at the start", "feasible_actions VIOLATED", infeasible)
+    case_("infeasible instrument at the start", "feasible_actions VIOLATED", infeasible)
     if acc >= 0:
-        case("livelock at a full chamber", "declares_eventually VIOLATED with a lasso", livelock)
+        case_("livelock at a full chamber", "declares_eventually VIOLATED with a lasso", livelock)
     else:
-        case("livelock" if loop_action is None else f"livelock ({model.action_names[loop_action]} forever)",
+        case_("livelock" if loop_action is None else f"livelock ({model.action_names[loop_action]} forever)",
              "declares_eventually VIOLATED with a trace", livelock)
-    case(f"{cls_name} declaration at the prior", "confidence and evidence VIOLATED", prior_declaration)
-    case("threshold island", "threshold_structure VIOLATED", island)
-    case("corrupted policy file", "refused as unusable input", corrupted)
-    case("known probability (volume-3 policy)" if acc >= 0 else "known probability (measure, then declare)",
+    case_(f"{cls_name} declaration at the prior", "confidence and evidence VIOLATED", prior_declaration)
+    case_("threshold island", "threshold_structure VIOLATED", island)
+    case_("corrupted policy file", "refused as unusable input", corrupted)
+    case_("known probability (volume-3 policy)" if acc >= 0 else "known probability (measure, then declare)",
          "interval contains the exact value; VIOLATED at δ = 1e-6", known_probability)
     return SelfCheck(tuple(cases))
 

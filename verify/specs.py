@@ -69,21 +69,52 @@ def default_specs_dir() -> Path:
     return Path(str(resources.files("verify") / "default_specs"))
 
 
-def load_specs(path: str | Path | None = None) -> list[Property]:
-    """All properties of a folder of spec files (sorted by file name), or of one file."""
+@dataclass(frozen=True)
+class SpecFile:
+    path: Path
+    sha256: str
+
+
+@dataclass(frozen=True)
+class SpecSet:
+    """A spec folder or file read once: its path, every file with the sha256 of the bytes the
+    properties came from (the report's provenance), and the validated properties."""
+
+    path: Path
+    files: tuple[SpecFile, ...]
+    properties: tuple[Property, ...]
+
+    def __iter__(self):
+        return iter(self.properties)
+
+    def __len__(self) -> int:
+        return len(self.properties)
+
+
+def open_specs(path: str | Path | None = None) -> SpecSet:
+    """All properties of a folder of spec files (sorted by file name), or of one file; each
+    file read once through the guarded reader (`None`: the shipped set)."""
+    import hashlib
+
+    from lifedet.fileio import decode_text, read_input_bytes
+
     p = default_specs_dir() if path is None else Path(path)
     if p.is_dir():
-        files = sorted(p.glob("*.toml"))
-        if not files:
+        names = sorted(p.glob("*.toml"))
+        if not names:
             raise InputError(f"{p}: no spec files (*.toml) in this folder")
     elif os.path.lexists(p):  # a file, or what stands there: the guarded reader says which
-        files = [p]
+        names = [p]
     else:
         raise InputError(f"{p}: spec folder or file not found")
     props: list[Property] = []
+    files: list[SpecFile] = []
     seen: dict[str, Property] = {}
-    for f in files:
-        for q in load_file(f):
+    for f in names:
+        # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory); InputError naming it
+        data = read_input_bytes(f, "spec file")
+        files.append(SpecFile(f, hashlib.sha256(data).hexdigest()))
+        for q in parse_file(f, decode_text(data, str(f))):
             if q.id in seen:
                 raise SpecError(q.source, q.id, "id", f"duplicate id (already defined in "
                                 f"{seen[q.id].source}:{seen[q.id].line})", q.line)
@@ -94,15 +125,17 @@ def load_specs(path: str | Path | None = None) -> list[Property]:
         raise InputError(f"{p}: the spec {what} defines no [[property]] (expected at least one; "
                          "a check of nothing would pass every policy)")
     _check_references(props, seen)
-    return props
+    return SpecSet(path=p, files=tuple(files), properties=tuple(props))
 
 
-def load_file(path: Path) -> list[Property]:
-    from lifedet.fileio import read_input_text
+def load_specs(path: str | Path | None = None) -> list[Property]:
+    """The properties of `open_specs(path)`."""
+    return list(open_specs(path).properties)
 
+
+def parse_file(path: Path, text: str) -> list[Property]:
+    """The properties of one spec file's text (`path` names it in messages)."""
     src = str(path)
-    # a regular file of at most 16 MiB (not /dev/zero, a FIFO or a directory); InputError naming it
-    text = read_input_text(path, "spec file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -44,13 +44,13 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from lifedet import jsonsafe
     from lifedet.errors import ExitCode
+    from lifedet.policy import open_policy
     from verify import properties as P
     from verify.executor import check_executor
     from verify.specs import load_specs
 
     thresholds = P.thresholds_of(load_specs(args.specs))
-    res = check_executor(args.directory, args.policy, mission_path=args.mission, thresholds=thresholds,
-                         cc=args.cc)
+    res = check_executor(args.directory, open_policy(args.policy, args.mission), thresholds=thresholds, cc=args.cc)
     if args.json:
         print(jsonsafe.dumps(res.as_dict(), indent=1))
         print(res.render(), file=sys.stderr)

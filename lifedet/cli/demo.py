@@ -64,9 +64,11 @@ def run(args: argparse.Namespace) -> int:
     from lifedet import mission as M
     from lifedet.fileio import write_text
     from lifedet.model import build_model
+    from lifedet.policy import in_memory
     from verify import html as H
     from verify import report as R
     from verify.run import report_policy, simulate_for_report, verify_policy
+    from verify.specs import open_specs
 
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -77,17 +79,20 @@ def run(args: argparse.Namespace) -> int:
     model = build_model(mission)
     sol = solvers.run(model, solvers.DEFAULT_SOLVER, precision=args.precision)
     policy_path = out / "policy.npz"
-    sol.to_policy(model, mission.text, mission.reward.lam).save(policy_path)
+    policy = sol.to_policy(model, mission)
+    policy.save(policy_path)  # for the user: the demo itself never reads it back
     if sol.stop_reason == "interrupted":  # Ctrl-C: stop here, the policy is kept (and marked)
         print(f"lifedet: interrupted: wrote the best policy so far to {policy_path}, marked "
               "stop_reason \"interrupted\"; nothing verified or reported", file=sys.stderr)
         return ExitCode.INTERRUPTED
-    rep = verify_policy(policy_path)
+    case = in_memory(policy, mission, model, str(policy_path))
+    specs = open_specs()
+    rep = verify_policy(case, specs)
     write_text(out / "verdicts.json", R.dumps(rep) + "\n")
     write_text(out / "junit.xml", R.to_junit(rep))
-    sim = simulate_for_report(policy_path)
+    sim = simulate_for_report(case)
     write_text(out / "simulation.json", jsonsafe.dumps(sim, indent=1) + "\n")
-    inp, html = report_policy(policy_path, simulation=sim, verified=rep, command=H.command_line())
+    inp, html = report_policy(case, specs, simulation=sim, verified=rep, command=H.command_line())
     write_text(page, html)
     b = H.banner(inp)
     c = {s: sum(r.verdict.status.name == s for r in rep.rows) for s in ("PROVED", "VIOLATED", "INCONCLUSIVE")}

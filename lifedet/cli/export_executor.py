@@ -42,9 +42,10 @@ def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
 def run(args: argparse.Namespace) -> int:
     from lifedet.errors import ExitCode
     from lifedet.executor import check_prefix, export_executor
+    from lifedet.policy import open_policy
 
     check_prefix(args.prefix)
-    files = export_executor(args.policy, args.out, mission_path=args.mission, prefix=args.prefix)
+    files = export_executor(open_policy(args.policy, args.mission), args.out, prefix=args.prefix)
     print(f"wrote {files.header} and {files.source} (sha256 {files.sha256}); check with: "
           f"lifedet check-executor {files.directory} {args.policy}")
     return ExitCode.OK

@@ -20,9 +20,10 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from lifedet.policy import AlphaVectorPolicy
+    from lifedet.policy import open_policy
 
-    policy = AlphaVectorPolicy.load(args.policy)
+    case = open_policy(args.policy, allow_mismatch=True)  # a policy of another model is shown too
+    policy = case.policy
     if policy.n_hidden != 2:
         raise InputError(f"{args.policy}: regions are shown for two hidden classes only")
     if args.volume is not None and not 0 <= args.volume < policy.n_volumes:
@@ -44,12 +45,13 @@ def run(args: argparse.Namespace) -> int:
         return ExitCode.OK
     gap = meta.get("root_gap")
     print(f"policy       {args.policy}")
-    print(f"solver       {meta.get('name')} v{meta.get('version')}, lambda {meta.get('lambda')}, "
+    print(f"solver       {meta.get('name')} v{meta.get('version')}, lambda {case.lam}, "
           f"stop: {meta.get('stop_reason')}, root gap "
           + (f"{gap:.3e}" if isinstance(gap, (int, float)) else "(not recorded)"))
     if note is not None:
         print(f"INTERRUPTED  {note}")
-    print(f"fingerprint  {policy.model_fingerprint}")
+    print(f"fingerprint  {policy.model_fingerprint}"
+          + ("" if case.fingerprint_match else f" (the embedded mission now gives {case.model.fingerprint[:16]}…)"))
     print(f"vectors      {len(policy.alpha)} over {policy.n_volumes} volume levels")
     print("regions      volume: b = P(class 1) intervals and their actions (same-action runs merged)")
     for x, regs in regions.items():

@@ -93,24 +93,32 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--simulate and --simulation: give one of them")
     sim = load_simulation(args.simulation) if args.simulation else None
     out = Path(args.output) if args.output else default_output(args.policy)
+    from lifedet.cli.common import flagged
+    from lifedet.policy import open_policy
+    from verify.specs import open_specs
+
+    specs = open_specs(args.specs)
+    case = open_policy(args.policy, args.mission, args.allow_mismatch)
+    baseline = None
+    if args.baseline:
+        try:
+            baseline = open_policy(args.baseline)
+        except InputError as e:  # the baseline's file or model: name its flag
+            raise InputError(f"--baseline {args.baseline}: {e}") from None
     executor = None
     if args.executor:
         from verify.executor import check_executor
 
-        executor = check_executor(args.executor, args.policy, mission_path=args.mission).report_rows()
+        executor = check_executor(args.executor, case).report_rows()
     study = None
     if args.study:
-        from lifedet.cli.common import flagged
         from lifedet.experiments.study import report_section
-        from lifedet.policy import AlphaVectorPolicy
 
-        study = flagged("--study", report_section, args.study, AlphaVectorPolicy.load(args.policy))
+        study = flagged("--study", report_section, args.study, case.policy)
     try:
-        inp, html = report_policy(args.policy, args.specs, mission_path=args.mission,
-                                  allow_mismatch=args.allow_mismatch, strict=args.strict,
-                                  simulate=args.simulate, simulation=sim, baseline=args.baseline,
-                                  command=H.command_line(), selfcheck=not args.no_selfcheck,
-                                  executor=executor, study=study)
+        inp, html = report_policy(case, specs, strict=args.strict, simulate=args.simulate, simulation=sim,
+                                  baseline=baseline, command=H.command_line(),
+                                  selfcheck=not args.no_selfcheck, executor=executor, study=study)
     except BaselineError as e:  # the baseline is at fault, not the spec file its message names
         raise InputError(f"--baseline {args.baseline}: {e}") from None
     write_text(out, html)

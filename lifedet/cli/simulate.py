@@ -108,16 +108,16 @@ def run(args: argparse.Namespace) -> int:
         controller = conops(model, variant, tb, ta)
         head = {"controller": "conops", "conops_variant": variant, "t_biotic": tb, "t_abiotic": ta}
     else:
-        from lifedet.policy import AlphaVectorPolicy, rebuild_model
+        from lifedet.policy import open_policy
 
         path = args.policy
         if not os.path.lexists(path):  # anything else (a FIFO, a folder): the reader says what it is
             raise InputError(f"{path}: file not found (expected a policy .npz from `lifedet solve`)")
-        policy = AlphaVectorPolicy.load(path)
-        mission, model = rebuild_model(policy, path, args.mission, args.allow_mismatch)
-        controller = S.PolicyController(policy, label=path)
-        head = {"controller": "policy", "policy": path,
-                "lambda": policy.solver.get("lambda"), "solver": policy.solver.get("name")}
+        case = open_policy(path, args.mission, args.allow_mismatch)
+        mission, model = case.mission, case.model
+        controller = S.PolicyController(case.policy, label=path)
+        head = {"controller": "policy", "policy": path, "lambda": case.lam,
+                "solver": case.policy.solver.get("name")}
     truth = flagged("--truth", M.load, args.truth) if args.truth is not None else None
     if truth is not None:
         owner = truth_owner(truth.name)

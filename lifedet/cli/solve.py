@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     sol = solvers.run(model, args.solver, precision=args.precision, timeout=args.timeout,
                       seed=args.seed, progress=table)
     lam = mission.reward.lam if mission.reward else None
-    policy = sol.to_policy(model, mission.text, lam)
+    policy = sol.to_policy(model, mission)
     policy.save(args.output)
     summary = {
         "policy": str(args.output), "solver": sol.solver, "mission": mission.name,

@@ -104,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from lifedet.experiments import study as ST
-    from lifedet.policy import AlphaVectorPolicy, rebuild_model
+    from lifedet.policy import open_policy
 
     if not os.path.isfile(args.policy):
         raise InputError(f"{args.policy}: file not found (expected a policy .npz from `lifedet solve`)")
@@ -122,8 +122,8 @@ def _run(args: argparse.Namespace) -> int:
         from lifedet.experiments.backends import check_scheduler
 
         flagged("--scheduler", check_scheduler, args.scheduler)
-    policy = AlphaVectorPolicy.load(args.policy)
-    mission, model = rebuild_model(policy, args.policy, args.mission, args.allow_mismatch)
+    case = open_policy(args.policy, args.mission, args.allow_mismatch)
+    policy, mission, model = case.policy, case.mission, case.model
     verifier = None
     if not args.no_verify:
         from verify.study import draw_verifier

@@ -69,9 +69,12 @@ def run(args: argparse.Namespace) -> int:
         except StormMissing as e:
             raise InputError(f"--second-opinion storm: {e}") from None
 
-    rep = verify_policy(args.policy, args.specs, mission_path=args.mission,
-                        allow_mismatch=args.allow_mismatch, strict=args.strict,
-                        second_opinion=args.second_opinion)
+    from lifedet.policy import open_policy
+    from verify.specs import open_specs
+
+    specs = open_specs(args.specs)
+    case = open_policy(args.policy, args.mission, args.allow_mismatch)
+    rep = verify_policy(case, specs, strict=args.strict, second_opinion=args.second_opinion)
     text = R.render_table(rep)
     if args.json_out:
         write_text(args.json_out, R.dumps(rep) + "\n")
@@ -87,9 +90,7 @@ def run(args: argparse.Namespace) -> int:
         from verify import html as H
         from verify.run import report_policy
 
-        inp, page = report_policy(args.policy, args.specs, mission_path=args.mission,
-                                  allow_mismatch=args.allow_mismatch, strict=args.strict,
-                                  command=H.command_line(), verified=rep)
+        inp, page = report_policy(case, specs, strict=args.strict, command=H.command_line(), verified=rep)
         write_text(args.html, page)
         print(f"report: {args.html} ({H.banner(inp)['word']})", file=sys.stderr)
         code = H.exit_code(inp)

@@ -91,7 +91,7 @@ def work(job: Job) -> None:
         from lifedet import solvers
 
         sol = solvers.run(model, SOLVER, precision=job.precision, timeout=job.timeout, seed=0)
-        sol.to_policy(model, mission.text, mission.reward.lam).save(job.path)
+        sol.to_policy(model, mission).save(job.path)
         return
     from lifedet import simulate as S
 

@@ -39,11 +39,13 @@ class Solution:
     def mean_gap(self) -> float:
         return float(np.mean(self.root_upper - self.root_lower))
 
-    def metadata(self, model: Model, lam: float | None) -> dict[str, Any]:
+    def metadata(self, model: Model) -> dict[str, Any]:
         """JSON-ready solver metadata. Everything except `timing` is a deterministic function of
-        the model and the options, so two identical solves give identical files but for it."""
+        the model and the options, so two identical solves give identical files but for it.
+        λ is not repeated here: it is the mission's, embedded in the policy file (old files that
+        carry a copy still read; nothing uses it)."""
         return {
-            "name": self.solver, "version": self.version, "lambda": lam,
+            "name": self.solver, "version": self.version,
             "options": self.options,
             "root_lower": [float(v) for v in self.root_lower],
             "root_upper": [float(v) for v in self.root_upper],
@@ -53,9 +55,11 @@ class Solution:
             "timing": {"wall_s": round(self.wall_s, 6), **self.timing},
         }
 
-    def to_policy(self, model: Model, mission_toml: str, lam: float | None) -> AlphaVectorPolicy:
+    def to_policy(self, model: Model, mission) -> AlphaVectorPolicy:
+        """The policy file's contents: these vectors on `model`, with the effective `mission`
+        (a `lifedet.mission.Mission`) embedded."""
         infeasible = ~model.feasible[self.action, self.volume]
         if np.any(infeasible):  # a solver bug, never a property of the model
             raise AssertionError("solver produced a vector for an infeasible action")
         return assemble(self.alpha, self.action, self.volume, model=model,
-                        mission_toml=mission_toml, solver=self.metadata(model, lam))
+                        mission_toml=mission.text, solver=self.metadata(model))

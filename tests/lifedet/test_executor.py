@@ -20,6 +20,7 @@ from lifedet import executor as E
 from lifedet.cli import main
 from lifedet.errors import ExitCode, InputError
 from lifedet.model import ActionKind
+from lifedet.policy import open_policy
 
 
 def _exp_sign(l: float, p: Fraction) -> int:
@@ -149,7 +150,7 @@ def test_a_region_within_1e_16_of_certainty_is_kept(hand_policy, default_model, 
 def _export(policy, tmp_path, name="p.npz", out="out", **kw):
     path = tmp_path / name
     policy.save(path)
-    return E.export_executor(path, tmp_path / out, **kw), path
+    return E.export_executor(open_policy(path, kw.pop("mission_path", None)), tmp_path / out, **kw), path
 
 
 def test_output_is_deterministic_and_carries_its_provenance(solved_072, tmp_path):
@@ -317,7 +318,7 @@ def golden_cases(tmp: Path) -> dict[str, dict[str, str]]:
 
     out: dict[str, dict[str, str]] = {}
     for lam, prefix in (("0.72", E.DEFAULT_PREFIX), ("0.935", E.DEFAULT_PREFIX), ("0.72", "probe_")):
-        f = E.export_executor(COMMITTED / f"orbilander-lambda-{lam}.npz", tmp / f"{lam}-{prefix}", prefix=prefix)
+        f = E.export_executor(open_policy(COMMITTED / f"orbilander-lambda-{lam}.npz"), tmp / f"{lam}-{prefix}", prefix=prefix)
         out[f"committed-{lam}-{prefix}"] = {p.name: p.read_text(encoding="utf-8") for p in (f.header, f.source)}
     special = {
         0: [([1.0, 0.0], "declare-abiotic"), ([1.0, 2.0], "HRMS")],

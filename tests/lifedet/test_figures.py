@@ -38,7 +38,7 @@ def tiger_policy(tiger_mission, tiger_model):
     from lifedet import solvers
 
     sol = solvers.run(tiger_model, "sarsop", precision=1e-4, timeout=60)
-    return sol.to_policy(tiger_model, tiger_mission.text, None)
+    return sol.to_policy(tiger_model, tiger_mission)
 
 
 def present_actions(policy) -> set[int]:

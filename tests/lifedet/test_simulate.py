@@ -400,7 +400,7 @@ def test_truth_must_match_the_planning_instruments(default_model, default_missio
 def test_tiger_runs_on_its_tables(tiger_model, tiger_mission):
     from lifedet import solvers
 
-    pol = solvers.run(tiger_model, "sarsop", precision=1e-4).to_policy(tiger_model, tiger_mission.text, None)
+    pol = solvers.run(tiger_model, "sarsop", precision=1e-4).to_policy(tiger_model, tiger_mission)
     env = S.environment(tiger_model, tiger_mission)
     assert isinstance(env.sampler, TN.ModelTables)
     m = S.simulate(env, S.PolicyController(pol), episodes=500, steps=50, seed=0)

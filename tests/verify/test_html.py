@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import hashlib
 import shutil
 import subprocess
 from pathlib import Path
@@ -12,11 +13,12 @@ from pathlib import Path
 import pytest
 
 from lifedet.cli import main
+from lifedet.policy import open_policy
 from verify import html as H
 from verify.report import Report, Row
 from verify.run import report_policy, verify_policy
 from verify.selfcheck import Case, SelfCheck
-from verify.specs import load_specs
+from verify.specs import load_specs, open_specs
 from verify.verdict import Status, Verdict
 
 EVIL = '<script>alert(1)</script> "><img src=x onerror=alert(2)>'
@@ -59,7 +61,7 @@ def setup(tmp_path_factory, solved_072):
 
 @pytest.fixture(scope="module")
 def failing(setup):
-    inp, html = report_policy(setup / "p072.npz", setup / "specs.toml", command="lifedet report p072.npz specs.toml")
+    inp, html = report_policy(open_policy(setup / "p072.npz"), open_specs(setup / "specs.toml"), command="lifedet report p072.npz specs.toml")
     return inp, html
 
 
@@ -76,7 +78,7 @@ def test_failing_policy_banner_rows_and_trace(failing):
 
 
 def test_passing_policy_banner(setup):
-    inp, html = report_policy(setup / "p072.npz", setup / "pass.toml", selfcheck=False)
+    inp, html = report_policy(open_policy(setup / "p072.npz"), open_specs(setup / "pass.toml"), selfcheck=False)
     assert H.banner(inp)["word"] == "PASS" and H.exit_code(inp) == 0
     assert '<div class="banner pass"' in html and "No property is violated." in html
     assert "The tool self-check was not run" in html
@@ -111,9 +113,9 @@ def test_everything_from_input_files_is_escaped(setup, default_mission, tmp_path
     mission = loads(text, source="evil.toml")
     model = build_model(mission)
     sol = solvers.run(model, "sarsop", precision=1e-3)
-    sol.to_policy(model, mission.text, 0.72).save(tmp_path / "evil.npz")
+    sol.to_policy(model, mission).save(tmp_path / "evil.npz")
     (tmp_path / "specs.toml").write_text(SPECS.replace('"no infeasible instrument at any belief"', json.dumps(EVIL)))
-    _, html = report_policy(tmp_path / "evil.npz", tmp_path / "specs.toml", selfcheck=False)
+    _, html = report_policy(open_policy(tmp_path / "evil.npz"), open_specs(tmp_path / "specs.toml"), selfcheck=False)
     assert "<script" not in html and "<img" not in html and "onerror=alert(2)>" not in html
     assert "&lt;script&gt;alert(1)&lt;/script&gt;" in html
 
@@ -126,14 +128,14 @@ def test_reproducible_apart_from_the_run_line(failing, setup):
     assert len(a) == len(b) and sum(x != y for x, y in zip(a, b)) == 1
     assert H.strip_run_line(html) == H.strip_run_line(again)
     # a fresh run from the same files (verification included) gives the same page
-    _, third = report_policy(setup / "p072.npz", setup / "specs.toml", command="lifedet report p072.npz specs.toml")
+    _, third = report_policy(open_policy(setup / "p072.npz"), open_specs(setup / "specs.toml"), command="lifedet report p072.npz specs.toml")
     assert H.strip_run_line(third) == H.strip_run_line(html)
 
 
 def test_baseline_comparison(setup, solved_0935, tmp_path):
     _, _, _, policy = solved_0935
     policy.save(tmp_path / "p0935.npz")
-    inp, html = report_policy(tmp_path / "p0935.npz", setup / "specs.toml", baseline=setup / "p072.npz",
+    inp, html = report_policy(open_policy(tmp_path / "p0935.npz"), open_specs(setup / "specs.toml"), baseline=open_policy(setup / "p072.npz"),
                               selfcheck=False)
     b = H.baseline_section(inp, __import__("lifedet.figures", fromlist=["x"]))
     assert any(k["key"] == "reward.lambda" for k in b["mission_keys"])
@@ -190,7 +192,8 @@ def test_chromium_renders_the_page_and_prints_a_pdf(failing, tmp_path):
 def test_spec_files_listed_in_provenance(failing, setup):
     inp, html = failing
     assert [p.name for p in inp.spec_files] == ["specs.toml"]
-    assert H._sha256(setup / "specs.toml") in html
+    assert hashlib.sha256((setup / "specs.toml").read_bytes()).hexdigest() in html
+    assert hashlib.sha256((setup / "p072.npz").read_bytes()).hexdigest() in html  # the file's own bytes
     assert len(load_specs(setup / "specs.toml")) == 3
     assert verify_policy  # the library entry point the report builds on
     assert Path(inp.policy_path).name in html
@@ -202,7 +205,7 @@ def test_a_baseline_of_another_mission_is_blamed_on_the_baseline(setup, tiger_mo
     from lifedet import solvers
 
     sol = solvers.run(tiger_model, "sarsop", precision=1e-3)
-    sol.to_policy(tiger_model, tiger_mission.text, None).save(tmp_path / "tiger.npz")
+    sol.to_policy(tiger_model, tiger_mission).save(tmp_path / "tiger.npz")
     (tmp_path / "conf.toml").write_text('[[property]]\nid = "c"\nkind = "declaration_confidence"\n'
                                         'min_posterior = { biotic = 0.95 }\n')
     code = main(["report", str(setup / "p072.npz"), str(tmp_path / "conf.toml"), "--no-selfcheck",

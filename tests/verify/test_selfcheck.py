@@ -13,7 +13,7 @@ from lifedet import mission as M
 from lifedet import solvers
 from lifedet.cli import main
 from lifedet.model import build_model
-from lifedet.policy import rebuild_model
+from lifedet.policy import in_memory, open_policy, rebuild_model
 from verify import properties as P
 from verify import selfcheck as SC
 from verify.verdict import Status, Verdict
@@ -49,7 +49,7 @@ def tiger(tmp_path_factory):
     mission = M.load("tiger")
     model = build_model(mission)
     sol = solvers.run(model, "sarsop", precision=1e-4, timeout=60)
-    sol.to_policy(model, mission.text, None).save(d / "tiger.npz")
+    sol.to_policy(model, mission).save(d / "tiger.npz")
     (d / "pass.toml").write_text(TIGER_SPECS)
     (d / "fail.toml").write_text(TIGER_SPECS + STRICT_CONFIDENCE)
     return d
@@ -60,7 +60,7 @@ def _selfcheck(path: Path) -> SC.SelfCheck:
 
     policy = AlphaVectorPolicy.load(path)
     mission, model = rebuild_model(policy, str(path), None, allow_mismatch=True)
-    return SC.run(model, policy, mission, path.read_bytes())
+    return SC.run(open_policy(path))
 
 
 def test_tiger_cases_are_built_or_not_applicable_with_a_reason(tiger):
@@ -103,7 +103,7 @@ def test_a_solve_pomdp_policy_report_passes(tmp_path, capsys):
 
 def test_the_default_mission_still_catches_every_seeded_defect(solved_072):
     mission, model, _, policy = solved_072
-    sc = SC.run(model, policy, mission)
+    sc = SC.run(in_memory(policy, mission, model, "<test>"))
     assert sc.passed and len(sc.applicable) == len(sc.cases) == 6
     assert [c.name for c in sc.cases] == [
         "infeasible instrument at the start", "livelock at a full chamber", "biotic declaration at the prior",
@@ -121,7 +121,7 @@ def test_a_policy_without_an_island_site_gets_one_built_for_the_check(default_mo
     X = default_model.n_volumes
     live = assemble(np.zeros((X, 2)), np.full(X, default_model.accumulate), np.arange(X),
                     model=default_model, mission_toml=default_mission.text, solver={"name": "hand"})
-    sc = SC.run(default_model, live, default_mission)
+    sc = SC.run(in_memory(live, default_mission, default_model, "<test>"))
     island = {c.name: c for c in sc.cases}["threshold island"]
     assert sc.passed and island.applicable and island.caught
     assert "seeded into a threshold policy built for the check" in island.observed
@@ -136,6 +136,6 @@ def test_a_case_that_applies_and_is_missed_still_fails(which, tiger, solved_072,
         sc = _selfcheck(tiger / "tiger.npz")
     else:
         mission, model, _, policy = solved_072
-        sc = SC.run(model, policy, mission)
+        sc = SC.run(in_memory(policy, mission, model, "<test>"))
     island = {c.name: c for c in sc.cases}["threshold island"]
     assert island.applicable and not island.caught and not sc.passed

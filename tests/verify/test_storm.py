@@ -19,9 +19,10 @@ import pytest
 
 from lifedet.cli import main
 from lifedet.model import ActionKind, build_model
+from lifedet.policy import open_policy
 from verify.abstraction import iteration as IV
 from verify.properties import KINDS
-from verify.specs import Property, Severity
+from verify.specs import Property, Severity, open_specs
 from verify.subject import Budget, Scope, Subject
 from verify.verdict import Status
 
@@ -81,7 +82,7 @@ def tiny(tiny_mission):
 
     model = build_model(tiny_mission)
     sol = solvers.run(model, "sarsop", precision=1e-6, timeout=60)
-    return tiny_mission, model, sol.to_policy(model, tiny_mission.text, tiny_mission.reward.lam)
+    return tiny_mission, model, sol.to_policy(model, tiny_mission)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def tiger(tiger_mission, tiger_model):
     from lifedet import solvers
 
     sol = solvers.run(tiger_model, "sarsop", precision=1e-6, timeout=60)
-    return tiger_mission, tiger_model, sol.to_policy(tiger_model, tiger_mission.text, None)
+    return tiger_mission, tiger_model, sol.to_policy(tiger_model, tiger_mission)
 
 
 TINY_MP = {"biotic": 0.995, "abiotic": 0.995}  # it declares e.g. biotic at 0.9918: not trivial
@@ -260,7 +261,7 @@ def test_lambda_072_agrees_on_every_interval_and_the_report_shows_it(tmp_path, c
 def test_lambda_0935_agrees_on_every_interval():
     from verify.run import verify_policy
 
-    rep = verify_policy(POLICIES / "orbilander-lambda-0.935.npz", ROOT / "specs", second_opinion="storm")
+    rep = verify_policy(open_policy(POLICIES / "orbilander-lambda-0.935.npz"), open_specs(ROOT / "specs"), second_opinion="storm")
     op = rep.meta["second_opinion"]
     assert op["agree"], op["disagreements"]
     assert {r["id"] for r in op["rows"]} == _interval_ids(rep)

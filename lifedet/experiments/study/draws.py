@@ -114,7 +114,7 @@ def run_draw(inp: StudyInputs, index: int) -> DrawRow:
 
         truth_model = world_model if truth is world else build_model(truth, cache=False)
         sol = solvers.run(truth_model, "sarsop", precision=cfg.precision, timeout=cfg.timeout, seed=0)
-        again = sol.to_policy(truth_model, truth.text, truth.reward.lam)
+        again = sol.to_policy(truth_model, truth)
         resolved = S.simulate(S.environment(truth_model, truth, truth=truth), S.PolicyController(again),
                               episodes=cfg.episodes, steps=cfg.steps, seed=cfg.seed)
     return DrawRow(draw=index, model_fingerprint=world_model.fingerprint,

@@ -26,6 +26,8 @@ from lifedet.cli import main
 from lifedet.errors import InputError
 from lifedet.experiments import backends as BK
 from lifedet.experiments import study as ST
+from lifedet.policy import open_policy
+from verify.specs import open_specs
 from verify.study import draw_verifier
 
 SPECS = """
@@ -440,7 +442,7 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path, capsys):
     assert study["same_policy"] and study["draws"] == 4
     one = tmp_path / "one.toml"  # the page around the section: one quick property
     one.write_text("[[property]]" + SPECS.split("[[property]]")[1])
-    _, page = report_policy(setup[1], one, selfcheck=False, study=study)
+    _, page = report_policy(open_policy(setup[1]), open_specs(one), selfcheck=False, study=study)
     section = page[page.index('<h2 id="study">'):page.index('<h2 id="tool">')]
     rows = [json.loads(x) for x in (out / ST.ROWS_JSONL).read_text().splitlines()]
     for pid in ("evidence-before-declaration-resets", "feasible-actions-reachable"):
@@ -450,7 +452,7 @@ def test_the_report_shows_the_study(one_process, setup, tmp_path, capsys):
     assert section.count("<svg") == 2 and "different policy" not in section
 
     other = {**study, "same_policy": False}
-    _, page = report_policy(setup[1], one, selfcheck=False, study=other)
+    _, page = report_policy(open_policy(setup[1]), open_specs(one), selfcheck=False, study=other)
     assert "run on a different policy" in page
     with pytest.raises(InputError, match="no study here"):
         ST.report_section(tmp_path, policy)
@@ -685,7 +687,7 @@ def test_a_policy_that_never_declares_goes_through_every_output(setup, hand_poli
     assert row["upper_note"] == "inf in every draw"
     one = tmp_path / "one.toml"
     one.write_text("[[property]]" + LIVELOCK_SPECS.split("[[property]]")[2])
-    _, page = report_policy(pol, one, selfcheck=False, study=section)
+    _, page = report_policy(open_policy(pol), open_specs(one), selfcheck=False, study=section)
     assert "inf in every draw" in page[page.index('<h2 id="study">'):]
 
 

@@ -201,7 +201,7 @@ def test_same_seed_gives_byte_identical_files_but_timing(tmp_path, default_model
     for i in range(2):
         sol = sarsop.solve(default_model, precision=1e-5, timeout=120, seed=3)
         assert sol.stop_reason == "precision"
-        pol = sol.to_policy(default_model, default_mission.text, 0.72)
+        pol = sol.to_policy(default_model, default_mission)
         p = tmp_path / f"p{i}.npz"
         pol.save(p)
         meta = dict(pol.solver)

@@ -12,8 +12,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from lifedet.model import ActionKind
+from lifedet.policy import open_policy
 from verify.arithmetic import compare_logit, logit_bracket, sliver_witness
 from verify.run import verify_policy
+from verify.specs import open_specs
 
 ROOT = Path(__file__).resolve().parents[3]
 P0935 = ROOT / "reports" / "policies" / "orbilander-lambda-0.935.npz"
@@ -96,7 +98,7 @@ kind = "declares_within"
 steps = 200
 probability = 0.5
 """)
-    rep = verify_policy(P0935, spec)
+    rep = verify_policy(open_policy(P0935), open_specs(spec))
     v = next(r.verdict for r in rep.rows if r.prop.id == "mis-all")
     assert v.status.name in ("VIOLATED", "INCONCLUSIVE"), v.reason
     assert Fraction(v.upper) >= sup  # the bound holds the supremum

@@ -178,7 +178,7 @@ def test_tiger_closed_loop(tiger_mission, tiger_model):
     from lifedet import solvers
 
     sol = solvers.run(tiger_model, "sarsop", precision=1e-3, timeout=30)
-    pol = sol.to_policy(tiger_model, tiger_mission.text, None)
+    pol = sol.to_policy(tiger_model, tiger_mission)
     s = Subject(tiger_model, pol, tiger_mission)
     for kind, params in (("declares_eventually", {}), ("feasible_actions", {}),
                          ("declares_within", {"steps": 30, "probability": 0.9}),

@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from lifedet import simulate as S
 from lifedet.cli import main
 from lifedet.model import ActionKind, build_model
-from lifedet.policy import assemble
+from lifedet.policy import assemble, open_policy
 from verify import arithmetic as VA
 from verify.properties import KINDS
-from verify.specs import Property, Severity, load_specs
+from verify.specs import Property, Severity, load_specs, open_specs
 from verify.subject import Scope, Subject
 from verify.verdict import Status
 
@@ -106,7 +106,7 @@ def tiny(tiny_mission):
 
     model = build_model(tiny_mission)
     sol = solvers.run(model, "sarsop", precision=1e-6, timeout=60)
-    return tiny_mission, model, sol.to_policy(model, tiny_mission.text, tiny_mission.reward.lam)
+    return tiny_mission, model, sol.to_policy(model, tiny_mission)
 
 
 @pytest.mark.parametrize("event", ["confidence", "evidence"])
@@ -137,7 +137,7 @@ def test_tiger_bounds_contain_the_exact_probability(tiger_model, tiger_mission):
     from lifedet import solvers
 
     sol = solvers.run(tiger_model, "sarsop", precision=1e-6, timeout=60)
-    policy = sol.to_policy(tiger_model, tiger_mission.text, None)
+    policy = sol.to_policy(tiger_model, tiger_mission)
     names = tiger_model.hidden_states
     mp = {names[0]: 0.9, names[1]: 0.9}
     s = Subject(tiger_model, policy, tiger_mission, thresholds=(0.9, 0.1))
@@ -294,7 +294,7 @@ def test_default_budgeted_twin_passes_where_the_qualitative_one_warns(solved_072
     policy.save(path)
     from verify.run import verify_policy
 
-    rep = verify_policy(path)
+    rep = verify_policy(open_policy(path), open_specs())
     rows = {r.prop.id: r for r in rep.rows}
     q, b = rows["confidence-95"], rows["confidence-95-budget"]
     assert q.verdict.status == Status.VIOLATED and q.warning and not q.blocking
@@ -348,7 +348,7 @@ def test_monte_carlo_lies_inside_every_checkable_interval(solved_072, tmp_path):
     policy.save(path)
     from verify.run import verify_policy
 
-    rep = {r.prop.id: r.verdict for r in verify_policy(path).rows}
+    rep = {r.prop.id: r.verdict for r in verify_policy(open_policy(path), open_specs()).rows}
     env = S.environment(model, mission)
     n, wrong, declared, steps, steps2, conf_bad, no_evidence = 0, 0, 0, 0.0, 0.0, 0, 0
     for chunk in range(20):
