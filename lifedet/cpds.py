@@ -183,7 +183,7 @@ def load_nodes(r: Reader, table: dict, discretisation: str) -> dict[str, Node]:
             if [f.get("parent") for f in facs] != list(par):
                 r.fail(cp + ("product",), f"expected one factor per parent in the order {list(par)}, "
                                           f"got {[f.get('parent') for f in facs]}")
-            comps = []
+            comps: list[tuple[str, tuple, Any]] = []
             for fi, f in enumerate(facs):
                 fp = cp + ("product", fi)
                 r.keys(f, fp, {"parent", "given"})

@@ -23,7 +23,7 @@ import contextlib
 import os
 import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from lifedet.errors import InputError
@@ -363,8 +363,8 @@ def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
         return os.path.realpath(a) == os.path.realpath(b)
 
 
-def refuse_overwrite(outputs: dict[str, str | os.PathLike | None],
-                     inputs: dict[str, str | os.PathLike | None]) -> None:
+def refuse_overwrite(outputs: Mapping[str, str | os.PathLike | None],
+                     inputs: Mapping[str, str | os.PathLike | None]) -> None:
     """An `InputError` naming both flags if an output path is the same file as an input (or as
     another output): a command must never replace what it reads. `outputs` and `inputs` map a
     flag (or a positional's name) to its path; None entries are skipped. Call it after parsing,

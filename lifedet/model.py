@@ -201,7 +201,7 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
     names = tuple(i.name for i in m.instruments) + tuple(d.name for d in m.declarations)
     kind = np.array([ActionKind.INSTRUMENT] * ni + [ActionKind.DECLARE] * nd, dtype=np.int64)
     A = ni + nd
-    reward = np.stack([i.reward for i in m.instruments] + [d.reward for d in m.declarations])
+    reward = np.stack([np.asarray(r) for r in [i.reward for i in m.instruments] + [d.reward for d in m.declarations]])
     return Model(name=m.name, hidden_states=m.hidden_states, action_names=names, kind=kind,
                  use=np.zeros(A, dtype=np.int64),
                  declares=np.array([-1] * ni + [d.declares for d in m.declarations], dtype=np.int64),

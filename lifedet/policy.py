@@ -239,7 +239,7 @@ class AlphaVectorPolicy:
             "solver": np.array(json.dumps(self.solver, sort_keys=True, indent=1), dtype=str),
         }
         buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub types the kwargs as allow_pickle
         return buf.getvalue()
 
     def save(self, path: str | Path) -> None:

@@ -102,7 +102,7 @@ def sliver_witness(p: Fraction, d: float, side: int) -> Fraction:
     raise ArithmeticError(f"sliver_witness: no belief found between {d!r} and logit({p})")  # pragma: no cover
 
 
-def expit(l: np.ndarray) -> np.ndarray:
+def expit(l: np.ndarray | float) -> np.ndarray:
     """b = 1 / (1 + e^-l), exact 0 and 1 at ∓∞, no overflow warnings."""
     l = np.asarray(l, dtype=float)
     with np.errstate(over="ignore"):

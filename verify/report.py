@@ -215,8 +215,10 @@ def second_opinion_lines(so: dict) -> list[str]:
     return out
 
 
-def _sci(v: float) -> str:
+def _sci(v: float | None) -> str:
     """Bounds in scientific notation where they are small (a 1e-31 bound must read as one)."""
+    if v is None:
+        return "-"
     return f"{v:.4g}" if v == 0 or 1e-3 <= abs(v) < 1e4 else f"{v:.3e}"
 
 

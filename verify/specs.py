@@ -193,27 +193,13 @@ def _read(src: str, lines: LineIndex, i: int, e: dict, folder: Path) -> Property
                 fail(prm.name, f"missing required key for kind {kind}, expected {_expect(prm.type)}", pid)
             continue
         params[prm.name] = _typed(e[prm.name], prm.type, lambda exp: fail(prm.name, exp, pid))
-    if kind in ("declares_within",) and not 1 <= params["steps"] <= MAX_HORIZON:
-        fail("steps", f"expected an integer from 1 to {MAX_HORIZON:,} (the maximum: each step costs "
-                      f"one pass of the interval iteration), got {params['steps']}", pid)
-    if kind == "evidence_before_declaration" and params["min_outcomes"] < 1:
-        fail("min_outcomes", "expected an integer ≥ 1", pid)
-    if kind == "declaration_confidence" and not params["min_posterior"]:
-        fail("min_posterior", "expected at least one hidden class", pid)
     if k.event and Scope(scope) == Scope.ALL:
         for key in ("max_probability", "horizon"):
             if key in params:
                 fail(key, "a probability needs start points: use scope reachable or resets (in "
                           "scope all every belief is a start, so any bad belief has probability 1)", pid)
-    if kind == "robust_to":
-        if ("accumulation_rate" in params) == ("mission" in params):
-            fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, mission", pid)
-        if "accumulation_rate" in params and not 0 < params["accumulation_rate"] <= 1:
-            fail("accumulation_rate", "expected a fraction of capacity in (0, 1]", pid)
-        if "mission" in params:
-            mp = Path(params["mission"])
-            if not mp.is_absolute() and (folder / mp).exists():
-                params["mission"] = str(folder / mp)
+    if k.validate is not None:  # the kind's own checks of its parameters
+        k.validate(params, folder, lambda key, expected: fail(key, expected, pid))
     return Property(id=pid, kind=kind, scope=Scope(scope), severity=Severity[sev.upper()],
                     description=desc, params=params, source=src,
                     line=lines.line(("property", i)), paired_with=pair)
@@ -231,18 +217,26 @@ def _check_references(props: list[Property], byid: dict[str, Property]) -> None:
                 raise SpecError(q.source, q.id, "paired_with", f"'{q.paired_with}' is a {other.kind} "
                                 "property, expected a time-to-declaration kind (declares_within, "
                                 "declares_eventually)", q.line)
-        if q.kind == "robust_to":
-            for r in q.params["properties"]:
-                if r not in byid:
-                    raise SpecError(q.source, q.id, "properties", f"unknown property id '{r}'", q.line)
-                if byid[r].kind == "robust_to":
-                    raise SpecError(q.source, q.id, "properties", f"'{r}' is itself a robust_to property", q.line)
+        refs = KINDS[q.kind].references
+        if refs is not None:
+            def fail(key: str, expected: str, q: Property = q) -> None:
+                raise SpecError(q.source, q.id, key, expected, q.line)
+            refs(q, byid, fail)
 
 
 def _typed(v: Any, t: str, fail) -> Any:
     if t == "int":
         if not isinstance(v, int) or isinstance(v, bool):
             fail(f"expected an integer, got {_tname(v)}")
+        return v
+    if t == "count":
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            fail(f"expected an integer ≥ 1, got {v!r}")
+        return v
+    if t == "steps":
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= MAX_HORIZON:
+            fail(f"expected an integer from 1 to {MAX_HORIZON:,} (the maximum: each step costs one pass "
+                 f"of the interval iteration), got {v!r}")
         return v
     if t in ("number", "probability"):
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
@@ -279,6 +273,8 @@ def _typed(v: Any, t: str, fail) -> Any:
     if t == "table[probability]":
         if not isinstance(v, dict):
             fail(f"expected a table of class = probability, got {_tname(v)}")
+        if not v:
+            fail("expected at least one hidden class")
         for kk, vv in v.items():
             if not isinstance(vv, (int, float)) or isinstance(vv, bool) or not 0 <= vv <= 1:
                 fail(f"expected a probability in [0, 1] for class '{kk}', got {vv!r}")
@@ -287,7 +283,8 @@ def _typed(v: Any, t: str, fail) -> Any:
 
 
 def _expect(t: str) -> str:
-    return {"int": "an integer", "number": "a number", "probability": "a probability in [0, 1]",
+    return {"int": "an integer", "count": "an integer ≥ 1", "steps": f"an integer from 1 to {MAX_HORIZON:,}",
+            "number": "a number", "probability": "a probability in [0, 1]",
             "str": "a string", "list[str]": "an array of property ids",
             "budget": "a probability budget δ with 0 ≤ δ < 1", "positive": "a positive number",
             "horizon": f'a number of steps from 1 to {MAX_HORIZON:,} or "sample"',

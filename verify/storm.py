@@ -141,7 +141,7 @@ class Query:
     reward: np.ndarray | None
     lower: np.ndarray  # ours, at `starts`
     upper: np.ndarray
-    reported: tuple[float, float] | None = None  # the verdict's [lower, upper]
+    reported: tuple[float | None, float | None] | None = None  # the verdict's [lower, upper]
     trace_lower: bool = False  # the verdict's lower bound may be a replayed trace's probability
     describe: Callable[[int], dict] | None = None  # a start node, for messages
 

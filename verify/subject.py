@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property
@@ -85,7 +85,7 @@ class Subject:
     def groups(self):
         return outcome_groups(self.model)
 
-    def partition(self, splits: dict[int, tuple[float, ...]] | None = None, refine: int = 0) -> Partition:
+    def partition(self, splits: Mapping[int, Sequence[float]] | None = None, refine: int = 0) -> Partition:
         """Cells for this run: the budget's grid (spacing halved `refine` times), property
         thresholds cut at every volume, and `splits` from counterexample refinement."""
         key = (tuple(sorted((k, tuple(sorted(v))) for k, v in (splits or {}).items())), refine)

@@ -55,7 +55,10 @@ def prepare(p: Pairing, built: dict[str, tuple]) -> Prepared:
                     truth_text=truth_text, nominal_rate=mission.accumulation.rate)
 
 
-def same(a: float, b: float) -> bool:
+def same(a: float | None, b: float | None) -> bool:
+    """Two λ or rate settings are the same (None — a ConOps row's λ — matches only None)."""
+    if a is None or b is None:
+        return a is b
     return abs(a - b) < 1e-12
 
 

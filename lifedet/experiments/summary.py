@@ -18,9 +18,10 @@ ErrorKind = Literal["fnr", "fpr"]
 ERRORS: tuple[ErrorKind, ...] = ("fnr", "fpr")
 
 
-def rate_label(v: float) -> str:
-    """How a λ or an accumulation rate is named in the summary (results.json keys, tables)."""
-    return f"{v:g}"
+def rate_label(v: float | None) -> str:
+    """How a λ or an accumulation rate is named in the summary (results.json keys, tables);
+    "-" for a row without one (the ConOps has no λ)."""
+    return "-" if v is None else f"{v:g}"
 
 
 def _defined(v: float) -> float | None:

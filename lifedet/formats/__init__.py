@@ -118,7 +118,7 @@ class Layout:
     def n_observations(self) -> int:
         return self.n_volumes * self.n_outcomes
 
-    def state(self, x: np.ndarray | int, j: np.ndarray | int) -> np.ndarray:
+    def state(self, x: np.ndarray | int | np.integer, j: np.ndarray | int | np.integer) -> np.ndarray:
         return np.asarray(x) * self.per_volume + np.asarray(j)
 
 

@@ -202,7 +202,7 @@ def write_pomdpx(model: Model, path: str | Path, *, initial: str = "start", desc
                 for row in table:
                     out.row_mass(row)
                 nz = [np.flatnonzero(table[y]) for y in range(ny)]
-                nnz = sum(len(k) for k in nz) + int(terminal)
+                nnz = sum(int(k.size) for k in nz) + int(terminal)
                 inf, unf = np.flatnonzero(inf_end[a]), np.flatnonzero(~inf_end[a])
                 # the table for each informative end volume, or (smaller when few volumes are
                 # uninformative, e.g. post_volume) the table for `*` and explicit zeros for the

@@ -242,6 +242,7 @@ class Sarsop:
             if val > best_val:
                 best_vec, best_val, best_act = alpha, val, a
         self.backups += 1
+        assert best_vec is not None, "no feasible action at a volume (the model guarantees accumulate)"
         if self.low[x].add(best_vec, best_act, self.scale):
             self.cL[x] = self.low[x].value(self.prior_b)
         a_up = int(np.argmax(qU))

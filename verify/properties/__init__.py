@@ -23,12 +23,16 @@ from collections.abc import Callable
 from typing import Any
 
 from verify.properties.common import Kind, Param
-from verify.properties.confidence import ahead_declaration_confidence, check_declaration_confidence
+from verify.properties.confidence import (
+    ahead_declaration_confidence,
+    check_declaration_confidence,
+    thresholds_declaration_confidence,
+)
 from verify.properties.evidence import check_evidence_before_declaration
 from verify.properties.feasible import ahead_feasible_actions, check_feasible_actions
 from verify.properties.liveness import check_declares_eventually, check_declares_within, check_mean_steps_to_declaration
 from verify.properties.misclassification import check_misclassification_bound
-from verify.properties.robustness import check_robust_to
+from verify.properties.robustness import check_robust_to, references_robust_to, validate_robust_to
 from verify.properties.threshold import ahead_threshold_structure, check_threshold_structure
 from verify.subject import Scope, Subject
 from verify.verdict import Verdict
@@ -49,7 +53,7 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("declares_eventually", (), _ANY, check_declares_eventually,
          "with probability 1 a declaration follows (every bottom SCC of the closed loop declares)",
          liveness=True),
-    Kind("declares_within", (Param("steps", "int", doc="N ≥ 1"),
+    Kind("declares_within", (Param("steps", "steps", doc="N from 1 to the maximum horizon"),
                              Param("probability", "probability", doc="p in [0, 1]")),
          _ANY, check_declares_within, "P(a declaration within N steps) ≥ p from every start point",
          liveness=True),
@@ -62,8 +66,8 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
                                           doc="hidden class -> minimum posterior of the declared class"),) + _RISK,
          _ANY, check_declaration_confidence,
          "declare class y only when P(y) ≥ min_posterior[y]", declaration_safety=True, event=True,
-         ahead=ahead_declaration_confidence),
-    Kind("evidence_before_declaration", (Param("min_outcomes", "int", doc="k ≥ 1"),) + _RISK, _LOOP,
+         ahead=ahead_declaration_confidence, thresholds=thresholds_declaration_confidence),
+    Kind("evidence_before_declaration", (Param("min_outcomes", "count", doc="k ≥ 1"),) + _RISK, _LOOP,
          check_evidence_before_declaration, "at least k instrument outcomes since the sample started before a declaration",
          declaration_safety=True, event=True),
     Kind("threshold_structure", _RISK, _ANY, check_threshold_structure,
@@ -75,17 +79,18 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("robust_to", (Param("properties", "list[str]"),
                        Param("accumulation_rate", "number", required=False),
                        Param("mission", "str", required=False)),
-         _ANY, check_robust_to, "re-check listed properties under a changed environment"),
+         _ANY, check_robust_to, "re-check listed properties under a changed environment",
+         validate=validate_robust_to, references=references_robust_to),
 )}
 
 
 def thresholds_of(props) -> tuple[float, ...]:
     """Belief values (P(class 1)) the partition must cut at, for declaration_confidence."""
-    out = []
+    out: list[float] = []
     for p in props:
-        if p.kind == "declaration_confidence":
-            for cls, t in p.params["min_posterior"].items():
-                out += [float(t), 1.0 - float(t)]
+        hook = KINDS[p.kind].thresholds
+        if hook is not None:
+            out += hook(p)
     return tuple(v for v in out if 0 < v < 1)
 
 

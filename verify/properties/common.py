@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,6 +45,11 @@ class Kind:
     liveness: bool = False  # a time-to-declaration kind
     event: bool = False  # a bad event with a probability: accepts max_probability and horizon
     ahead: Callable[..., None] | None = None  # (subject, prop): start slow work in the background
+    # (params, spec folder, fail(key, expected)): the kind's own checks of its typed parameters
+    validate: Callable[[dict[str, Any], Path, Callable[[str, str], None]], None] | None = None
+    # (property, properties by id, fail(key, expected)): checks of the ids it names
+    references: Callable[[Any, dict[str, Any], Callable[[str, str], None]], None] | None = None
+    thresholds: Callable[[Any], tuple[float, ...]] | None = None  # beliefs its cells must be cut at
 
 def need_two_classes(s: Subject, prop) -> None:
     if not s.two_class:

@@ -83,3 +83,12 @@ def _smt_confidence(s: Subject, x: int, A, act, mp: dict[int, float]):
             if w is not None:
                 return w
     return None
+
+
+def thresholds_declaration_confidence(prop) -> tuple[float, ...]:
+    """The beliefs P(class 1) at which the cells are cut for this property: each class's
+    threshold and its complement."""
+    out: list[float] = []
+    for _cls, t in prop.params["min_posterior"].items():
+        out += [float(t), 1.0 - float(t)]
+    return tuple(out)

@@ -3,6 +3,7 @@ and `declares_within` (P(a declaration within N steps), sound bounds)."""
 from __future__ import annotations
 
 from fractions import Fraction
+from typing import Any
 
 import numpy as np
 from scipy.sparse import csgraph
@@ -161,7 +162,8 @@ def check_mean_steps_to_declaration(s: Subject, prop, siblings=None) -> Verdict:
             vol = IV.unbounded(ab, active, dec, zero, zero, np.full(part.n_cells, cap * float(use.max(initial=0))),
                                cut, max_sweeps=s.budget.max_sweeps, reward=use, order=order)
             quantities.append(("E[volume used until a declaration]", vol, float(U)))
-        rows, ok_all, bad_any = [], True, False
+        rows: list[dict[str, Any]] = []
+        ok_all, bad_any = True, False
         for name, bd, limit in quantities:
             L, H = bd.lower[starts], bd.upper[starts]
             lo, hi = float(L.max(initial=0.0)), float(H.max(initial=0.0))

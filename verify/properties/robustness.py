@@ -2,7 +2,8 @@
 mission, or another accumulation rate)."""
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 from lifedet.errors import InputError
@@ -41,3 +42,24 @@ def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None)
     reason = f"under {change}: " + ", ".join(f"{o['id']} {o['status']}" for o in out)
     return Verdict(worst, reason, evidence={"environment": change, "fingerprint": model.fingerprint,
                                             "verdicts": out}, engine="re-check")
+
+
+def validate_robust_to(params: dict[str, Any], folder: Path, fail: Callable[[str, str], None]) -> None:
+    """Exactly one changed environment; a mission path relative to the spec's folder."""
+    if ("accumulation_rate" in params) == ("mission" in params):
+        fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, mission")
+    if "accumulation_rate" in params and not 0 < params["accumulation_rate"] <= 1:
+        fail("accumulation_rate", "expected a fraction of capacity in (0, 1]")
+    if "mission" in params:
+        mp = Path(params["mission"])
+        if not mp.is_absolute() and (folder / mp).exists():
+            params["mission"] = str(folder / mp)
+
+
+def references_robust_to(prop, byid: dict[str, Any], fail: Callable[[str, str], None]) -> None:
+    """Every listed property exists and is not itself a robust_to property."""
+    for r in prop.params["properties"]:
+        if r not in byid:
+            fail("properties", f"unknown property id '{r}'")
+        if byid[r].kind == prop.kind:
+            fail("properties", f"'{r}' is itself a robust_to property")

@@ -56,7 +56,7 @@ def likely_paths(w: sp.csr_matrix, starts: np.ndarray, bad: np.ndarray, limit: i
                                   min_only=True)
     hit = np.flatnonzero(bad & np.isfinite(dist))
     hit = hit[np.argsort(dist[hit], kind="stable")][:limit]
-    return [_path(pred, c) for c in hit]
+    return [_path(pred, int(c)) for c in hit]
 
 
 def _path(pred: np.ndarray, c: int) -> list[int]:

@@ -37,9 +37,9 @@ def run(inp: StudyInputs, policy_path: str, out: str | Path, *, jobs: int = 1,
     if scheduler is not None:
         probe_scheduler(scheduler)  # an unreachable cluster is an input error, before any file
     folder = StudyFolder(out)
-    manifest = {"identity": identity(inp), "draws": cfg.draws, "policy": policy_path,
+    ident = identity(inp)
+    manifest = {"identity": ident, "draws": cfg.draws, "policy": policy_path,
                 "specs": None if inp.verifier is None else inp.verifier.specs}
-    ident = manifest["identity"]
     rows, nominal = folder.start(manifest, resume)
     done = {r.draw for r in rows}
     todo = ([NOMINAL] if nominal is None else []) + [i for i in range(cfg.draws) if i not in done]

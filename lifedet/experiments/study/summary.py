@@ -195,7 +195,7 @@ def summarise(rows: Sequence[DrawRow], nominal: DrawRow | None, manifest: dict[s
         new = tuple(p for p in r.properties if p.status == "VIOLATED" and nom_status.get(p.id) != "VIOLATED")
         if new:
             failing.append(FailingDraw(draw=r.draw, new_violations=tuple(p.id for p in new),
-                                       worst_severity=max((p.severity for p in new), key=SEVERITY_RANK.get),
+                                       worst_severity=max((p.severity for p in new), key=lambda s: SEVERITY_RANK.get(s, 0)),
                                        fnr=_undef(r.fixed.fnr.value), fpr=_undef(r.fixed.fpr.value),
                                        divergence=r.divergence, prior_biotic=r.prior_biotic))
     err = {r.draw: r.pooled_error for r in rows}
