@@ -2,13 +2,20 @@
 a fresh virtual environment, runs `lifedet demo` and `lifedet verify` with the default specs
 from a folder outside the repository (so package data, not the checkout, is what is found).
 
-The venv sees the already-installed dependencies (`--system-site-packages`) and gets the wheel
-with `--no-deps`, so the test needs no network beyond what building a wheel needs.
+The venv gets the wheel alone (`--no-deps`), then a `.pth` file naming the site-packages of the
+interpreter running the tests, so it finds the dependencies already installed there and the test
+needs no network beyond what building a wheel needs. Not `--system-site-packages`: that is the
+*base* interpreter's folder, which lacks them when the tests themselves run in a venv (as most
+users run them). A `.pth` path line is only added to `sys.path`, after the venv's own folder, and
+the `.pth` files in it are not run: the outer environment's editable lifedet stays invisible, and
+the test checks that the wheel's modules are the ones imported.
 """
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import site
 import subprocess
 import sys
 import venv
@@ -66,28 +73,51 @@ def test_default_specs_are_the_repository_specs():
     assert ours == shipped, "copy specs/*.toml to verify/default_specs/ (they must stay identical)"
 
 
+def _running_site_packages() -> list[str]:
+    """The folders this interpreter finds installed packages in: its environment's (a venv's own,
+    plus the base's if it was made with system site packages) and the user's, if enabled."""
+    dirs = list(site.getsitepackages())
+    if site.ENABLE_USER_SITE:
+        dirs.append(site.getusersitepackages())
+    return [d for d in dict.fromkeys(dirs) if os.path.isdir(d)]
+
+
+def _venv_with(wheel: Path, env_dir: Path) -> Path:
+    """A new venv holding the wheel, which sees the running environment's packages: its python."""
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    py = env_dir / "bin" / "python"
+    # the running pip installs into the new venv (pip >= 22.3; saves the venv its own pip); the
+    # wheel goes in before the .pth exists, so pip sees no outer lifedet to replace
+    r = subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+                        "--no-index", str(wheel)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    (Path(purelib) / "_lifedet_test_running_env.pth").write_text(
+        "".join(f"{d}\n" for d in _running_site_packages()), encoding="utf-8")
+    return py
+
+
 @pytest.mark.slow
 def test_installed_wheel_runs_demo_and_verify(wheel, tmp_path):
     env_dir = tmp_path / "venv"
-    venv.EnvBuilder(system_site_packages=True, with_pip=True).create(env_dir)
-    py = env_dir / "bin" / "python"
-    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", "--no-index", str(wheel)],
-                       capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-2000:]
+    py = _venv_with(wheel, env_dir)
+    # as a user's shell would run it: no PYTHONPATH pointing at a checkout
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
     work = tmp_path / "elsewhere"
     work.mkdir()
     where = subprocess.run([str(py), "-c", "import lifedet, verify; print(lifedet.__file__); print(verify.__file__)"],
-                           cwd=work, capture_output=True, text=True, check=True).stdout.split()
+                           cwd=work, env=env, capture_output=True, text=True, check=True).stdout.split()
     assert all(str(env_dir) in w for w in where), where  # the wheel, not the checkout
     if shutil.which("cc"):  # the installed kernels load (their digest matches the shipped source)
         r = subprocess.run([str(py), "-c", "from verify.abstraction import native; print(native.available())"],
-                           cwd=work, capture_output=True, text=True, check=True)
+                           cwd=work, env=env, capture_output=True, text=True, check=True)
         assert r.stdout.strip() == "True", r.stderr
     exe = env_dir / "bin" / "lifedet"
-    demo = subprocess.run([str(exe), "demo", "--out", "out", "--precision", "1e-3"], cwd=work,
+    demo = subprocess.run([str(exe), "demo", "--out", "out", "--precision", "1e-3"], cwd=work, env=env,
                           capture_output=True, text=True, timeout=600)
     assert demo.returncode == 0, demo.stderr[-2000:]
-    ver = subprocess.run([str(exe), "verify", "out/policy.npz", "--json"], cwd=work,
+    ver = subprocess.run([str(exe), "verify", "out/policy.npz", "--json"], cwd=work, env=env,
                          capture_output=True, text=True, timeout=600)
     assert ver.returncode in (0, 1), ver.stderr[-2000:]
     rep = json.loads(ver.stdout)
