@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from lifedet.errors import InputError
 from lifedet.tomlsource import LineIndex
@@ -154,7 +154,7 @@ def parse_file(path: Path, text: str) -> list[Property]:
 def _read(src: str, lines: LineIndex, i: int, e: dict, folder: Path) -> Property:
     from verify.properties import KINDS
 
-    def fail(key: str, expected: str, pid: str | None = None):
+    def fail(key: str, expected: str, pid: str | None = None) -> NoReturn:
         raise SpecError(src, pid, key, expected, lines.line(("property", i, key)) or
                         lines.line(("property", i)))
 
