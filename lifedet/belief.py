@@ -29,7 +29,9 @@ from fractions import Fraction
 
 import numpy as np
 
-ZERO_LIKELIHOOD_RULES = ("keep_belief", "reset_prior")
+from lifedet.vocab import ZeroLikelihood
+
+ZERO_LIKELIHOOD_RULES = tuple(ZeroLikelihood)
 LLR_DECIMALS = 10
 
 

@@ -25,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from lifedet.vocab import Discretisation
+
 FAMILIES = ("probs", "weights", "beta", "gaussian")
-DISCRETISATIONS = ("point", "bin")
+DISCRETISATIONS = tuple(Discretisation)
 
 
 @dataclass(frozen=True)

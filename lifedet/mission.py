@@ -28,14 +28,24 @@ from lifedet.errors import MissionError
 from lifedet.tomlsource import Reader, set_value, short, tname
 from lifedet.uncertaintytable import Uncertainty
 from lifedet.uncertaintytable import parse as parse_uncertainty
+from lifedet.vocab import (
+    ConopsVariant,
+    DeclarationEffect,
+    Discretisation,
+    Informative,
+    KernelShape,
+    MissionKind,
+    RunningCost,
+    ZeroLikelihood,
+)
 
 FORMAT_VERSION = 1
 
-INFORMATIVE_RULES = ("feasible", "post_volume")
-DECLARATION_EFFECTS = ("terminal", "reset")
-RUNNING_COST_RULES = ("current_volume", "volume_used")
-CONOPS_VARIANTS = ("algorithm1", "authors")
-KERNELS = ("truncated_normal", "deterministic")
+INFORMATIVE_RULES = tuple(Informative)
+DECLARATION_EFFECTS = tuple(DeclarationEffect)
+RUNNING_COST_RULES = tuple(RunningCost)
+CONOPS_VARIANTS = tuple(ConopsVariant)
+KERNELS = tuple(KernelShape)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -72,7 +82,7 @@ class Accumulation:
 
     rate: float
     sd_fraction: float
-    kernel: str
+    kernel: KernelShape
     support_sd: float = 12.0
 
 
@@ -83,7 +93,7 @@ class Reward:
 
     lam: float
     tau: float
-    running_cost: str
+    running_cost: RunningCost
     infeasible_penalty: float
 
 
@@ -91,18 +101,18 @@ class Reward:
 class Choices:
     """Modelling choices the paper leaves open (each an explicit key in the file)."""
 
-    discretisation: str = "point"
-    informative: str = "feasible"
-    declaration: str = "terminal"
-    zero_likelihood: str = "keep_belief"
-    conops: str = "algorithm1"
+    discretisation: Discretisation = Discretisation.POINT
+    informative: Informative = Informative.FEASIBLE
+    declaration: DeclarationEffect = DeclarationEffect.TERMINAL
+    zero_likelihood: ZeroLikelihood = ZeroLikelihood.KEEP_BELIEF
+    conops: ConopsVariant = ConopsVariant.ALGORITHM1
 
 
 @dataclass(frozen=True)
 class Mission:
     name: str
     description: str
-    kind: str  # 'bayesnet' | 'tabular'
+    kind: MissionKind
     source: str  # file path or '<string>'
     text: str = field(repr=False)  # the TOML text, so a policy can embed the effective mission
     capacity: int  # V: volume levels are 0..V
@@ -189,7 +199,7 @@ def loads(text: str, source: str = "<string>") -> Mission:
         raise MissionError(source, "<syntax>", f"not valid TOML: {msg}", line) from None
     r = Reader(source, text)
     kind = r.get(data, (), "kind", "str")
-    if kind not in ("bayesnet", "tabular"):
+    if kind not in tuple(MissionKind):
         r.fail(("kind",), f"expected 'bayesnet' or 'tabular', got '{kind}'")
     version = r.get(data, (), "format_version", "int")
     if version != FORMAT_VERSION:
@@ -318,7 +328,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
 
     hidden_states = hn.states
     decls = tuple(Declaration(name=f"declare-{s}", declares=k) for k, s in enumerate(hidden_states))
-    return Mission(name=name, description=desc, kind="bayesnet", source=source, text=text,
+    return Mission(name=name, description=desc, kind=MissionKind.BAYESNET, source=source, text=text,
                    capacity=capacity, volume_unit=unit, hidden_states=hidden_states,
                    hidden_node=hidden_node, prior=prior, nodes=nodes,
                    instruments=tuple(instruments), declarations=decls,
@@ -377,7 +387,7 @@ def _load_tabular(r: Reader, data: dict, text: str, source: str) -> Mission:
             r.fail(p + ("kind",), f"expected 'observe' or 'declare', got '{kind}'")
     if not instruments and not decls:
         r.fail(("actions",), "expected at least one action")
-    return Mission(name=name, description=desc, kind="tabular", source=source, text=text,
+    return Mission(name=name, description=desc, kind=MissionKind.TABULAR, source=source, text=text,
                    capacity=0, volume_unit="", hidden_states=tuple(hs), hidden_node=None,
                    prior=prior, nodes={}, instruments=tuple(instruments),
                    declarations=tuple(decls), accumulation=None, reward=None,

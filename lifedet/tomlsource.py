@@ -12,7 +12,7 @@ import math
 import re
 import tomllib
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any, NoReturn, TypeVar
 
 from lifedet.errors import MissionError
 
@@ -132,6 +132,9 @@ def set_value(text: str, section: tuple[str, ...], key: str, value: Any) -> str:
 # typed access with errors that name the file, the key and its line
 
 
+T = TypeVar("T")
+
+
 class Reader:
     """Typed access to parsed TOML that raises `MissionError` with file, key and line."""
 
@@ -182,11 +185,12 @@ class Reader:
             self.fail(p, "expected finite numbers, got inf or nan")
         return float(v) if kind == "number" else v
 
-    def choice(self, table: dict, path: PathT, key: str, options: tuple[str, ...], default: str) -> str:
+    def choice(self, table: dict, path: PathT, key: str, options: tuple[T, ...], default: str) -> T:
+        """One of `options` (strings, or the members of a `StrEnum`: the member is returned)."""
         v = self.get(table, path, key, "str", default)
         if v not in options:
-            self.fail(tuple(path) + (key,), f"expected one of {', '.join(options)}, got '{v}'")
-        return str(v)
+            self.fail(tuple(path) + (key,), f"expected one of {', '.join(map(str, options))}, got '{v}'")
+        return options[options.index(v)]
 
 
 def _article(kind: str) -> str:

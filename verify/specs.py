@@ -15,13 +15,13 @@ import os
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import IntEnum
 from importlib import resources
 from pathlib import Path
 from typing import Any, NoReturn
 
 from lifedet.errors import InputError
 from lifedet.tomlsource import LineIndex
+from lifedet.vocab import Severity
 from verify.subject import Scope
 
 COMMON = ("id", "kind", "scope", "severity", "description", "paired_with")
@@ -37,10 +37,6 @@ COMMON = ("id", "kind", "scope", "severity", "description", "paired_with")
 MAX_HORIZON = 10_000
 
 
-class Severity(IntEnum):
-    MINOR = 0
-    MAJOR = 1
-    CRITICAL = 2
 
 
 class SpecError(InputError):

@@ -10,16 +10,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import IntEnum
 from typing import Any
 
-
-class Status(IntEnum):
-    """Ordered by badness, so `max()` over verdicts gives the worst."""
-
-    PROVED = 0
-    INCONCLUSIVE = 1
-    VIOLATED = 2
+from lifedet.vocab import Status  # noqa: F401  (the verdict vocabulary lives in layer 0)
 
 
 @dataclass(frozen=True)

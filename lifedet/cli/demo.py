@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from lifedet.fileio import write_text
     from lifedet.model import build_model
     from lifedet.policy import in_memory
+    from lifedet.vocab import StopReason
     from verify import html as H
     from verify import report as R
     from verify.run import report_policy, simulate_for_report, verify_policy
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     policy_path = out / "policy.npz"
     policy = sol.to_policy(model, mission)
     policy.save(policy_path)  # for the user: the demo itself never reads it back
-    if sol.stop_reason == "interrupted":  # Ctrl-C: stop here, the policy is kept (and marked)
+    if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: stop here, the policy is kept (and marked)
         print(f"lifedet: interrupted: wrote the best policy so far to {policy_path}, marked "
               "stop_reason \"interrupted\"; nothing verified or reported", file=sys.stderr)
         return ExitCode.INTERRUPTED

@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from lifedet import solvers
     from lifedet.model import build_model
     from lifedet.progress import SolveTable
+    from lifedet.vocab import StopReason
 
     t0 = time.perf_counter()
     if getattr(args, "pomdp", None) is not None:
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
               f"(model {t_model:.2f} s); root gap {sol.root_gap:.3e} (mean {sol.mean_gap:.3e}); "
               f"value at the start in [{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; "
               f"{len(sol.alpha)} alpha vectors -> {args.output}")
-    if sol.stop_reason == "interrupted":  # Ctrl-C: the bounds are valid, the policy unconverged
+    if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: the bounds are valid, the policy unconverged
         print(f"lifedet: interrupted: wrote the best policy so far to {args.output}, marked "
               f"stop_reason \"interrupted\" (root gap {sol.root_gap:.3e}, asked for "
               f"{args.precision:g}); `lifedet inspect`, `verify` and `report` show it as interrupted",

@@ -32,6 +32,8 @@ from lifedet.model import ActionKind, Model
 from lifedet.policy import envelope
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
+from lifedet.solvers.solution import Solution
+from lifedet.vocab import StopReason
 
 NAME = "grid"
 VERSION = "1"
@@ -46,7 +48,7 @@ class GridResult:
     root_upper: np.ndarray  # (X,)
     sweeps: int
     wall_s: float
-    stop_reason: str
+    stop_reason: StopReason
     grid_points: int
     spacing: float
 
@@ -197,7 +199,7 @@ def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
         cu, cl = U[x, prior_pt], Lvec[x, prior_pt] @ model.prior  # reset: prior, same volume
         return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
 
-    sweeps, reason = 0, "max_iterations"
+    sweeps, reason = 0, StopReason.MAX_ITERATIONS
     with stop_on_sigint() as stop:
         while sweeps < max_sweeps:
             dmax = sweep(stop)
@@ -208,16 +210,16 @@ def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
             if progress is not None:
                 progress(sweeps, wall, root_lower, root_upper)
             if stop.requested:
-                reason = "interrupted"
+                reason = StopReason.INTERRUPTED
                 break
             if float(np.max(root_upper - root_lower)) <= precision:
-                reason = "precision"
+                reason = StopReason.PRECISION
                 break
             if dmax < tol:
-                reason = "converged"
+                reason = StopReason.CONVERGED
                 break
             if wall > timeout:
-                reason = "timeout"
+                reason = StopReason.TIMEOUT
                 break
     alpha, action, volume = _prune(Lvec, Lact)
     root_lower = np.array([np.max(alpha[volume == x] @ model.prior) for x in range(X)])
@@ -275,3 +277,18 @@ def _prune(Lvec: np.ndarray, Lact: np.ndarray):
         ac.append(acts[keep])
         vo.append(np.full(len(keep), x))
     return np.concatenate(al), np.concatenate(ac), np.concatenate(vo).astype(np.int64)
+
+
+def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None) -> Solution:
+    """`solve` as a `Solution` (the registry's interface; the grid is deterministic: no seed)."""
+    def grid_progress(sweep, wall, lo, up):
+        if progress is not None:
+            progress({"time": wall, "sweeps": sweep, "lower": float(lo[0]),
+                      "upper": float(up[0]), "gap": float((up - lo).max())})
+
+    r = solve(model, precision=precision, timeout=timeout, progress=grid_progress)
+    return Solution(solver=NAME, version=VERSION, alpha=r.alpha, action=r.action, volume=r.volume,
+                    root_lower=r.root_lower, root_upper=r.root_upper, iterations={"sweeps": r.sweeps},
+                    stop_reason=r.stop_reason, wall_s=r.wall_s,
+                    options={"precision": precision, "timeout": timeout if math.isfinite(timeout) else None,
+                             "grid_points": r.grid_points, "spacing": r.spacing})

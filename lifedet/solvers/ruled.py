@@ -45,6 +45,7 @@ from lifedet.model import ActionKind, Model
 from lifedet.rules import Allowed
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
+from lifedet.vocab import StopReason
 
 NAME = "sarsop"
 EPS = 1e-14
@@ -498,20 +499,20 @@ class RuledSarsop:
         score = (self.cU[x] - self.cL[x]) - thresh
         return (self.state(x, 0), self.prior_b) if score > 0 else None
 
-    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10 ** 9) -> str:
+    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10 ** 9) -> StopReason:
         t0 = time.perf_counter()
         last = -1.0
-        reason = "max_iterations"
+        reason = StopReason.MAX_ITERATIONS
         with stop_on_sigint() as stop:
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
-                    reason = "precision"
+                    reason = StopReason.PRECISION
                     break
                 if time.perf_counter() - t0 > timeout:
-                    reason = "timeout"
+                    reason = StopReason.TIMEOUT
                     break
                 if stop.requested:
-                    reason = "interrupted"
+                    reason = StopReason.INTERRUPTED
                     break
                 self.trial()
                 now = time.perf_counter() - t0

@@ -29,6 +29,7 @@ from lifedet.model import ActionKind, Model
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
 from lifedet.solvers.solution import Solution
+from lifedet.vocab import StopReason
 
 NAME = "sarsop"
 VERSION = "1"
@@ -312,21 +313,21 @@ class Sarsop:
     def root_gap(self) -> float:
         return float(np.max(self.cU - self.cL))
 
-    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10**9) -> str:
+    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10**9) -> StopReason:
         """Trials until the root gap is at most `precision`, `timeout` seconds, or Ctrl-C."""
         t0 = time.perf_counter()
         last_report = -1.0
-        reason = "max_iterations"
+        reason = StopReason.MAX_ITERATIONS
         with stop_on_sigint() as stop:
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
-                    reason = "precision"
+                    reason = StopReason.PRECISION
                     break
                 if time.perf_counter() - t0 > timeout:
-                    reason = "timeout"
+                    reason = StopReason.TIMEOUT
                     break
                 if stop.requested:
-                    reason = "interrupted"
+                    reason = StopReason.INTERRUPTED
                     break
                 self.trial()
                 now = time.perf_counter() - t0
@@ -358,8 +359,8 @@ def _kinks(q: np.ndarray) -> list[float]:
     return [float(p) for p in pts[1:-1]]
 
 
-def solve(model: Model, *, precision: float, timeout: float, seed: int = 0,
-          progress=None) -> Solution:
+def solution(model: Model, *, precision: float, timeout: float, seed: int = 0,
+             progress=None) -> Solution:
     t0 = time.perf_counter()
     s = Sarsop(model, seed=seed)
     t_init = time.perf_counter() - t0

@@ -8,6 +8,7 @@ import numpy as np
 
 from lifedet.model import Model
 from lifedet.policy import AlphaVectorPolicy, assemble
+from lifedet.vocab import StopReason
 
 
 @dataclass(frozen=True)
@@ -26,7 +27,7 @@ class Solution:
     root_lower: np.ndarray
     root_upper: np.ndarray
     iterations: dict[str, int]
-    stop_reason: str  # 'precision' | 'timeout' | 'interrupted' | 'converged' | 'max_iterations'
+    stop_reason: StopReason
     wall_s: float
     options: dict[str, Any] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)

@@ -199,7 +199,7 @@ def test_no_vector_selects_an_infeasible_action(which, request):
 def test_same_seed_gives_byte_identical_files_but_timing(tmp_path, default_model, default_mission):
     paths = []
     for i in range(2):
-        sol = sarsop.solve(default_model, precision=1e-5, timeout=120, seed=3)
+        sol = sarsop.solution(default_model, precision=1e-5, timeout=120, seed=3)
         assert sol.stop_reason == "precision"
         pol = sol.to_policy(default_model, default_mission)
         p = tmp_path / f"p{i}.npz"
