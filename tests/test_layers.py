@@ -28,8 +28,7 @@ LAYERS = {
     "lifedet.bayesnet": 3, "lifedet.uncertainty": 3, "lifedet.kernel": 3, "lifedet.model": 3, "lifedet.modelcache": 3,
     "lifedet.policy": 4,
     "lifedet.solvers": 5, "lifedet.testnet": 5, "lifedet.metrics": 5, "lifedet.conops": 5,
-    "lifedet.simulate": 5, "lifedet.plots": 5, "lifedet.formats": 5, "lifedet.executor": 5,
-    "lifedet.figures": 5,
+    "lifedet.simulate": 5, "lifedet.figures": 5, "lifedet.formats": 5, "lifedet.executor": 5,
     "lifedet.experiments": 6,
     # the verifier: its own stack above the model and policy layers
     "verify.verdict": 6, "verify.arithmetic": 6,

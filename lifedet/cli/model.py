@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
 
     mission = M.load(args.mission)
     if args.plot_cpds:
-        from lifedet.plots import check_figure_path, plot_cpds
+        from lifedet.figures import check_figure_path, plot_cpds
 
         check_figure_path(args.plot_cpds)
         if mission.kind != "bayesnet":

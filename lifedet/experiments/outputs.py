@@ -84,7 +84,7 @@ def results_json(res: ExperimentResult) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# figures (lifedet.plots)
+# figures (lifedet.figures)
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ def _xy(rows: list[ResultRow], pick) -> tuple[list[float], list[float]]:
 
 def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
     """Per pairing in the sweep: the Pareto figure, the action maps and the alpha vectors."""
-    from lifedet import plots
+    from lifedet import figures
     from lifedet.policy import AlphaVectorPolicy
 
     cfg, out = res.config, Path(res.out)
@@ -134,7 +134,7 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
             panels.append({"title": title, "xlabel": "FPR", "ylabel": "FNR", "series": series,
                            "inset": _inset(low, pick), "inset_title": "SARSOP λ ≤ 0.8"})
         name = f"pareto-{key}.svg"
-        plots.plot_pareto(panels, out / name, title=f"Pareto: {prep.pairing.label}")
+        figures.plot_pareto(panels, out / name, title=f"Pareto: {prep.pairing.label}")
         figs.append(Figure(name, key, f"Pareto frontier — {prep.pairing.label}",
                            "FNR against FPR for every λ of the sweep (blue) and every ConOps "
                            "threshold pair (red/orange); the inset zooms on the SARSOP "
@@ -158,7 +158,8 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
             acts = pol.regions.actions(xx.ravel(), bb.ravel()).reshape(X, len(beliefs))
             maps.append({"title": f"λ = {lam:g}", "actions": acts, "beliefs": beliefs})
         name = f"action-maps-{key}.svg"
-        plots.plot_action_maps(maps, pols[cfg.highlight[0]].action_names, out / name)
+        first = pols[cfg.highlight[0]]
+        figures.plot_action_maps(maps, first.action_names, figures.policy_colours(first, prep.mission), out / name)
         figs.append(Figure(name, key, f"Action maps — {prep.pairing.label}",
                            "The policy's action at each belief P(biotic) and sample volume "
                            f"(λ = {', '.join(f'{v:g}' for v in cfg.highlight)})."))
@@ -166,9 +167,10 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
         x = int(round(cfg.alpha_volume * (pol.n_volumes - 1)))
         s, e = pol.start[x], pol.start[x + 1]
         name = f"alpha-vectors-{key}.svg"
-        plots.plot_alpha_vectors(pol.alpha[s:e], pol.action[s:e], pol.action_names,
-                                 f"alpha vectors at volume {x} (λ = {cfg.alpha_lambda:g}, "
-                                 f"{e - s} vectors) — {prep.pairing.key}", out / name)
+        figures.plot_alpha_vectors(pol.alpha[s:e], pol.action[s:e], pol.action_names,
+                                   figures.policy_colours(pol, prep.mission),
+                                   f"alpha vectors at volume {x} (λ = {cfg.alpha_lambda:g}, "
+                                   f"{e - s} vectors) — {prep.pairing.key}", out / name)
         figs.append(Figure(name, key, f"Alpha vectors — {prep.pairing.label}",
                            f"Every alpha vector of volume level {x} ({100 * cfg.alpha_volume:g} % "
                            f"of capacity) for λ = {cfg.alpha_lambda:g}; black: the upper "
@@ -179,7 +181,7 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
 def _throughput_figure(rows: list[ResultRow], variants: tuple[str, ...], tp: Throughput,
                        path: Path, title: str) -> None:
     """Error (FNR + FPR) against declarations per episode and volume per declaration."""
-    from lifedet import plots
+    from lifedet import figures
 
     groups = [("sarsop", "SARSOP λ sweep", [r for r in rows if r.method == "sarsop"], "o")]
     groups += [(v, _NAMES.get(v, v) + " (threshold grid)",
@@ -199,7 +201,7 @@ def _throughput_figure(rows: list[ResultRow], variants: tuple[str, ...], tp: Thr
         on = [p for p in tp.points if on_front(p)]
         panels.append({"title": title_, "xlabel": xlabel, "ylabel": "pooled FNR + FPR",
                        "series": series, "front": ([at(p) for p in on], [p.error for p in on])})
-    plots.plot_throughput(panels, path, title=title)
+    figures.plot_throughput(panels, path, title=title)
 
 
 def _inset(rows: list[ResultRow], pick) -> tuple[float, float, float, float] | None:

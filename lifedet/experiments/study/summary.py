@@ -319,7 +319,7 @@ def write_summary(folder: StudyFolder, s: StudySummary, rows: Sequence[DrawRow],
 
 
 def rate_panels(s: StudySummary, rows: Sequence[DrawRow]) -> list[dict]:
-    """The FNR and FPR histograms' data (`lifedet.plots.draw_histogram` panels)."""
+    """The FNR and FPR histograms' data (`lifedet.figures.study.draw_histogram` panels)."""
     return [{"title": "pooled FNR (missed biotic samples)", "xlabel": "FNR", "percent": True,
              "values": [r.fixed.fnr.value for r in rows], "nominal": s.fnr.nominal},
             {"title": "pooled FPR (false detections of life)", "xlabel": "FPR", "percent": True,
@@ -327,19 +327,19 @@ def rate_panels(s: StudySummary, rows: Sequence[DrawRow]) -> list[dict]:
 
 
 def failure_bars(s: StudySummary) -> list[dict]:
-    """The per-property failure rates' data (`lifedet.plots.draw_failure_rates` bars)."""
+    """The per-property failure rates' data (`lifedet.figures.study.draw_failure_rates` bars)."""
     return [{"label": f"{p.id} ({p.severity})", "rate": p.violated.value if p.violated.n else 0.0,
              "lo": p.violated.lo, "hi": p.violated.hi, "nominal_violated": p.nominal == "VIOLATED"}
             for p in s.properties]
 
 
 def write_figures(folder: StudyFolder, s: StudySummary, rows: Sequence[DrawRow]) -> None:
-    from lifedet import plots
+    from lifedet.figures import plot_failure_rates, plot_histograms
 
-    plots.plot_histograms(rate_panels(s, rows), folder.path(FIG_RATES),
-                          title=f"{s.policy}: the fixed policy over {s.draws_done} draws")
+    plot_histograms(rate_panels(s, rows), folder.path(FIG_RATES),
+                    title=f"{s.policy}: the fixed policy over {s.draws_done} draws")
     if s.properties:
-        plots.plot_failure_rates(failure_bars(s), folder.path(FIG_FAILURES),
-                                 title=f"How often each property fails ({s.draws_done} draws)")
+        plot_failure_rates(failure_bars(s), folder.path(FIG_FAILURES),
+                           title=f"How often each property fails ({s.draws_done} draws)")
 
 

@@ -128,6 +128,29 @@ def test_html_escapes_every_value(first_run):
     assert 'src="pareto-consistent.svg"' in html and "Off-nominal" in html
 
 
+def test_figures_colour_each_action_as_the_report_does(first_run, default_model):
+    """The action maps and alpha vectors the pipeline writes draw every action in its role
+    colour, the report's (`lifedet.figures.colours`): read back from each legend by name."""
+    import re
+    import xml.etree.ElementTree as ET
+
+    from lifedet.figures import model_colours
+
+    report = dict(zip(default_model.action_names, model_colours(default_model)))
+    for name in ("action-maps-consistent.svg", "alpha-vectors-consistent.svg", "action-maps-authors.svg"):
+        legend = next(g for g in ET.fromstring(first_run[2][name]).iter("{http://www.w3.org/2000/svg}g")
+                      if re.search(r"legend_\d+$", g.get("id", "")))
+        shown, key = {}, None
+        for child in legend:  # a key (patch or line), then its label
+            label = "".join(child.itertext()).strip()
+            colours = re.findall(r"(?:fill|stroke): (#[0-9a-f]{6})", " ".join(e.get("style", "") for e in child.iter()))
+            if label and key:
+                shown[label.split(" ", 1)[1]] = key
+            key = None if label else (colours[-1] if colours else None)
+        actions = {k: v for k, v in shown.items() if k in report}
+        assert len(actions) >= 2, (name, shown)
+        assert actions == {k: report[k] for k in actions}, name
+
 def test_offnominal_alone_and_bad_input(tmp_path, tiny, capsys):
     r = E.run("offnominal", replace(tiny, pairings=tiny.pairings[:1]), tmp_path, quiet=True)
     assert all(row.section == "offnominal" for row in r.rows)

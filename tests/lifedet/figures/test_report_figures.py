@@ -14,6 +14,8 @@ import pytest
 from lifedet import figures as F
 from lifedet import mission as M
 from lifedet.errors import InputError
+from lifedet.figures import actions, colours, style
+from lifedet.figures.svg import pct
 
 
 def check_svg(svg: str) -> ET.Element:
@@ -59,8 +61,8 @@ def test_action_map_svg_is_embeddable_deterministic_and_lists_the_actions_presen
     assert F.action_map_svg(policy, model, traces, title="λ = 0.72") == svg
     present = present_actions(policy)
     assert 2 <= len(present) < model.n_actions  # the test means something: some action is absent
-    with F.figure_style():
-        fig = F._action_map_figure(policy, model, traces, "")
+    with style.figure_style():
+        fig = actions._action_map_figure(policy, model, traces, "")
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     action_entries = [lab for lab in labels if lab.split(" (")[0] in model.action_names]
     assert sorted(lab.split(" (")[0] for lab in action_entries) == sorted(model.action_names[a] for a in present)
@@ -73,7 +75,7 @@ def test_action_map_svg_is_embeddable_deterministic_and_lists_the_actions_presen
 def test_action_map_area_shares_add_up(solved_072):
     """The rectangles are the exact regions: their areas cover the map once."""
     _, _, _, policy = solved_072
-    rects = F._map_rectangles(policy)
+    rects = actions._map_rectangles(policy)
     area = sum((x1 - x0) * (hi - lo) for x0, x1, lo, hi, _ in rects)
     assert area == pytest.approx(policy.n_volumes, rel=1e-12)
     # every rectangle's action is the policy's action inside it
@@ -116,7 +118,7 @@ def test_diff_of_the_two_default_policies(solved_072, solved_0935):
     svg = F.action_diff_svg(pa, pb, model, title="0.72 vs 0.935")
     check_svg(svg)
     assert F.action_diff_svg(pa, pb, model, title="0.72 vs 0.935") == svg
-    assert f"actions differ on {F._pct(d['fraction'])}" in " ".join(texts(svg))
+    assert f"actions differ on {pct(d['fraction'])}" in " ".join(texts(svg))
 
 
 def test_diff_needs_the_same_volume_levels(solved_072, tiger_policy):
@@ -145,9 +147,9 @@ def test_alpha_vectors(solved_0935, tiger_policy):
 
 def test_colours_agree_between_model_and_policy(solved_072, tiger_policy, tiger_model):
     _, model, _, policy = solved_072
-    assert F.policy_colours(policy, F._policy_mission(policy)) == F.model_colours(model)
+    assert F.policy_colours(policy, colours.policy_mission(policy)) == F.model_colours(model)
     assert F.policy_colours(policy) == F.model_colours(model)  # the convention alone
-    assert F.policy_colours(tiger_policy, F._policy_mission(tiger_policy)) == F.model_colours(tiger_model)
+    assert F.policy_colours(tiger_policy, colours.policy_mission(tiger_policy)) == F.model_colours(tiger_model)
 
 
 def test_likelihood_ratios(default_model, tiger_model):
