@@ -134,7 +134,7 @@ def network_svg(mission: "Mission") -> str:
 def plot_cpds(mission: "Mission", path: str | Path) -> None:
     """Every CPD of the network (the paper's CPD figure). Nodes with at most four parent values
     are drawn as grouped bars (`cpd_colours`); larger parent sets as a heat map (parent value ×
-    child bin)."""
+    child bin). Mission text is shown as written (`plain`: a `$` is no mathtext)."""
     plt = pyplot()
     nodes = list(mission.nodes.values())
     ncol = 4
@@ -148,22 +148,22 @@ def plot_cpds(mission: "Mission", path: str | Path) -> None:
             w = 0.8 / len(labels)
             colours = cpd_colours(mission, node)
             for i, (row, lab) in enumerate(zip(cpd, labels)):
-                ax.bar(x + (i - (len(labels) - 1) / 2) * w, row, width=w, label=lab, color=colours[i])
+                ax.bar(x + (i - (len(labels) - 1) / 2) * w, row, width=w, label=plain(lab), color=colours[i])
             ax.legend(fontsize=7, frameon=False)
             ax.set_ylabel("probability", fontsize=8)
         else:
             im = ax.imshow(cpd, aspect="auto", cmap="viridis", interpolation="nearest")
-            ax.set_ylabel(" × ".join(node.parents) + " (row)", fontsize=8)
+            ax.set_ylabel(plain(" × ".join(node.parents) + " (row)"), fontsize=8)
             fig.colorbar(im, ax=ax, fraction=0.046)
         ax.set_xticks(x)
-        ax.set_xticklabels(node.states, rotation=60 if node.card > 5 else 0, fontsize=6,
+        ax.set_xticklabels([plain(v) for v in node.states], rotation=60 if node.card > 5 else 0, fontsize=6,
                            ha="right" if node.card > 5 else "center")
         given = f" | {', '.join(node.parents)}" if node.parents else ""
-        ax.set_title(f"{node.name}{given}: {node.meaning}", fontsize=8)
+        ax.set_title(plain(f"{node.name}{given}: {node.meaning}"), fontsize=8)
     for ax in axes.ravel()[len(nodes):]:
         ax.axis("off")
-    fig.suptitle(f"Conditional probability distributions — {mission.name} "
-                 f"({mission.choices.discretisation} discretisation)", fontsize=11)
+    fig.suptitle(plain(f"Conditional probability distributions — {mission.name} "
+                       f"({mission.choices.discretisation} discretisation)"), fontsize=11)
     fig.tight_layout()
     save(fig, path)
     plt.close(fig)
