@@ -49,7 +49,7 @@ def alpha_vectors_figure(alpha: np.ndarray, actions: np.ndarray, action_names: S
         rows = np.flatnonzero(actions == a)
         segs = np.stack([np.stack([np.zeros(len(rows)), alpha[rows, 0]], 1),
                          np.stack([np.ones(len(rows)), alpha[rows, 1]], 1)], axis=1)
-        ax.add_collection(LineCollection(segs, colors=colours[a], linewidths=1.0, alpha=0.9, zorder=2))
+        ax.add_collection(LineCollection(list(segs), colors=colours[a], linewidths=1.0, alpha=0.9, zorder=2))
         handles.append(Line2D([], [], color=colours[a], lw=1.6,
                               label=plain(f"{action_names[a]} ({len(rows)} vector{'s' * (len(rows) != 1)})")))
     ax.plot(eb, ev, color="black", lw=1.8, zorder=3)

@@ -15,6 +15,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from lifedet.errors import InputError
 from lifedet.model import ActionKind
 
@@ -33,7 +35,7 @@ OTHER_PAIRS_COLOUR = "#666666"  # an action the model does not name
 NEUTRAL_COLOURS = ("#7d3c98", "#17a589", "#b7950b", "#5d6d7e")  # neither an action nor a class
 
 
-def role_colours(kind: Sequence[int], declares: Sequence[int]) -> list[str]:
+def role_colours(kind: Sequence[int] | np.ndarray, declares: Sequence[int] | np.ndarray) -> list[str]:
     """Colour of each action from its role (model convention), the same in every figure."""
     out, i = [], 0
     for k, d in zip(kind, declares):

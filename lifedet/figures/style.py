@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
 # The report is ~900 px wide: figures are drawn 9 in wide so that 9 pt text reads at ~12 px.
 WIDTH = 9.0
-REPORT_STYLE = {
+REPORT_STYLE: dict[str, Any] = {
     "svg.hashsalt": "lifedet",
     "svg.fonttype": "none",
     "font.family": "sans-serif",
@@ -43,5 +44,7 @@ def figure_style() -> Iterator[None]:
     pyplot()  # Agg backend and the reproducible-SVG settings of the figure files
     import matplotlib
 
-    with matplotlib.rc_context(REPORT_STYLE):
+    with matplotlib.rc_context():  # restored on exit
+        for key, value in REPORT_STYLE.items():  # one by one: matplotlib types its keys as literals
+            matplotlib.rcParams[key] = value
         yield
