@@ -270,7 +270,6 @@ ALLOWED = {
     # system files, package sources, files a command wrote itself
     ("lifedet/model.py", "available_memory", "open"): "/proc/meminfo: a system file, not an input",
     ("lifedet/cachedir.py", "source_digest", "read_bytes"): "the package's own source files",
-    ("verify/selfcheck.py", "run.corrupted", "read_bytes"): "a policy the self-check wrote itself, in its temporary folder",
 }
 # a module that is the guarded reader itself
 READER_MODULES = {"lifedet/fileio.py"}
