@@ -99,7 +99,7 @@ def _venv_with(wheel: Path, env_dir: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_installed_wheel_runs_demo_and_verify(wheel, tmp_path):
+def test_installed_wheel_solves_and_verifies(wheel, tmp_path):
     env_dir = tmp_path / "venv"
     py = _venv_with(wheel, env_dir)
     # as a user's shell would run it: no PYTHONPATH pointing at a checkout
@@ -114,10 +114,13 @@ def test_installed_wheel_runs_demo_and_verify(wheel, tmp_path):
                            cwd=work, env=env, capture_output=True, text=True, check=True)
         assert r.stdout.strip() == "True", r.stderr
     exe = env_dir / "bin" / "lifedet"
-    demo = subprocess.run([str(exe), "demo", "--out", "out", "--precision", "1e-3"], cwd=work, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert demo.returncode == 0, demo.stderr[-2000:]
-    ver = subprocess.run([str(exe), "verify", "out/policy.npz", "--json"], cwd=work, env=env,
+    # the installed solver and verifier: a quick solve, then `verify` of the committed policy
+    # (the demo itself is tested in-process, tests/lifedet/cli/test_demo.py)
+    solve = subprocess.run([str(exe), "solve", "--precision", "1e-2", "--quiet", "-o", "quick.npz"], cwd=work,
+                           env=env, capture_output=True, text=True, timeout=600)
+    assert solve.returncode == 0 and (work / "quick.npz").exists(), solve.stderr[-2000:]
+    shutil.copy(ROOT / "reports" / "policies" / "orbilander-lambda-0.72.npz", work / "policy.npz")
+    ver = subprocess.run([str(exe), "verify", "policy.npz", "--json"], cwd=work, env=env,
                          capture_output=True, text=True, timeout=600)
     assert ver.returncode in (0, 1), ver.stderr[-2000:]
     rep = json.loads(ver.stdout)
