@@ -16,8 +16,8 @@ With PYTHONDONTWRITEBYTECODE set (this sandbox), every process recompiles lifede
 `--pyc` measures as a normal install does: byte code cached (in a temporary PYTHONPYCACHEPREFIX,
 populated by an untimed first run, the checkout is not written to).
 
-Targets (issue 12, warm cache, this 2-core machine): model ≤ 0.6 s, solve ≤ 1.2 s,
-simulate ≤ 2.5 s; a cold run no slower than before the cache (model ≈ 5 s, solve 5–6 s).
+Targets (warm cache, this 2-core machine): model ≤ 0.6 s, solve ≤ 0.35 s (issue 19: no scipy
+for `expit`; issue 12 asked ≤ 1.2 s), simulate ≤ 2.5 s; a cold run no slower than before the cache (model ≈ 5 s, solve 5–6 s).
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-TARGETS = {"model": 0.6, "solve": 1.2, "simulate": 2.5}
+TARGETS = {"model": 0.6, "solve": 0.35, "simulate": 2.5}
 
 
 CPU: list[float] = []  # CPU seconds (user + system) of every run, in order
