@@ -25,6 +25,8 @@ from lifedet.belief import ZERO_LIKELIHOOD_RULES
 from lifedet.cpds import SUM_TOL, Node, check_rows, load_nodes, read_nested
 from lifedet.distributions import DISCRETISATIONS
 from lifedet.errors import MissionError
+from lifedet.rules import Names, Rules
+from lifedet.rules import parse as parse_rules
 from lifedet.tomlsource import Reader, set_value, short, tname
 from lifedet.uncertaintytable import Uncertainty
 from lifedet.uncertaintytable import parse as parse_uncertainty
@@ -128,6 +130,7 @@ class Mission:
     discount: float
     choices: Choices
     uncertainty: Uncertainty | None = field(default=None, repr=False)  # the [uncertainty] table
+    rules: Rules = field(default_factory=Rules)  # flight rules (`[rules]`): empty if absent
 
     @property
     def n_volumes(self) -> int:
@@ -232,7 +235,7 @@ def _common(r: Reader, data: dict) -> tuple[str, str, float, Choices]:
 def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     r.keys(data, (), {"format_version", "kind", "name", "discount", "chamber", "hidden", "nodes",
                       "instruments", "accumulation", "reward"}, {"description", "choices",
-                                                                   "uncertainty"})
+                                                                   "uncertainty", "rules"})
     name, desc, discount, choices = _common(r, data)
 
     ch = r.get(data, (), "chamber", "table")
@@ -334,7 +337,8 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                    instruments=tuple(instruments), declarations=decls,
                    accumulation=Accumulation(rate=rate, sd_fraction=sdf, kernel=kernel,
                                              support_sd=support),
-                   reward=reward, discount=discount, choices=choices, uncertainty=uncertainty)
+                   reward=reward, discount=discount, choices=choices, uncertainty=uncertainty,
+                   rules=_rules(r, data, decls, hidden_states))
 
 
 def _check_ancestry(r: Reader, nodes: dict[str, Node], hidden: str) -> None:
@@ -348,7 +352,7 @@ def _check_ancestry(r: Reader, nodes: dict[str, Node], hidden: str) -> None:
 
 def _load_tabular(r: Reader, data: dict, text: str, source: str) -> Mission:
     r.keys(data, (), {"format_version", "kind", "name", "discount", "hidden_states", "prior",
-                      "actions"}, {"description", "choices"})
+                      "actions"}, {"description", "choices", "rules"})
     name, desc, discount, choices = _common(r, data)
     hs = r.get(data, (), "hidden_states", "list[str]")
     if len(hs) < 2 or len(set(hs)) != len(hs):
@@ -391,4 +395,12 @@ def _load_tabular(r: Reader, data: dict, text: str, source: str) -> Mission:
                    capacity=0, volume_unit="", hidden_states=tuple(hs), hidden_node=None,
                    prior=prior, nodes={}, instruments=tuple(instruments),
                    declarations=tuple(decls), accumulation=None, reward=None,
-                   discount=discount, choices=choices)
+                   discount=discount, choices=choices, rules=_rules(r, data, decls, tuple(hs)))
+
+
+def _rules(r: Reader, data: dict, decls, classes: tuple[str, ...]) -> Rules:
+    """The `[rules]` table (`lifedet.rules`), validated against the mission's declarations."""
+    if "rules" not in data:
+        return Rules()
+    names = Names(declarations={d.name: d.declares for d in decls}, classes=classes)
+    return parse_rules(data["rules"], names, r.fail)

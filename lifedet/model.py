@@ -37,6 +37,7 @@ from lifedet.errors import MissionError
 from lifedet.kernel import DEFAULT_SUPPORT_SD as DEFAULT_SUPPORT_SD  # re-exported: its old home
 from lifedet.kernel import AccumulationKernel, accumulation_kernel, deterministic_kernel
 from lifedet.mission import Mission
+from lifedet.rules import Allowed, Rules, allowed
 
 FINGERPRINT_DIGITS = 12
 
@@ -69,6 +70,7 @@ class Model:
     obs_nodes: tuple[tuple[str, ...], ...] = ()  # per action: observed node names (for traces)
     obs_cards: tuple[tuple[int, ...], ...] = ()  # per action: their cardinalities
     likelihoods: tuple[np.ndarray, ...] = field(default=(), repr=False)  # per instrument, for reuse
+    rules: Rules = field(default_factory=Rules)  # flight rules the policy must obey (lifedet.rules)
 
     @property
     def n_actions(self) -> int:
@@ -111,6 +113,12 @@ class Model:
             return "-"
         vals = np.unravel_index(int(k), self.obs_cards[a])
         return ", ".join(f"{n}={int(v)}" for n, v in zip(self.obs_nodes[a], vals))
+
+    @cached_property
+    def allowed(self) -> Allowed:
+        """Where the rules allow each action (`lifedet.rules.allowed`): every action everywhere
+        without rules."""
+        return allowed(self.rules, self.action_names, self.declares)
 
     @cached_property
     def fingerprint(self) -> str:
@@ -193,7 +201,7 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  prior=m.prior.copy(), reward=reward, discount=m.discount,
                  declaration=m.choices.declaration, capacity=V,
                  zero_likelihood=m.choices.zero_likelihood, obs_nodes=nodes,
-                 obs_cards=cards, likelihoods=tuple(liks))
+                 obs_cards=cards, likelihoods=tuple(liks), rules=m.rules)
 
 
 def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
@@ -212,7 +220,7 @@ def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  zero_likelihood=m.choices.zero_likelihood,
                  obs_nodes=tuple(("outcome",) for _ in range(ni)) + ((),) * nd,
                  obs_cards=tuple((len(i.outcomes),) for i in m.instruments) + ((),) * nd,
-                 likelihoods=tuple(liks))
+                 likelihoods=tuple(liks), rules=m.rules)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -384,6 +392,8 @@ def fingerprint(model: Model) -> str:
     h.update(f"lifedet-model-v1;{model.n_hidden};{model.declaration};".encode())
     if model.zero_likelihood != "keep_belief":  # the default is not hashed (older fingerprints stay valid)
         h.update(f"zero_likelihood={model.zero_likelihood};".encode())
+    if model.rules:  # absent rules are not hashed (the fingerprints of rule-free models stay)
+        h.update(f"rules={model.rules.to_json()};".encode())
     h.update(_canon(np.array([model.discount])))
     for arr in (model.kind, model.use, model.declares, model.informative.astype(np.int64),
                 model.feasible.astype(np.int64), model.next_volume, model.acc_kernel,

@@ -1,23 +1,28 @@
 """Alpha-vector policies: the `policy.npz` file, exact action regions, the onboard executor.
 
-File layout (`FORMAT_VERSION` 1; read with `np.load(..., allow_pickle=False)`):
+File layout (format 1, or 2 with validity intervals; read without pickles, every size checked
+first: `lifedet.fileio.npz_arrays`):
 
 =================  ==========================  ===============================================
 array              dtype / shape               meaning
 =================  ==========================  ===============================================
-format_version     int64 ()                    1
+format_version     int64 ()                    1, or 2 when valid_lo/valid_hi are present
 alpha              float64 (n, n_hidden)       alpha vectors, hidden classes in mission order
 action             int64 (n,)                  action index of each vector (model convention)
 volume             int64 (n,)                  volume level of each vector, sorted ascending
 action_names       unicode (n_actions,)        names, for readers without the mission
 model_fingerprint  unicode ()                  `lifedet.model.fingerprint` of the solved model
 mission_toml       unicode ()                  the effective mission text (overrides written in)
-solver             unicode ()                  JSON: name, version, lambda, root bounds, ...
+solver             unicode ()                  JSON: name, version, root bounds, ... (old files: lambda)
+valid_lo           float64 (n,)                format 2: each vector is valid only where
+valid_hi           float64 (n,)                valid_lo <= b <= valid_hi (a rule-compliant policy)
 =================  ==========================  ===============================================
 
 Every volume level 0..V has at least one vector. The policy's action at (x, b) is
-`action[argmax over rows r with volume[r] == x of alpha[r] · b]`, ties broken towards the
-lowest row — the rule the onboard executor implements and every other component follows.
+`action[argmax over rows r with volume[r] == x (and valid_lo[r] <= b <= valid_hi[r]) of
+alpha[r] · b]`, ties broken towards the lowest row — the rule the onboard executor implements
+and every other component follows. The validity intervals of a policy planned inside flight
+rules (`lifedet.rules`, `lifedet.solvers.ruled`) cover [0, 1] at every volume.
 
 For two hidden classes the rule is compiled into exact **regions**: per volume, the sorted
 breakpoints of the upper envelope of the lines b ↦ α0(1−b) + α1·b, each breakpoint itself a
@@ -40,7 +45,8 @@ import numpy as np
 from lifedet.errors import FingerprintMismatch, InputError
 from lifedet.fileio import atomic_path
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 1  # a policy without validity intervals (byte-identical to earlier files)
+FORMAT_VALIDITY = 2  # with valid_lo / valid_hi
 REQUIRED = ("format_version", "alpha", "action", "volume", "action_names", "model_fingerprint",
             "mission_toml", "solver")
 
@@ -49,14 +55,17 @@ REQUIRED = ("format_version", "alpha", "action", "volume", "action_names", "mode
 # the onboard executor: plain Python, no numpy, the code that would fly
 
 
-def execute(alpha: Sequence[Sequence[float]], actions: Sequence[int], belief: Sequence[float]) -> int:
+def execute(alpha: Sequence[Sequence[float]], actions: Sequence[int], belief: Sequence[float],
+            valid_lo: Sequence[float] | None = None, valid_hi: Sequence[float] | None = None) -> int:
     """The action of the vectors of one volume level at `belief` (a probability per hidden class).
 
-    Plain floats and a single loop: argmax of α·b, the first (lowest-row) maximum wins. For two
-    classes the value is computed as α0·b0 + α1·b1 with b0 = 1 − b1, the same expression the
-    regions use."""
+    Plain floats and a single loop: argmax of α·b, the first (lowest-row) maximum wins, among
+    the vectors valid at b = belief[-1] when validity intervals are given. For two classes the
+    value is computed as α0·b0 + α1·b1 with b0 = 1 − b1, the same expression the regions use."""
     best_row, best_val = 0, -math.inf
     for r, vec in enumerate(alpha):
+        if valid_lo is not None and valid_hi is not None and not valid_lo[r] <= belief[-1] <= valid_hi[r]:
+            continue
         v = 0.0
         for a_y, b_y in zip(vec, belief):
             v += a_y * b_y
@@ -158,14 +167,68 @@ def envelope(alpha: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndar
             np.array(open_row, dtype=np.int64))
 
 
-def compute_regions(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, n_volumes: int) -> Regions:
+def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`envelope` of vectors valid only on [lo[r], hi[r]] (a rule-compliant policy,
+    `lifedet.rules`): at each belief the best vector *valid there* acts. The line is cut at
+    every validity end; each end is a point region (the lowest row among the best valid there),
+    and on each open segment between ends the vectors valid on all of it form an ordinary
+    envelope (same tie rule). Every belief must have a valid vector (`_validate_validity`)."""
+    alpha = np.asarray(alpha, dtype=float)
+    rows = np.asarray(rows)
+    a0, sl = alpha[rows, 0], alpha[rows, 1] - alpha[rows, 0]
+    lo_r, hi_r = lo[rows], hi[rows]
+    ends = np.unique(np.concatenate([[0.0, 1.0], lo_r, hi_r]))
+    ends = ends[(ends >= 0.0) & (ends <= 1.0)]
+
+    def lowest(idx: np.ndarray) -> int:
+        return int(idx[np.argmin(rows[idx])])
+
+    points: list[float] = []
+    point_row: list[int] = []
+    open_row: list[int] = []
+    for k, e in enumerate(ends):
+        at = np.flatnonzero((lo_r <= e) & (e <= hi_r))
+        v = a0[at] + sl[at] * e
+        points.append(float(e))
+        point_row.append(int(rows[lowest(at[v == v.max()])]))
+        if k == len(ends) - 1:
+            break
+        s1 = ends[k + 1]
+        seg = np.flatnonzero((lo_r <= e) & (hi_r >= s1))
+        v = a0[seg] + sl[seg] * e
+        tied = seg[v == v.max()]
+        cur, b = lowest(tied[sl[tied] == sl[tied].max()]), float(e)
+        while True:
+            up = seg[sl[seg] > sl[cur]]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cross = (a0[cur] - a0[up]) / (sl[up] - sl[cur])
+            ok = (cross > b) & (cross < s1)
+            open_row.append(int(rows[cur]))
+            if not np.any(ok):
+                break
+            nxt = float(cross[ok].min())
+            crossing = up[ok][cross[ok] == nxt]
+            points.append(nxt)
+            point_row.append(int(rows[lowest(np.append(crossing, cur))]))
+            cur, b = lowest(crossing[sl[crossing] == sl[crossing].max()]), nxt
+    open_row.append(open_row[-1])  # the last point has no interval to its right
+    return (np.array(points), np.array(point_row, dtype=np.int64),
+            np.array(open_row, dtype=np.int64))
+
+
+def compute_regions(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, n_volumes: int,
+                    valid_lo: np.ndarray | None = None, valid_hi: np.ndarray | None = None) -> Regions:
     start = np.searchsorted(volume, np.arange(n_volumes + 1), side="left")
     pts, prow, orow, offs = [], [], [], [0]
     for x in range(n_volumes):
         rows = np.arange(start[x], start[x + 1])
         if len(rows) == 0:
             raise InputError(f"policy has no alpha vector for volume level {x}")
-        p, pr, orr = envelope(alpha, rows)
+        if valid_lo is not None and valid_hi is not None and (np.any(valid_lo[rows] > 0) or np.any(valid_hi[rows] < 1)):
+            p, pr, orr = valid_envelope(alpha, rows, valid_lo, valid_hi)
+        else:
+            p, pr, orr = envelope(alpha, rows)
         pts.append(p)
         prow.append(pr)
         orow.append(orr)
@@ -188,9 +251,26 @@ class AlphaVectorPolicy:
     model_fingerprint: str
     mission_toml: str = field(repr=False)
     solver: dict[str, Any] = field(default_factory=dict)
+    # a rule-compliant policy's vectors are valid only on [valid_lo, valid_hi] (b = P(class 1));
+    # None: every vector everywhere (a policy without rules; files of format 1)
+    valid_lo: np.ndarray | None = field(default=None, repr=False)
+    valid_hi: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         _validate_arrays("<policy>", self.alpha, self.action, self.volume, len(self.action_names))
+        if self.valid_lo is not None or self.valid_hi is not None:
+            _validate_validity("<policy>", self.valid_lo, self.valid_hi, self.volume)
+
+    @property
+    def has_validity(self) -> bool:
+        return self.valid_lo is not None
+
+    def valid(self, x: int, b: float) -> np.ndarray:
+        """Which vectors of volume x are valid at belief b (all without validity intervals)."""
+        s, e = self.start[x], self.start[x + 1]
+        if self.valid_lo is None or self.valid_hi is None:
+            return np.ones(e - s, dtype=bool)
+        return (self.valid_lo[s:e] <= b) & (b <= self.valid_hi[s:e])
 
     @property
     def n_volumes(self) -> int:
@@ -209,12 +289,19 @@ class AlphaVectorPolicy:
     def regions(self) -> Regions:
         if self.n_hidden != 2:
             raise InputError("exact regions are implemented for two hidden classes only")
-        return compute_regions(self.alpha, self.action, self.volume, self.n_volumes)
+        return compute_regions(self.alpha, self.action, self.volume, self.n_volumes,
+                               self.valid_lo, self.valid_hi)
 
     def values(self, x: int, belief: np.ndarray) -> np.ndarray:
-        """α·b of every vector of volume x for each belief (rows of `belief`)."""
+        """α·b of every vector of volume x for each belief (rows of `belief`); −inf where a
+        vector is not valid (a rule-compliant policy)."""
         s, e = self.start[x], self.start[x + 1]
-        return np.atleast_2d(belief) @ self.alpha[s:e].T
+        belief = np.atleast_2d(belief)
+        v = belief @ self.alpha[s:e].T
+        if self.valid_lo is not None and self.valid_hi is not None:
+            b = belief[:, -1][:, None]
+            v = np.where((self.valid_lo[s:e] <= b) & (b <= self.valid_hi[s:e]), v, -np.inf)
+        return v
 
     def value(self, x: int, belief: np.ndarray) -> np.ndarray:
         return self.values(x, belief).max(axis=1)
@@ -222,7 +309,9 @@ class AlphaVectorPolicy:
     def act(self, x: int, belief: Sequence[float]) -> int:
         """Reference argmax at one belief (the executor on this volume's vectors)."""
         s, e = self.start[x], self.start[x + 1]
-        return execute(self.alpha[s:e].tolist(), self.action[s:e].tolist(), list(belief))
+        lo = None if self.valid_lo is None else self.valid_lo[s:e].tolist()
+        hi = None if self.valid_hi is None else self.valid_hi[s:e].tolist()
+        return execute(self.alpha[s:e].tolist(), self.action[s:e].tolist(), list(belief), lo, hi)
 
     # -- file I/O ------------------------------------------------------------------------------
 
@@ -238,6 +327,10 @@ class AlphaVectorPolicy:
             "mission_toml": np.array(self.mission_toml, dtype=str),
             "solver": np.array(json.dumps(self.solver, sort_keys=True, indent=1), dtype=str),
         }
+        if self.valid_lo is not None and self.valid_hi is not None:
+            arrays["format_version"] = np.array(FORMAT_VALIDITY, dtype=np.int64)
+            arrays["valid_lo"] = np.ascontiguousarray(self.valid_lo, dtype=np.float64)
+            arrays["valid_hi"] = np.ascontiguousarray(self.valid_hi, dtype=np.float64)
         buf = io.BytesIO()
         np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub types the kwargs as allow_pickle
         return buf.getvalue()
@@ -268,8 +361,14 @@ class AlphaVectorPolicy:
             raise InputError(f"{p}: not a lifedet policy: missing array(s) {', '.join(missing)}")
         data = {k: arrays[k] for k in REQUIRED}
         fv = data["format_version"]
-        if fv.shape != () or fv.dtype.kind not in "iu" or int(fv) != FORMAT_VERSION:
-            raise InputError(f"{p}: array 'format_version': expected integer {FORMAT_VERSION}, got {fv!r}")
+        if fv.shape != () or fv.dtype.kind not in "iu" or int(fv) not in (FORMAT_VERSION, FORMAT_VALIDITY):
+            raise InputError(f"{p}: array 'format_version': expected integer {FORMAT_VERSION} or "
+                             f"{FORMAT_VALIDITY}, got {fv!r}")
+        has_validity = int(fv) == FORMAT_VALIDITY
+        for k in ("valid_lo", "valid_hi"):
+            if has_validity != (k in arrays):
+                raise InputError(f"{p}: array '{k}': " + ("missing (format 2 has validity intervals)"
+                                                          if has_validity else "present in a format-1 file"))
         for k in ("model_fingerprint", "mission_toml", "solver"):
             if data[k].shape != () or data[k].dtype.kind != "U":
                 raise InputError(f"{p}: array '{k}': expected a unicode string, got dtype "
@@ -284,9 +383,13 @@ class AlphaVectorPolicy:
             raise InputError(f"{p}: array 'solver': expected a JSON object")
         names_t = tuple(str(s) for s in data["action_names"])
         _validate_arrays(p, data["alpha"], data["action"], data["volume"], len(names_t))
+        lo = arrays.get("valid_lo") if has_validity else None
+        hi = arrays.get("valid_hi") if has_validity else None
+        if has_validity:
+            _validate_validity(p, lo, hi, data["volume"])
         return cls(alpha=data["alpha"], action=data["action"], volume=data["volume"],
                    action_names=names_t, model_fingerprint=str(data["model_fingerprint"]),
-                   mission_toml=str(data["mission_toml"]), solver=solver)
+                   mission_toml=str(data["mission_toml"]), solver=solver, valid_lo=lo, valid_hi=hi)
 
     def check_model(self, model, source: str = "<policy>") -> None:
         """Refuse a policy whose shape does not fit `model` (volumes, classes, actions)."""
@@ -322,17 +425,44 @@ def _validate_arrays(p: str, alpha: np.ndarray, action: np.ndarray, volume: np.n
                          f"one vector; missing {first[:5]}")
 
 
+def _validate_validity(p: str, lo, hi, volume: np.ndarray) -> None:
+    """Validity intervals: both arrays, float64 (n,), 0 ≤ lo ≤ hi ≤ 1, and at every volume the
+    intervals cover [0, 1] (a rule-compliant policy acts at every belief)."""
+    n = len(volume)
+    for k, arr in (("valid_lo", lo), ("valid_hi", hi)):
+        if arr is None or arr.dtype != np.float64 or arr.shape != (n,):
+            raise InputError(f"{p}: array '{k}': expected float64 of shape ({n},) (with the other "
+                             f"validity array), got {None if arr is None else (arr.dtype, arr.shape)}")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo < 0) or np.any(hi > 1) or np.any(lo > hi):
+        raise InputError(f"{p}: arrays 'valid_lo'/'valid_hi': expected 0 <= valid_lo <= valid_hi <= 1 for every row")
+    start = np.searchsorted(volume, np.arange(int(volume[-1]) + 2), side="left")
+    for x in range(len(start) - 1):
+        s, e = start[x], start[x + 1]
+        order = np.argsort(lo[s:e], kind="stable")
+        reach = 0.0
+        for a, b in zip(lo[s:e][order], hi[s:e][order]):
+            if a > reach:
+                break
+            reach = max(reach, b)
+        if reach < 1.0:
+            raise InputError(f"{p}: arrays 'valid_lo'/'valid_hi': at volume {x} no vector is valid just "
+                             f"above b = {reach!r} (every belief needs a valid vector)")
+
+
 def assemble(alpha: np.ndarray, action: np.ndarray, volume: np.ndarray, *, model,
-             mission_toml: str, solver: dict) -> AlphaVectorPolicy:
+             mission_toml: str, solver: dict, valid_lo: np.ndarray | None = None,
+             valid_hi: np.ndarray | None = None) -> AlphaVectorPolicy:
     """A policy from arrays, rows put in the canonical order (by volume, stable)."""
     alpha = np.asarray(alpha, dtype=np.float64)
     action = np.asarray(action, dtype=np.int64)
     volume = np.asarray(volume, dtype=np.int64)
     order = np.argsort(volume, kind="stable")
+    lo = None if valid_lo is None else np.asarray(valid_lo, dtype=np.float64)[order]
+    hi = None if valid_hi is None else np.asarray(valid_hi, dtype=np.float64)[order]
     return AlphaVectorPolicy(alpha=alpha[order], action=action[order], volume=volume[order],
                              action_names=tuple(model.action_names),
                              model_fingerprint=model.fingerprint, mission_toml=mission_toml,
-                             solver=solver)
+                             solver=solver, valid_lo=lo, valid_hi=hi)
 
 
 def rebuild_model(policy: AlphaVectorPolicy, source: str = "<policy>", mission_path: str | None = None,

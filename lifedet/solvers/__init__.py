@@ -35,6 +35,7 @@ REGISTRY: dict[str, Solver] = {s.name: s for s in (
     Solver("grid", "certified dense log-odds grid (reference: checks SARSOP)", "lifedet.solvers.grid"),
 )}
 SOLVERS = {name: s.description for name, s in REGISTRY.items()}  # name -> description (CLI help)
+RULED = Solver("sarsop", "SARSOP inside flight rules (validity intervals, cell upper bound)", "lifedet.solvers.ruled")
 DEFAULT_SOLVER = "sarsop"
 DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)
 DEFAULT_TIMEOUT = 200.0  # seconds, the authors' SARSOP budget
@@ -47,4 +48,11 @@ def run(model: "Model", solver: str = DEFAULT_SOLVER, *, precision: float = DEFA
         s = REGISTRY[solver]
     except KeyError:
         raise ValueError(f"unknown solver '{solver}' (expected one of {', '.join(REGISTRY)})") from None
+    if model.rules:  # plan inside the flight rules: the optimum over rule-compliant policies
+        if solver != "sarsop":
+            from lifedet.errors import InputError
+
+            raise InputError(f"--solver {solver}: plans without flight rules only; the mission has "
+                             "[rules]: use the default solver (sarsop), which plans inside them")
+        s = RULED
     return s.solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress)

@@ -48,6 +48,7 @@ from lifedet.solvers.interrupt import stop_on_sigint
 from lifedet.vocab import StopReason
 
 NAME = "sarsop"
+VERSION = "1-rules"
 EPS = 1e-14
 CELL_WIDTH = 1.0 / 64  # log-odds width of an upper-bound cell
 CELL_RANGE = 30.0  # cells cover l in [l_prior − 30, l_prior + 30]; beyond, one outer cell per side
@@ -528,8 +529,23 @@ class RuledSarsop:
                 "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e) for e in self.low))}
 
+    def prune(self) -> None:
+        """Keep, per state, only the vectors that win somewhere (the regions of the valid
+        envelope): the best valid vector at every belief is unchanged, and so is the policy."""
+        from lifedet.policy import valid_envelope
+
+        for env in self.low:
+            if len(env) <= 1:
+                continue
+            rows = np.arange(len(env))
+            _, prow, orow = valid_envelope(env.vec, rows, env.lo, env.hi)
+            keep = np.unique(np.concatenate([prow, orow]))
+            env.vec, env.act, env.lo, env.hi = env.vec[keep], env.act[keep], env.lo[keep], env.hi[keep]
+
     def policy_arrays(self):
-        """(alpha, action, volume, counter, valid_lo, valid_hi), rows sorted by state."""
+        """(alpha, action, volume, counter, valid_lo, valid_hi), rows sorted by state; only the
+        vectors that act somewhere (`prune`)."""
+        self.prune()
         al, ac, vo, co, lo, hi = [], [], [], [], [], []
         for s, env in enumerate(self.low):
             x, j = divmod(s, self.J)
@@ -537,3 +553,47 @@ class RuledSarsop:
             vo.append(np.full(len(env), x)), co.append(np.full(len(env), j))
         cat = np.concatenate
         return (cat(al), cat(ac), cat(vo).astype(np.int64), cat(co).astype(np.int64), cat(lo), cat(hi))
+
+
+def planning_allowed(model: Model) -> Allowed:
+    """The intervals the solver plans with. The outcome counter of
+    `min_outcomes_before_declaration` is not (yet) part of the policy's observed state, so the
+    rule is planned only where the confidence rules already imply it: k = 1, and no declaration
+    is allowed at the prior — a new sample starts at the prior and only an informative outcome
+    moves the belief, so every declaration then follows at least one outcome. Otherwise an
+    InputError says so (the verifier proves the property either way)."""
+    from lifedet.rules import Allowed
+
+    al = model.allowed
+    k = model.rules.min_outcomes
+    if k == 0:
+        return al
+    prior_b = float(model.prior[1])
+    top = al.levels - 1
+    dec = np.flatnonzero(model.declares >= 0)
+    at_prior = [model.action_names[a] for a in dec if al.lo[a, top] <= prior_b <= al.hi[a, top]]
+    if k == 1 and not at_prior:
+        return Allowed(lo=al.lo[:, top:top + 1].copy(), hi=al.hi[:, top:top + 1].copy(), rules=al.rules)
+    why = (f"{', '.join(at_prior)} may be taken at the prior" if at_prior else f"k = {k} > 1")
+    raise InputError(f"{model.name}: rules.min_outcomes_before_declaration = {k}: lifedet plans it only "
+                     "where confidence rules imply it (k = 1 and no declaration allowed at the prior); "
+                     f"here {why}. Raise the min_posterior of the declarations above the prior's, or "
+                     "drop the rule and prove evidence_before_declaration with the verifier")
+
+
+def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None):
+    """SARSOP inside the model's rules, as a `Solution` (with validity intervals)."""
+    from lifedet.solvers.solution import Solution
+
+    t0 = time.perf_counter()
+    s = RuledSarsop(model, planning_allowed(model), seed=seed)
+    t_init = time.perf_counter() - t0
+    reason = s.run(precision, timeout, progress)
+    alpha, action, volume, counter, lo, hi = s.policy_arrays()
+    return Solution(solver=NAME, version=VERSION, alpha=alpha, action=action, volume=volume,
+                    root_lower=s.cL.copy(), root_upper=s.cU.copy(),
+                    iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled)},
+                    stop_reason=reason, wall_s=time.perf_counter() - t0,
+                    options={"precision": precision, "timeout": timeout, "seed": seed,
+                             "rules": model.rules.as_dict(), "cell_width": s.grid.h},
+                    timing={"init_s": round(t_init, 6)}, valid_lo=lo, valid_hi=hi)

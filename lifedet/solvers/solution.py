@@ -31,6 +31,8 @@ class Solution:
     wall_s: float
     options: dict[str, Any] = field(default_factory=dict)
     timing: dict[str, float] = field(default_factory=dict)
+    valid_lo: np.ndarray | None = None  # validity of each vector (planning inside flight rules)
+    valid_hi: np.ndarray | None = None
 
     @property
     def root_gap(self) -> float:
@@ -63,4 +65,5 @@ class Solution:
         if np.any(infeasible):  # a solver bug, never a property of the model
             raise AssertionError("solver produced a vector for an infeasible action")
         return assemble(self.alpha, self.action, self.volume, model=model,
-                        mission_toml=mission.text, solver=self.metadata(model))
+                        mission_toml=mission.text, solver=self.metadata(model),
+                        valid_lo=self.valid_lo, valid_hi=self.valid_hi)

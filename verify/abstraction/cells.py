@@ -53,6 +53,7 @@ class CellKind(IntEnum):
     CERTAIN = 3  # b = 0 or b = 1
     SLIVER_BELOW = 4  # real beliefs from the double below a breakpoint up to it (no double)
     SLIVER_ABOVE = 5  # real beliefs from a breakpoint up to the double above it
+    SLIVER_BETWEEN = 6  # real beliefs between two breakpoints within one double of each other
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,8 @@ class Partition:
             return sliver_witness(self.exact_points[c + 1], lo, -1) if lo < hi else self.exact_points[c + 1]
         if kind == CellKind.SLIVER_ABOVE:
             return sliver_witness(self.exact_points[c - 1], hi, +1) if lo < hi else self.exact_points[c - 1]
+        if kind == CellKind.SLIVER_BETWEEN:  # strictly between the breakpoints on either side
+            return (self.exact_points[c - 1] + self.exact_points[c + 1]) / 2
         if lo == hi:
             return Fraction(float(expit(lo)))
         mid = hi - 1.0 if np.isinf(lo) else lo + 1.0 if np.isinf(hi) else 0.5 * (lo + hi)
@@ -196,9 +199,6 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
         bpx = vr.points[1:-1]  # interior breakpoints, exact
         br = np.array([logit_bracket(p) for p in bpx], dtype=float).reshape(-1, 2)
         d_lo, d_hi = br[:, 0], br[:, 1]
-        if len(bpx) > 1 and np.any(d_lo[1:] < d_hi[:-1]):
-            raise PartitionError(f"volume {x}: two region breakpoints lie between the same two "
-                                 "adjacent doubles in log-odds")
         fine = [grid, thr, d_lo, d_hi, [l_prior]]
         if len(bpx) and resolution.refine_levels > 0:
             off = resolution.spacing * 2.0 ** -np.arange(1, resolution.refine_levels + 1)
@@ -211,11 +211,16 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
         exact_double = d_lo == d_hi  # a breakpoint whose log-odds is a double (b* = 1/2)
         degenerate[np.isin(bnd, d_lo[exact_double])] = CellKind.BREAKPOINT
         degenerate[bnd == l_prior] = CellKind.PRIOR
-        # the gap after boundary j is a sliver when it runs from some d_lo to its d_hi
-        sliver_of = np.full(len(bnd), -1, dtype=np.int64)
-        k = np.flatnonzero(~exact_double)
-        sliver_of[np.searchsorted(bnd, d_lo[k])] = k
-        lo, hi, kd, bp_of = _volume_cells(bnd, degenerate, sliver_of)
+        # the gap after boundary j holds the breakpoints bracketed by (bnd[j], bnd[j+1]): usually
+        # one, several when breakpoints lie within one double of each other in log-odds
+        gap_first = np.full(len(bnd), -1, dtype=np.int64)
+        gap_count = np.zeros(len(bnd), dtype=np.int64)
+        for k in np.flatnonzero(~exact_double):
+            j = int(np.searchsorted(bnd, d_lo[k]))
+            if gap_count[j] == 0:
+                gap_first[j] = k
+            gap_count[j] += 1
+        lo, hi, kd, bp_of = _volume_cells(bnd, degenerate, gap_first, gap_count)
         for c in np.flatnonzero(kd == CellKind.BREAKPOINT):
             j = int(bp_of[c]) if bp_of[c] >= 0 else int(np.flatnonzero(exact_double & (d_lo == lo[c]))[0])
             bp_of[c] = j
@@ -235,17 +240,18 @@ def build_partition(policy: AlphaVectorPolicy, er: ExactRegions, prior: np.ndarr
                      exact_points=exact_points)
 
 
-def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray,
-                  sliver_of: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray, gap_first: np.ndarray,
+                  gap_count: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(lo, hi, kind, breakpoint index) of one volume's cells: {-inf}, (-inf, b0), then per
     boundary b_j its point cell [b_j] if it is degenerate (an exact-double breakpoint or the
-    prior), and the gap (b_j, b_j+1) (the last up to inf): one open cell, or — when
-    sliver_of[j] = k ≥ 0, the gap around breakpoint k — the three cells SLIVER_BELOW,
-    BREAKPOINT, SLIVER_ABOVE with the closure [b_j, b_j+1]; then {inf}. The breakpoint index is
-    k for those three cells, −1 elsewhere."""
+    prior), and the gap (b_j, b_j+1) (the last up to inf): one open cell, or — when the gap
+    holds m = gap_count[j] ≥ 1 exact breakpoints, the first gap_first[j] — the 2m + 1 cells
+    SLIVER_BELOW, BREAKPOINT, (SLIVER_BETWEEN, BREAKPOINT)..., SLIVER_ABOVE, all with the
+    closure [b_j, b_j+1]; then {inf}. The breakpoint index is a BREAKPOINT cell's own, the
+    first breakpoint for SLIVER_BELOW, the one just below for SLIVER_BETWEEN and SLIVER_ABOVE;
+    −1 elsewhere."""
     point = degenerate >= 0
-    sliver = sliver_of >= 0
-    count = 1 + point.astype(np.int64) + 2 * sliver.astype(np.int64)
+    count = 1 + point.astype(np.int64) + 2 * gap_count
     at = 2 + np.cumsum(count) - count  # where boundary j's first cell goes
     n = 3 + int(count.sum())
     lo, hi = np.empty(n), np.empty(n)
@@ -257,15 +263,27 @@ def _volume_cells(bnd: np.ndarray, degenerate: np.ndarray,
     lo[p], hi[p], kd[p] = bnd[point], bnd[point], degenerate[point]
     o = at + point  # the gap's first cell
     nxt = np.append(bnd[1:], np.inf)
-    for off in (0, 1, 2):  # the open cell, or the three cells of a sliver gap
-        m = np.ones(len(bnd), dtype=bool) if off == 0 else sliver
-        lo[o[m] + off] = bnd[m]
-        hi[o[m] + off] = nxt[m]
-    s = o[sliver]
-    kd[s], kd[s + 1], kd[s + 2] = CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE
-    for off in (0, 1, 2):
-        bp_of[s + off] = sliver_of[sliver]
+    per_gap = 1 + 2 * gap_count
+    cell = np.repeat(o, per_gap) + _ranges0(per_gap)  # every gap cell, boundary after boundary
+    lo[cell] = np.repeat(bnd, per_gap)
+    hi[cell] = np.repeat(nxt, per_gap)
+    for j in np.flatnonzero(gap_count):  # the gaps around breakpoints (a few per volume)
+        m, k0, c0 = int(gap_count[j]), int(gap_first[j]), int(o[j])
+        kd[c0] = CellKind.SLIVER_BELOW
+        bp_of[c0] = k0
+        for i in range(m):
+            kd[c0 + 1 + 2 * i] = CellKind.BREAKPOINT
+            bp_of[c0 + 1 + 2 * i] = k0 + i
+            kd[c0 + 2 + 2 * i] = CellKind.SLIVER_ABOVE if i == m - 1 else CellKind.SLIVER_BETWEEN
+            bp_of[c0 + 2 + 2 * i] = k0 + i
     return lo, hi, kd, bp_of
+
+
+def _ranges0(counts: np.ndarray) -> np.ndarray:
+    """0..counts[i]−1 for each i, concatenated."""
+    total = int(counts.sum())
+    start = np.repeat(np.cumsum(counts) - counts, counts)
+    return np.arange(total) - start
 
 
 def _cell_rows(policy, vr, d_hi, lo, hi, kd, bp_of, x: int, pb: Fraction) -> np.ndarray:
@@ -279,10 +297,11 @@ def _cell_rows(policy, vr, d_hi, lo, hi, kd, bp_of, x: int, pb: Fraction) -> np.
     k = np.searchsorted(d_hi, lo, side="right")  # breakpoints wholly at or below the cell
     rows = open_row[np.minimum(k, len(open_row) - 1)]
     j = bp_of
-    below, brk, above = kd == CellKind.SLIVER_BELOW, kd == CellKind.BREAKPOINT, kd == CellKind.SLIVER_ABOVE
+    below, brk = kd == CellKind.SLIVER_BELOW, kd == CellKind.BREAKPOINT
+    after = (kd == CellKind.SLIVER_ABOVE) | (kd == CellKind.SLIVER_BETWEEN)  # right of breakpoint j
     rows[below] = open_row[j[below]]
     rows[brk] = point_row[j[brk] + 1]
-    rows[above] = open_row[j[above] + 1]
+    rows[after] = open_row[j[after] + 1]
     rows[(lo == -np.inf) & (hi == -np.inf)] = point_row[0]
     rows[(lo == np.inf) & (hi == np.inf)] = point_row[-1]
     rows[kd == CellKind.PRIOR] = exact_action(policy, x, two_class(pb))[0]  # the exact prior decides

@@ -106,7 +106,7 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
                    f"{s.budget.refinements} grid refinements", lower=lo, upper=hi, evidence=ev,
                    engine="interval value iteration")
 
-_AT_BREAKPOINT = (CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE)
+_AT_BREAKPOINT = (CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE, CellKind.SLIVER_BETWEEN)
 
 
 def _at_breakpoint(part: Partition, c: int) -> bool:
@@ -117,7 +117,8 @@ def _at_breakpoint(part: Partition, c: int) -> bool:
 
 def _breakpoint_of(part: Partition, c: int):
     kind = int(part.kind[c])
-    return part.exact_points[c + (kind == CellKind.SLIVER_BELOW) - (kind == CellKind.SLIVER_ABOVE)]
+    return part.exact_points[c + (kind == CellKind.SLIVER_BELOW)
+                             - (kind in (CellKind.SLIVER_ABOVE, CellKind.SLIVER_BETWEEN))]
 
 
 def per_start(part: Partition, starts: np.ndarray, L: np.ndarray, U: np.ndarray) -> list[dict]:

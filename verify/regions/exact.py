@@ -96,12 +96,22 @@ class ExactRegions:
 # exact arithmetic
 
 
+def _valid_at(policy: AlphaVectorPolicy, r: int, b: Fraction) -> bool:
+    """Whether vector r is valid at the exact belief b (always, without validity intervals)."""
+    if policy.valid_lo is None or policy.valid_hi is None:
+        return True
+    return Fraction(float(policy.valid_lo[r])) <= b <= Fraction(float(policy.valid_hi[r]))
+
+
 def exact_action(policy: AlphaVectorPolicy, x: int, belief: Sequence[Fraction]) -> tuple[int, int]:
     """(row, action) of the onboard rule at an exact belief: argmax of α·b over the vectors of
-    volume x, the lowest row among exact ties. Brute force, independent of any sweep."""
+    volume x valid there, the lowest row among exact ties. Brute force, independent of any
+    sweep."""
     s, e = int(policy.start[x]), int(policy.start[x + 1])
     best_row, best_val = -1, None
     for r in range(s, e):
+        if not _valid_at(policy, r, belief[-1]):
+            continue
         v = sum((Fraction(float(a)) * b for a, b in zip(policy.alpha[r], belief)), Fraction(0))
         if best_val is None or v > best_val:
             best_row, best_val = r, v
@@ -150,21 +160,80 @@ def exact_envelope(a0: Sequence[Fraction], slope: Sequence[Fraction], rows: Sequ
     return points, point_row, open_row
 
 
+def exact_valid_envelope(a0: Sequence[Fraction], slope: Sequence[Fraction], rows: Sequence[int],
+                         lo: Sequence[Fraction], hi: Sequence[Fraction]) -> tuple[list, list, list]:
+    """`exact_envelope` of lines valid only on [lo[i], hi[i]] (a policy planned inside flight
+    rules): every validity end is a point (the lowest row among the best valid there), and on
+    each open segment between ends the lines valid on all of it are swept with the onboard tie
+    rule. Written independently of `lifedet.policy.valid_envelope`, in rationals."""
+    n = len(rows)
+    ends = sorted({Fraction(0), Fraction(1)} | {v for v in lo if 0 <= v <= 1} | {v for v in hi if 0 <= v <= 1})
+
+    def lowest(idx):
+        return min(idx, key=lambda i: rows[i])
+
+    def value(i, b):
+        return a0[i] + slope[i] * b
+
+    points, point_row, open_row = [], [], []
+    for k, e in enumerate(ends):
+        at = [i for i in range(n) if lo[i] <= e <= hi[i]]
+        top = max(value(i, e) for i in at)
+        points.append(e)
+        point_row.append(rows[lowest([i for i in at if value(i, e) == top])])
+        if k == len(ends) - 1:
+            break
+        s1 = ends[k + 1]
+        seg = [i for i in range(n) if lo[i] <= e and hi[i] >= s1]
+        top = max(value(i, e) for i in seg)
+        tied = [i for i in seg if value(i, e) == top]
+        steep = max(slope[i] for i in tied)
+        cur, b = lowest([i for i in tied if slope[i] == steep]), e
+        while True:
+            best, crossing = None, []
+            for i in seg:
+                if slope[i] > slope[cur]:
+                    c = (a0[cur] - a0[i]) / (slope[i] - slope[cur])
+                    if b < c < s1:
+                        if best is None or c < best:
+                            best, crossing = c, [i]
+                        elif c == best:
+                            crossing.append(i)
+            open_row.append(rows[cur])
+            if best is None:
+                break
+            points.append(best)
+            point_row.append(rows[lowest(crossing + [cur])])
+            steep = max(slope[i] for i in crossing)
+            cur, b = lowest([i for i in crossing if slope[i] == steep]), best
+    open_row.append(open_row[-1])
+    return points, point_row, open_row[:len(points) - 1]
+
+
 def certify(policy: AlphaVectorPolicy) -> ExactRegions:
     """Exact regions of a two-class policy, and where `policy.regions` (floats) disagrees.
 
     A row is skipped only when floats prove it strictly below the envelope everywhere (its
     value is below the interval winner's by a margin far above rounding at both ends of every
-    float interval); all remaining rows enter the exact sweep."""
+    float interval); all remaining rows enter the exact sweep. A policy with validity intervals
+    (planned inside flight rules) is swept segment by segment, every row entering."""
     fl = policy.regions
     vols, mism = [], []
     for x in range(policy.n_volumes):
         s, e = int(policy.start[x]), int(policy.start[x + 1])
         rows = np.arange(s, e)
-        cand = _candidates(policy.alpha, rows, fl, x)
-        a0 = [Fraction(float(policy.alpha[r, 0])) for r in cand]
-        sl = [Fraction(float(policy.alpha[r, 1])) - a for r, a in zip(cand, a0)]
-        pts, prow, orow = exact_envelope(a0, sl, [int(r) for r in cand])
+        if policy.valid_lo is not None and policy.valid_hi is not None:
+            cand = rows
+            a0 = [Fraction(float(policy.alpha[r, 0])) for r in cand]
+            sl = [Fraction(float(policy.alpha[r, 1])) - a for r, a in zip(cand, a0)]
+            pts, prow, orow = exact_valid_envelope(
+                a0, sl, [int(r) for r in cand], [Fraction(float(policy.valid_lo[r])) for r in cand],
+                [Fraction(float(policy.valid_hi[r])) for r in cand])
+        else:
+            cand = _candidates(policy.alpha, rows, fl, x)
+            a0 = [Fraction(float(policy.alpha[r, 0])) for r in cand]
+            sl = [Fraction(float(policy.alpha[r, 1])) - a for r, a in zip(cand, a0)]
+            pts, prow, orow = exact_envelope(a0, sl, [int(r) for r in cand])
         vr = VolumeRegions(x, tuple(pts), tuple(prow), tuple(orow))
         vols.append(vr)
         ps, pe = int(fl.start[x]), int(fl.start[x + 1])
@@ -292,10 +361,15 @@ def recheck_piece(policy: AlphaVectorPolicy, x: int, p: Piece) -> bool:
     end (so the end is a true breakpoint)."""
     if exact_action(policy, x, two_class(p.witness()))[0] != p.row:
         return False
+    rows = range(int(policy.start[x]), int(policy.start[x + 1]))
     for end in ((p.lo, p.hi) if not p.is_point else ()):
         if 0 < end < 1:
+            if policy.valid_lo is not None and policy.valid_hi is not None and any(
+                    Fraction(float(policy.valid_lo[r])) == end or Fraction(float(policy.valid_hi[r])) == end
+                    for r in rows):
+                continue  # a validity end: the set of valid rows changes there
             v = _value(policy, p.row, end)
-            best = max(_value(policy, r, end) for r in range(int(policy.start[x]), int(policy.start[x + 1])))
+            best = max(_value(policy, r, end) for r in rows if _valid_at(policy, r, end))
             if v != best:
                 return False
     return True

@@ -47,7 +47,7 @@ def test_partition_covers_every_volume_with_single_action_cells(subject072, abs0
         assert lo[0] == hi[0] == -np.inf and lo[-1] == hi[-1] == np.inf
         # contiguous, no gaps, sorted: each cell starts where the last ends, but the three
         # cells of a breakpoint's gap, which share one closure
-        inner = np.isin(kind[1:], [CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE]) & (lo[1:] < hi[1:])
+        inner = np.isin(kind[1:], [CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE, CellKind.SLIVER_BETWEEN]) & (lo[1:] < hi[1:])
         assert np.all(np.where(inner, (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1]), lo[1:] == hi[:-1]))
         assert np.all(lo <= hi) and np.all(lo[1:] >= lo[:-1]) and np.all(hi[1:] >= hi[:-1])
         # every exact breakpoint has its cell, whose closure brackets it exactly
@@ -236,15 +236,23 @@ def test_volume_cells_in_order_with_point_cells_where_degenerate():
     from verify.abstraction.cells import _volume_cells
 
     inf = np.inf
+    none = np.array([-1, -1, -1])
     lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, int(CellKind.PRIOR), -1]),
-                                   np.array([-1, -1, -1]))
+                                   none, np.zeros(3, dtype=np.int64))
     assert lo.tolist() == [-inf, -inf, -1.0, 0.5, 0.5, 2.0, inf]
     assert hi.tolist() == [-inf, -1.0, 0.5, 0.5, 2.0, inf, inf]
     O, C, P = int(CellKind.OPEN), int(CellKind.CERTAIN), int(CellKind.PRIOR)
     assert kd.tolist() == [C, O, O, P, O, O, C] and bp.tolist() == [-1] * 7
     # the gap (0.5, 2.0) around breakpoint 0: three cells with that closure
-    lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), np.array([-1, -1, -1]), np.array([-1, 0, -1]))
+    lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), none, np.array([-1, 0, -1]), np.array([0, 1, 0]))
     B, SB, SA = int(CellKind.BREAKPOINT), int(CellKind.SLIVER_BELOW), int(CellKind.SLIVER_ABOVE)
     assert lo.tolist() == [-inf, -inf, -1.0, 0.5, 0.5, 0.5, 2.0, inf]
     assert hi.tolist() == [-inf, -1.0, 0.5, 2.0, 2.0, 2.0, inf, inf]
     assert kd.tolist() == [C, O, O, SB, B, SA, O, C] and bp.tolist() == [-1, -1, -1, 0, 0, 0, -1, -1]
+    # two breakpoints (3 and 4) within one double of each other share the gap (0.5, 2.0)
+    lo, hi, kd, bp = _volume_cells(np.array([-1.0, 0.5, 2.0]), none, np.array([-1, 3, -1]), np.array([0, 2, 0]))
+    SW = int(CellKind.SLIVER_BETWEEN)
+    assert lo.tolist() == [-inf, -inf, -1.0] + [0.5] * 5 + [2.0, inf]
+    assert hi.tolist() == [-inf, -1.0, 0.5] + [2.0] * 5 + [inf, inf]
+    assert kd.tolist() == [C, O, O, SB, B, SW, B, SA, O, C]
+    assert bp.tolist() == [-1, -1, -1, 3, 3, 3, 4, 4, -1, -1]
