@@ -151,6 +151,20 @@ class Mission:
             text = set_value(text, (section,), key, float(value))
         return loads(text, source=self.source)
 
+    def with_rules(self, rules: Rules, origin: str = "") -> "Mission":
+        """The mission with its `[rules]` table replaced by `rules` (written into the TOML text,
+        so a policy embeds them; `origin` becomes the table's comment), validated like a file."""
+        from lifedet.tomlsource import set_table
+
+        text = set_table(self.text, "rules", rules.as_dict(), comment=origin)
+        if not rules:
+            import tomlkit
+
+            doc = tomlkit.parse(text)
+            del doc["rules"]
+            text = tomlkit.dumps(doc)
+        return loads(text, source=self.source)
+
 
 # ---------------------------------------------------------------------------------------------
 # loading

@@ -128,6 +128,32 @@ def set_value(text: str, section: tuple[str, ...], key: str, value: Any) -> str:
     return out
 
 
+def set_table(text: str, name: str, table: dict[str, Any], comment: str = "") -> str:
+    """Return `text` with the top-level table `name` replaced by `table` (created if absent),
+    every other comment and the layout kept (tomlkit); re-parsed to confirm."""
+    import tomlkit
+
+    doc = tomlkit.parse(text)
+    if name in doc:
+        del doc[name]
+    t = tomlkit.table()
+    if comment:
+        t.comment(comment)
+    for k, v in table.items():
+        if isinstance(v, dict):
+            sub = tomlkit.table()
+            for kk, vv in v.items():
+                sub[kk] = vv
+            t[k] = sub
+        else:
+            t[k] = v
+    doc[name] = t
+    out = tomlkit.dumps(doc)
+    if tomllib.loads(out).get(name, {}) != table:
+        raise ValueError(f"the [{name}] table did not take effect")
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # typed access with errors that name the file, the key and its line
 

@@ -292,3 +292,62 @@ def _tname(v: Any) -> str:
         return "a boolean"
     return {int: "an integer", float: "a number", str: "a string", list: "an array",
             dict: "a table"}.get(type(v), type(v).__name__)
+
+
+# ---------------------------------------------------------------------------------------------
+# flight rules from a spec set (`lifedet solve --rules-from SPECS`)
+
+
+@dataclass(frozen=True)
+class RuleDerivation:
+    """The rule table a spec set's state–action properties state, and the properties that a
+    rule cannot enforce (each with the reason): those the verifier checks, the planner does not
+    plan inside."""
+
+    table: dict[str, Any]  # the [rules] table, as in a mission file
+    enforced: tuple[str, ...]  # ids of the properties turned into rules
+    not_enforced: tuple[tuple[str, str], ...]  # (id, why)
+
+
+def rules_from_specs(specs, declarations: dict[str, int], classes: tuple[str, ...]) -> RuleDerivation:
+    """`declaration_confidence` → a minimum posterior per declaration action (the largest any
+    property asks of that class), `evidence_before_declaration` → `min_outcomes_before_declaration`
+    (the largest k). A rule holds at every belief, so it enforces the property in every scope and
+    at budget 0 (the budgeted twins too). Everything else is quantitative or about the closed
+    loop (a probability, a time to declaration, robustness), which no constraint on the actions
+    at a belief can state: checked, not enforced."""
+    need: dict[int, float] = {}
+    k = 0
+    enforced, skipped = [], []
+    for p in specs:
+        if p.kind == "declaration_confidence":
+            for cls, t in p.params["min_posterior"].items():
+                if cls not in classes:
+                    skipped.append((p.id, f"class '{cls}' is not a hidden class of this mission ({', '.join(classes)})"))
+                    continue
+                y = classes.index(cls)
+                need[y] = max(need.get(y, 0.0), float(t))
+            enforced.append(p.id)
+        elif p.kind == "evidence_before_declaration":
+            k = max(k, int(p.params["min_outcomes"]))
+            enforced.append(p.id)
+        else:
+            skipped.append((p.id, _WHY_NOT.get(p.kind, "not a constraint on the actions at a belief")))
+    table: dict[str, Any] = {}
+    if k:
+        table["min_outcomes_before_declaration"] = k
+    for name, y in sorted(declarations.items()):
+        if y in need and need[y] > 0:
+            table[name] = {"min_posterior": need[y]}
+    return RuleDerivation(table=table, enforced=tuple(enforced), not_enforced=tuple(skipped))
+
+
+_WHY_NOT = {
+    "misclassification_bound": "a bound on a probability over the closed loop (checked; `solve --specs` searches λ for it)",
+    "declares_within": "a probability of declaring in time (a property of the whole closed loop)",
+    "declares_eventually": "liveness of the closed loop (the planner never forbids non-declaring actions)",
+    "mean_steps_to_declaration": "an expected time (a property of the whole closed loop)",
+    "threshold_structure": "a shape of the regions (rule-compliant optima are usually threshold policies: checked)",
+    "feasible_actions": "already planned: the solvers never choose an instrument the chamber cannot feed",
+    "robust_to": "a property under another environment",
+}

@@ -44,6 +44,11 @@ def register(sub) -> None:
     p.add_argument("--timeout", type=positive_float, default=solvers.DEFAULT_TIMEOUT,
                    help=f"wall-clock limit in seconds (default {solvers.DEFAULT_TIMEOUT:g})")
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the solver's tie-breaking")
+    input_arg(p, "--rules-from", metavar="SPECS", default=None,
+              help="plan inside the flight rules the spec folder or file states (declaration_confidence "
+                   "-> a minimum posterior per declaration, evidence_before_declaration -> outcomes "
+                   "before a declaration), written into the policy's mission as its [rules] table; "
+                   "the properties that cannot be rules are listed (the verifier checks them)")
     output_arg(p, "-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
@@ -65,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
         mission, _ = load_pomdp_mission(args.pomdp)  # an equivalent tabular mission
     else:
         mission = load_mission_with_overrides(args)
+    if args.rules_from is not None:
+        mission = rules_from(args.rules_from, mission, quiet=args.quiet)
     model = build_model(mission)
     t_model = time.perf_counter() - t0
     table = SolveTable(quiet=args.quiet)
@@ -96,3 +103,22 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return ExitCode.INTERRUPTED
     return ExitCode.OK
+
+
+def rules_from(specs_path: str, mission, quiet: bool = False):
+    """The mission with the [rules] table `--rules-from SPECS` derives (`verify.specs.
+    rules_from_specs`), and a note on stderr of what became a rule and what is only checked."""
+    from lifedet.cli.common import flagged
+    from lifedet.rules import from_dict
+    from verify.specs import open_specs, rules_from_specs
+
+    specs = flagged("--rules-from", open_specs, specs_path)
+    d = rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+    rules = from_dict(d.table)
+    out = mission.with_rules(rules, origin=f"derived by `lifedet solve --rules-from {specs_path}`")
+    if not quiet:
+        print(f"rules from {specs_path}: " + ("; ".join(rules.describe()) or "none"), file=sys.stderr)
+        if d.not_enforced:
+            print("not rules (the verifier checks them): " + "; ".join(f"{i} ({why})" for i, why in d.not_enforced),
+                  file=sys.stderr)
+    return out

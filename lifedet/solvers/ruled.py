@@ -209,6 +209,9 @@ class RuledSarsop:
         self.cell_llo, self.cell_lhi = self.grid.ends_logodds()
         self.backups = self.trials = 0
         self.sampled: set[tuple[int, float]] = set()
+        self._cache: dict = {}
+        self.sweeps = 0
+        self.cells_converged = False
         self._init_bounds()
 
     # -- states ----------------------------------------------------------------------------
@@ -252,6 +255,118 @@ class RuledSarsop:
         self.points: list[dict[float, float]] = [{} for _ in range(self.S)]  # exact beliefs backed up
         self.cL = np.array([self.low[self.state(x, 0)].value(self.prior_b) for x in range(self.X)])
         self.cU = self.uprior[::self.J].copy()
+
+    # -- dense sweeps of the upper bound (every cell at once) --------------------------------
+
+    def _offsets(self, a: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """(dmin, S[2, M], plus[2], minus[2]) of instrument a on the cell grid: every outcome
+        group with a finite shift moves a uniform cell [g_i, g_i+1] onto [g_(i+d) + f, g_(i+d+1) + f]
+        (d = floor(llr / h), 0 ≤ f < h), the cells i + d and i + d + 1; S sums the groups'
+        likelihoods per d. plus/minus: the likelihoods of the outcomes that lead to b = 1 / 0."""
+        key = ("off", a)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        g = self.groups[a]
+        fin = g.finite
+        d = np.floor(g.llr[fin] / self.grid.h).astype(np.int64)
+        N = 2 * self.grid.K
+        d = np.clip(d, -N - 2, N + 2)  # beyond the grid every shift lands in an outer cell
+        dmin = int(d.min()) if len(d) else 0
+        M = int(d.max()) - dmin + 1 if len(d) else 1
+        S = np.zeros((2, M))
+        np.add.at(S.T, d - dmin, g.S[fin])
+        plus = g.S[g.llr == np.inf].sum(axis=0)
+        minus = g.S[g.llr == -np.inf].sum(axis=0)
+        out = (dmin, S, plus, minus)
+        self._cache[key] = out
+        return out
+
+    def _lines(self, s: int) -> np.ndarray:
+        """(n, 2) α-form of every cell's line of state s: its values at b = 0 and b = 1."""
+        G = self.grid
+        w = G.bhi - G.blo
+        with np.errstate(invalid="ignore", divide="ignore"):
+            slope = np.where(w > 0, (self.uhi[s] - self.ulo[s]) / np.where(w > 0, w, 1.0), 0.0)
+        c0 = self.ulo[s] - slope * G.blo
+        return np.stack([c0, c0 + slope], axis=1)
+
+    def _image_bound(self, sp: int, a: int) -> np.ndarray:
+        """(N, 2): for every uniform cell i, an α-vector K with K·β(b) ≥ Σ_o P(o | b)·V_R(τ_o(b))
+        on the whole cell: each outcome's image spans the cells i + d and i + d + 1 of state sp,
+        where the elementwise maximum of their two lines bounds V_R (β ≥ 0), so the sum is a
+        correlation of the per-shift likelihoods with those maxima (an FFT per class)."""
+        from scipy import fft as sfft
+
+        G = self.grid
+        N = 2 * G.K
+        dmin, S, plus, minus = self._offsets(a)
+        M = S.shape[1]
+        c = self._lines(sp)
+        cu, c_ol, c_or = c[2:2 + N], c[1], c[G.n - 2]
+        pair = np.empty((N + 3, 2))  # positions -2..N: outer-left, (OL, 0), (i, i+1)..., (N-1, OR), OR
+        pair[0] = c_ol
+        pair[1] = np.maximum(c_ol, cu[0])
+        pair[2:N + 2] = np.maximum(cu, np.vstack([cu[1:], c_or[None, :]]))
+        pair[N + 2] = c_or
+        # K[i] = Σ_m S[:, m] · pair[clip(i + dmin + m, -2, N) + 2]
+        pos = np.clip(np.arange(dmin, dmin + N + M - 1), -2, N) + 2
+        pad = pair[pos].T  # (2, N + M - 1)
+        L = N + M - 1
+        nfft = sfft.next_fast_len(L + M - 1, real=True)
+        F = sfft.rfft(pad, nfft, axis=1) * sfft.rfft(S[:, ::-1], nfft, axis=1)
+        K = sfft.irfft(F, nfft, axis=1)[:, M - 1:M - 1 + N].T
+        v1, v0 = self.uhi[sp, G.n - 1], self.ulo[sp, 0]  # the certainty points' values
+        K = K + plus[None, :] * v1 + minus[None, :] * v0
+        return K
+
+    def sweep_upper(self) -> float:
+        """One Gauss–Seidel pass over the volumes (ascending: instruments lead to lower volumes,
+        already updated) backing up every uniform cell at once; outer cells, certainty points and
+        the prior point one by one. Returns the largest decrease of a root's upper bound."""
+        m, G, gamma = self.m, self.grid, self.gamma
+        N = 2 * G.K
+        blo, bhi = G.blo[2:2 + N], G.bhi[2:2 + N]
+        before = self.cU.copy()
+        for x in range(self.X):
+            for j in range(self.J):
+                s = self.state(x, j)
+                best_lo, best_hi = np.full(N, -np.inf), np.full(N, -np.inf)
+                for a in range(m.n_actions):
+                    if not m.feasible[a, x]:
+                        continue
+                    ok = (self.al.lo[a, j] <= bhi) & (blo <= self.al.hi[a, j])
+                    if not ok.any():
+                        continue
+                    R = m.reward[a, x]
+                    kind = m.kind[a]
+                    if kind == ActionKind.INSTRUMENT:
+                        sp = self._child(a, s)
+                        q = R + gamma * (self._image_bound(sp, a) if m.informative[a, x]
+                                         else self._lines(sp)[2:2 + N])
+                    elif kind == ActionKind.ACCUMULATE:
+                        q = np.broadcast_to(R + gamma * m.acc_kernel.dot(x, self.cU), (N, 2))
+                    elif m.declaration == "terminal":
+                        q = np.broadcast_to(R, (N, 2))
+                    else:
+                        q = np.broadcast_to(R + gamma * self.cU[x], (N, 2))
+                    vlo = q[:, 0] * (1 - blo) + q[:, 1] * blo
+                    vhi = q[:, 0] * (1 - bhi) + q[:, 1] * bhi
+                    best_lo = np.where(ok, np.maximum(best_lo, vlo), best_lo)
+                    best_hi = np.where(ok, np.maximum(best_hi, vhi), best_hi)
+                old_lo, old_hi = self.ulo[s, 2:2 + N], self.uhi[s, 2:2 + N]
+                take = ((best_lo <= old_lo) & (best_hi <= old_hi)) | (best_lo + best_hi < old_lo + old_hi)
+                self.ulo[s, 2:2 + N] = np.where(take, best_lo, old_lo)
+                self.uhi[s, 2:2 + N] = np.where(take, best_hi, old_hi)
+                for c in (0, 1, G.n - 2, G.n - 1):
+                    self._cell_backup(s, c)
+                if j == 0:
+                    qU, _ = self._upper_q(s, self.prior_b)
+                    u = float(np.max(qU))
+                    if u < self.uprior[s]:
+                        self.uprior[s] = u
+                        self.cU[x] = u
+        return float(np.max(before - self.cU))
 
     def _blind_validity(self, a: int, j: int) -> tuple[float, float]:
         """Where "always take a" obeys the rules: instruments and accumulation everywhere (they
@@ -407,8 +522,9 @@ class RuledSarsop:
         posterior is linear in b, so the bound is convex in b and its ends bound it."""
         G = self.grid
         fin = g.finite
-        k0 = np.where(fin, G.of_logodds(llo + g.llr), G.of_logodds(g.llr))
-        k1 = np.where(fin, G.of_logodds(lhi + g.llr), G.of_logodds(g.llr))
+        with np.errstate(invalid="ignore"):  # an outer cell (±inf end) under an infinite shift
+            k0 = np.where(fin, G.of_logodds(np.where(fin, llo + g.llr, 0.0)), G.of_logodds(g.llr))
+            k1 = np.where(fin, G.of_logodds(np.where(fin, lhi + g.llr, 0.0)), G.of_logodds(g.llr))
         w0 = (1.0 - ends)[:, None] * g.S[None, :, 0]  # (E, G)
         w1 = ends[:, None] * g.S[None, :, 1]
         P = w0 + w1
@@ -435,7 +551,8 @@ class RuledSarsop:
             _, alpha, a, lo, hi = best
             if self.low[s].add(alpha, a, lo, hi, b, self.scale) and j == 0:
                 self.cL[x] = self.low[s].value(self.prior_b)
-        self._cell_backup(s, int(self.grid.of_belief(np.array([b]))[0]))
+        if not self.cells_converged:  # after converged dense sweeps a cell backup changes nothing
+            self._cell_backup(s, int(self.grid.of_belief(np.array([b]))[0]))
         qU, kids = self._upper_q(s, b)
         a_up = int(np.argmax(qU))
         u = float(qU[a_up])
@@ -500,11 +617,22 @@ class RuledSarsop:
         score = (self.cU[x] - self.cL[x]) - thresh
         return (self.state(x, 0), self.prior_b) if score > 0 else None
 
-    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10 ** 9) -> StopReason:
+    def run(self, precision: float, timeout: float, progress=None, max_trials: int = 10 ** 9,
+            max_sweeps: int = 20) -> StopReason:
+        """Dense sweeps of the upper bound until the roots' upper bounds settle (a tight upper
+        bound everywhere, so trials stop where the lower bound is good), then SARSOP's trials;
+        until the root gap is at most `precision`, `timeout` seconds, or Ctrl-C."""
         t0 = time.perf_counter()
         last = -1.0
         reason = StopReason.MAX_ITERATIONS
         with stop_on_sigint() as stop:
+            for _ in range(max_sweeps):
+                if stop.requested or time.perf_counter() - t0 > timeout:
+                    break
+                self.sweeps += 1
+                if self.sweep_upper() <= 0.01 * precision:
+                    self.cells_converged = True
+                    break
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
                     reason = StopReason.PRECISION
@@ -525,7 +653,7 @@ class RuledSarsop:
         return reason
 
     def report(self, wall: float) -> dict:
-        return {"time": wall, "trials": self.trials, "backups": self.backups,
+        return {"time": wall, "trials": self.trials, "backups": self.backups, "sweeps": self.sweeps,
                 "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e) for e in self.low))}
 
