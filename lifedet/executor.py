@@ -225,6 +225,57 @@ def exact_envelope(alpha: np.ndarray, rows: range) -> tuple[list[Fraction], list
         cur, b = steepest(crossing), best
 
 
+def exact_valid_envelope(alpha: np.ndarray, rows: range, lo: np.ndarray,
+                         hi: np.ndarray) -> tuple[list[Fraction], list[int], list[int]]:
+    """`exact_envelope` of vectors valid only on [lo[r], hi[r]] (a policy planned inside flight
+    rules), in rational arithmetic: every validity end is a point region (the lowest row among
+    the best valid there); between ends, the vectors valid on the whole segment are swept with
+    the same tie rule."""
+    rr = list(rows)
+    a0 = {r: Fraction(float(alpha[r, 0])) for r in rr}
+    sl = {r: Fraction(float(alpha[r, 1])) - a0[r] for r in rr}
+    vlo = {r: Fraction(float(lo[r])) for r in rr}
+    vhi = {r: Fraction(float(hi[r])) for r in rr}
+    ends = sorted({Fraction(0), Fraction(1)} | {v for v in vlo.values()} | {v for v in vhi.values()})
+
+    def val(r: int, b: Fraction) -> Fraction:
+        return a0[r] + sl[r] * b
+
+    points: list[Fraction] = []
+    point_row: list[int] = []
+    open_row: list[int] = []
+    for k, e in enumerate(ends):
+        at = [r for r in rr if vlo[r] <= e <= vhi[r]]
+        top = max(val(r, e) for r in at)
+        points.append(e)
+        point_row.append(min(r for r in at if val(r, e) == top))
+        if k == len(ends) - 1:
+            break
+        s1 = ends[k + 1]
+        seg = [r for r in rr if vlo[r] <= e and vhi[r] >= s1]
+        top = max(val(r, e) for r in seg)
+        tied = [r for r in seg if val(r, e) == top]
+        steep = max(sl[r] for r in tied)
+        cur, b = min(r for r in tied if sl[r] == steep), e
+        while True:
+            best: Fraction | None = None
+            crossing: list[int] = []
+            for r in seg:
+                if sl[r] > sl[cur]:
+                    c = (a0[cur] - a0[r]) / (sl[r] - sl[cur])
+                    if b < c < s1 and (best is None or c <= best):
+                        crossing = [r] if best is None or c < best else crossing + [r]
+                        best = c
+            open_row.append(cur)
+            if best is None:
+                break
+            points.append(best)
+            point_row.append(min(crossing + [cur]))
+            steep = max(sl[r] for r in crossing)
+            cur, b = min(r for r in crossing if sl[r] == steep), best
+    return points, point_row, open_row
+
+
 def build_tables(policy: AlphaVectorPolicy, model: Model, source: str = "<policy>") -> Tables:
     """The executor's tables for `policy` on `model` (an InputError naming `source` unless the
     policy is a two-class policy of this model). The regions are computed here, exactly, not
@@ -242,7 +293,11 @@ def build_tables(policy: AlphaVectorPolicy, model: Model, source: str = "<policy
     bps: list[Fraction] = []
     ab_r: list[tuple[int, ...]] = []
     for x in range(policy.n_volumes):
-        pts, prow, orow = exact_envelope(alpha, range(int(policy.start[x]), int(policy.start[x + 1])))
+        rows = range(int(policy.start[x]), int(policy.start[x + 1]))
+        if policy.valid_lo is not None and policy.valid_hi is not None:
+            pts, prow, orow = exact_valid_envelope(alpha, rows, policy.valid_lo, policy.valid_hi)
+        else:
+            pts, prow, orow = exact_envelope(alpha, rows)
         # one entry per breakpoint, merged where the action does not change: every threshold
         # left in the table separates two actions (so each one matters)
         n0 = len(thr)

@@ -32,7 +32,7 @@ def check_declaration_confidence(s: Subject, prop, siblings=None) -> Verdict:
     if prop.scope == Scope.ALL:
         return region_check(s, prop, "declaration below its confidence threshold",
                              lambda x: RG.confidence_defects(s.regions, x, m.declares, mp),
-                             lambda x, A, act: _smt_confidence(s, x, A, act, mp))
+                             lambda x, A, act, valid: _smt_confidence(s, x, A, act, mp, valid))
     need_two_classes(s, prop)
 
     def cells_below(ab, active, surely: bool):
@@ -70,16 +70,16 @@ def ahead_declaration_confidence(s: Subject, prop) -> None:
         mp = min_posterior(s, prop)
     except InputError:
         return  # the check reports it
-    smt_ahead(s, prop, lambda x, A, act: _smt_confidence(s, x, A, act, mp))
+    smt_ahead(s, prop, lambda x, A, act, valid: _smt_confidence(s, x, A, act, mp, valid))
 
 
-def _smt_confidence(s: Subject, x: int, A, act, mp: dict[int, float]):
+def _smt_confidence(s: Subject, x: int, A, act, mp: dict[int, float], valid=None):
     from verify.regions import smt
 
     for d in np.unique(act):
         y = int(s.model.declares[d])
         if y in mp:
-            w = smt.find_action(A, act, int(d), below=(y, Fraction(mp[y])))
+            w = smt.find_action(A, act, int(d), below=(y, Fraction(mp[y])), valid=valid)
             if w is not None:
                 return w
     return None

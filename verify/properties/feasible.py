@@ -23,7 +23,7 @@ def check_feasible_actions(s: Subject, prop, siblings=None) -> Verdict:
                              lambda x: [RG.RegionWitness(x, (p.witness(),), (p.action,), (p,),
                                                           f"{m.action_names[p.action]} needs volume {int(m.use[p.action])}")
                                         for p in RG.infeasible_pieces(s.regions, m.feasible, x)],
-                             lambda x, A, act: _smt_infeasible(s, x, A, act))
+                             lambda x, A, act, valid: _smt_infeasible(s, x, A, act, valid))
     need_two_classes(s, prop)
 
     def bad(ab, active):
@@ -34,11 +34,11 @@ def check_feasible_actions(s: Subject, prop, siblings=None) -> Verdict:
                        bad_cells_finder(s, prop.scope, bad), lambda x, b, a: not m.feasible[a, x])
 
 def ahead_feasible_actions(s: Subject, prop) -> None:
-    smt_ahead(s, prop, lambda x, A, act: _smt_infeasible(s, x, A, act))
+    smt_ahead(s, prop, lambda x, A, act, valid: _smt_infeasible(s, x, A, act, valid))
 
 
-def _smt_infeasible(s: Subject, x: int, A, act):
+def _smt_infeasible(s: Subject, x: int, A, act, valid=None):
     from verify.regions import smt
 
     bad = {int(a) for a in np.unique(act) if not s.model.feasible[a, x]}
-    return None if not bad else smt.find_action(A, act, bad)
+    return None if not bad else smt.find_action(A, act, bad, valid=valid)

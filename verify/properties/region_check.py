@@ -30,18 +30,26 @@ def _smt_disagree(kind: str, x: int, regions_says: bool, smt_says: bool) -> Verd
                    f"({kind})", engine="regions+z3")
 
 
-def volume_alpha(s: Subject, x: int) -> tuple[np.ndarray, np.ndarray]:
-    """The vectors of volume x that z3 needs: a row strictly below another row at both b = 0
-    and b = 1 (exact float comparisons) is below it everywhere on [0, 1], so it never wins and
-    never sets the max; dropping it keeps every answer (and the lowest-row tie order of the
-    others) and makes each query smaller. Independent of the region sweep."""
-    a, e = int(s.policy.start[x]), int(s.policy.start[x + 1])
-    A, act = s.policy.alpha[a:e], s.policy.action[a:e]
-    dominated = ((A[None, :, 0] > A[:, None, 0]) & (A[None, :, 1] > A[:, None, 1])).any(axis=1)
-    return A[~dominated], act[~dominated]
+def volume_alpha(s: Subject, x: int) -> tuple[np.ndarray, np.ndarray, Any]:
+    """The vectors of volume x that z3 needs, and their validity intervals (None without): a
+    row strictly below another row at both b = 0 and b = 1 (exact float comparisons), the other
+    valid wherever it is, is below it everywhere it may act, so it never wins and never sets the
+    max; dropping it keeps every answer (and the lowest-row tie order of the others) and makes
+    each query smaller. Independent of the region sweep."""
+    p = s.policy
+    a, e = int(p.start[x]), int(p.start[x + 1])
+    A, act = p.alpha[a:e], p.action[a:e]
+    below = (A[None, :, 0] > A[:, None, 0]) & (A[None, :, 1] > A[:, None, 1])  # [r, t]: r below t
+    if p.valid_lo is None or p.valid_hi is None:
+        keep = ~below.any(axis=1)
+        return A[keep], act[keep], None
+    lo, hi = p.valid_lo[a:e], p.valid_hi[a:e]
+    covers = (lo[None, :] <= lo[:, None]) & (hi[None, :] >= hi[:, None])  # [r, t]: t valid wherever r is
+    keep = ~(below & covers).any(axis=1)
+    return A[keep], act[keep], (lo[keep], hi[keep])
 
 
-SmtQuery = Callable[[int, np.ndarray, np.ndarray], Any]
+SmtQuery = Callable[[int, np.ndarray, np.ndarray, Any], Any]
 
 
 def smt_answers(s: Subject, smt_defect: SmtQuery) -> tuple[list[Any], int]:
@@ -50,10 +58,11 @@ def smt_answers(s: Subject, smt_defect: SmtQuery) -> tuple[list[Any], int]:
     answers: dict[bytes, Any] = {}
     out = []
     for x in range(s.model.n_volumes):
-        A, act = volume_alpha(s, x)
-        key = A.tobytes() + act.tobytes() + s.model.feasible[:, x].tobytes()
+        A, act, valid = volume_alpha(s, x)
+        key = A.tobytes() + act.tobytes() + s.model.feasible[:, x].tobytes() + (
+            b"" if valid is None else valid[0].tobytes() + valid[1].tobytes())
         if key not in answers:
-            answers[key] = smt_defect(x, A, act)
+            answers[key] = smt_defect(x, A, act, valid)
         out.append(answers[key])
     return out, len(answers)
 

@@ -20,7 +20,7 @@ def check_threshold_structure(s: Subject, prop, siblings=None) -> Verdict:
     if prop.scope == Scope.ALL:
         return region_check(s, prop, "declaration region that is not a threshold interval",
                              lambda x: RG.threshold_defects(s.regions, x, m.declares),
-                             lambda x, A, act: _smt_threshold(s, x, A, act))
+                             lambda x, A, act, valid: _smt_threshold(s, x, A, act, valid))
     need_two_classes(s, prop)
     # per volume and declaration d of class y: d must act only above (y = 1) the highest belief
     # where another action acts, or only below (y = 0) the lowest one
@@ -73,14 +73,14 @@ def check_threshold_structure(s: Subject, prop, siblings=None) -> Verdict:
                        final, post)
 
 def ahead_threshold_structure(s: Subject, prop) -> None:
-    smt_ahead(s, prop, lambda x, A, act: _smt_threshold(s, x, A, act))
+    smt_ahead(s, prop, lambda x, A, act, valid: _smt_threshold(s, x, A, act, valid))
 
 
-def _smt_threshold(s: Subject, x: int, A, act):
+def _smt_threshold(s: Subject, x: int, A, act, valid=None):
     from verify.regions import smt
 
     for d in np.flatnonzero(s.model.declares >= 0):
-        w = smt.threshold_defect(A, act, int(d), int(s.model.declares[d]))
+        w = smt.threshold_defect(A, act, int(d), int(s.model.declares[d]), valid)
         if w is not None:
             return w
     return None

@@ -39,10 +39,17 @@ class SmtWitness:
                 "beliefs_float": [[float(v) for v in b] for b in self.beliefs], "tier": self.tier}
 
 
-def exact_winner(alpha: np.ndarray, actions: np.ndarray, b: Sequence[Fraction]) -> tuple[int, int]:
-    """(local row, action) of the onboard argmax at an exact belief: lowest row among ties."""
+Valid = tuple[np.ndarray, np.ndarray] | None  # (lo, hi) per local row: P(class 1) where it may act
+
+
+def exact_winner(alpha: np.ndarray, actions: np.ndarray, b: Sequence[Fraction],
+                 valid: Valid = None) -> tuple[int, int]:
+    """(local row, action) of the onboard argmax at an exact belief: lowest row among ties,
+    among the rows valid there (a policy planned inside flight rules)."""
     best, bv = -1, None
     for r in range(len(alpha)):
+        if valid is not None and not Fraction(float(valid[0][r])) <= b[-1] <= Fraction(float(valid[1][r])):
+            continue
         v = sum((Fraction(float(a)) * y for a, y in zip(alpha[r], b)), Fraction(0))
         if bv is None or v > bv:
             best, bv = r, v
@@ -174,28 +181,48 @@ def _all(terms: list[str]) -> str:
     return terms[0] if len(terms) == 1 else "(and " + " ".join(terms) + ")"
 
 
-def _wins(s: _Query, alpha: np.ndarray, actions: np.ndarray, a_set: set[int], b: _Vec,
-          tier: str, tag: str) -> None:
-    """Constrain "the winner at (scaled) belief b has an action in a_set" in one of three tiers.
+def _valid(b: _Vec, valid: Valid, r: int) -> str | None:
+    """"row r is valid at (scaled) belief b": lo·total ≤ b[1] ≤ hi·total (None: always)."""
+    if valid is None:
+        return None
+    lo, hi = Fraction(float(valid[0][r])), Fraction(float(valid[1][r]))
+    if lo == 0 and hi == 1:
+        return None
+    scale = (lambda v: _num(v)) if b.total == "1.0" else (lambda v: f"(* {_num(v)} {b.total})")
+    return f"(and (>= {b[1]} {scale(lo)}) (<= {b[1]} {scale(hi)}))"
 
-    conservative: some a_set row ≥ M ≥ every other row (ties count as wins);
-    strict: some a_set row > M ≥ every other row (no ties with other actions);
-    exact: some a_set row r beats every lower row strictly and every higher row weakly."""
+
+def _wins(s: _Query, alpha: np.ndarray, actions: np.ndarray, a_set: set[int], b: _Vec,
+          tier: str, tag: str, valid: Valid = None) -> None:
+    """Constrain "the winner at (scaled) belief b has an action in a_set" in one of three tiers,
+    among the rows valid at b (`valid`: a policy planned inside flight rules).
+
+    conservative: some valid a_set row ≥ M ≥ every other valid row (ties count as wins);
+    strict: some valid a_set row > M ≥ every other valid row (no ties with other actions);
+    exact: some valid a_set row r beats every lower valid row strictly and every higher one weakly."""
     mine = [r for r in range(len(alpha)) if int(actions[r]) in a_set]
     other = [r for r in range(len(alpha)) if int(actions[r]) not in a_set]
     if not mine:
         s.add("false")
         return
     vals = [_dot(alpha[r], b) for r in range(len(alpha))]
+    ok = [_valid(b, valid, r) for r in range(len(alpha))]
+
+    def given(r: int, term: str) -> str:  # term, required only where row r is valid
+        return term if ok[r] is None else f"(=> {ok[r]} {term})"
+
+    def mine_and(r: int, term: str) -> str:
+        return term if ok[r] is None else f"(and {ok[r]} {term})"
+
     if tier == "exact":
-        s.add(_any([_all([f"(> {vals[r]} {vals[t]})" for t in range(r)] +
-                         [f"(>= {vals[r]} {vals[t]})" for t in range(r + 1, len(alpha))])
+        s.add(_any([mine_and(r, _all([given(t, f"(> {vals[r]} {vals[t]})") for t in range(r)] +
+                                     [given(t, f"(>= {vals[r]} {vals[t]})") for t in range(r + 1, len(alpha))]))
                     for r in mine]))
         return
     m = s.real(f"M_{tag}")
-    s.add(*[f"(>= {m} {vals[t]})" for t in other])
+    s.add(*[given(t, f"(>= {m} {vals[t]})") for t in other])
     op = ">" if tier == "strict" else ">="
-    s.add(_any([f"({op} {vals[r]} {m})" for r in mine]))
+    s.add(_any([mine_and(r, f"({op} {vals[r]} {m})") for r in mine]))
 
 
 def _tiers(build: Callable[[str], tuple], confirm: Callable[[tuple], bool]) -> SmtWitness | None:
@@ -224,7 +251,7 @@ def _tiers(build: Callable[[str], tuple], confirm: Callable[[tuple], bool]) -> S
 
 def find_action(alpha: np.ndarray, actions: np.ndarray, a: int | set[int],
                 below: tuple[int, Fraction] | None = None,
-                above: tuple[int, Fraction] | None = None) -> SmtWitness | None:
+                above: tuple[int, Fraction] | None = None, valid: Valid = None) -> SmtWitness | None:
     """A belief where the policy (vectors `alpha` of one volume, local rows) takes action `a`
     (or any action of a set), optionally with b[y] < t (`below=(y, t)`) or b[y] > t
     (`above=(y, t)`); None if there is none."""
@@ -238,12 +265,12 @@ def find_action(alpha: np.ndarray, actions: np.ndarray, a: int | set[int],
             s.add(f"(< {b[below[0]]} {_num(Fraction(below[1]))})")
         if above is not None:
             s.add(f"(> {b[above[0]]} {_num(Fraction(above[1]))})")
-        _wins(s, alpha, actions, a_set, b, tier, "a")
+        _wins(s, alpha, actions, a_set, b, tier, "a", valid)
         return s, lambda val: (b.read(val),)
 
     def confirm(w):
         (bb,) = w
-        ok = exact_winner(alpha, actions, bb)[1] in a_set
+        ok = exact_winner(alpha, actions, bb, valid)[1] in a_set
         if below is not None:
             ok &= bb[below[0]] < below[1]
         if above is not None:
@@ -253,7 +280,7 @@ def find_action(alpha: np.ndarray, actions: np.ndarray, a: int | set[int],
     return _tiers(build, confirm)
 
 
-def find_nonconvex(alpha: np.ndarray, actions: np.ndarray, a: int) -> SmtWitness | None:
+def find_nonconvex(alpha: np.ndarray, actions: np.ndarray, a: int, valid: Valid = None) -> SmtWitness | None:
     """Beliefs b1, b3 where action a acts and a point b2 on the segment between them where it
     does not (the region of a is not convex); None if it is convex.
 
@@ -269,9 +296,9 @@ def find_nonconvex(alpha: np.ndarray, actions: np.ndarray, a: int) -> SmtWitness
         c1 = s.simplex("c", n, th)
         c3 = s.simplex("d", n, f"(- 1.0 {th})")
         c2 = c1 + c3
-        _wins(s, alpha, actions, {a}, c1, tier, "1")
-        _wins(s, alpha, actions, {a}, c3, tier, "3")
-        _wins(s, alpha, actions, others, c2, tier, "2")
+        _wins(s, alpha, actions, {a}, c1, tier, "1", valid)
+        _wins(s, alpha, actions, {a}, c3, tier, "3", valid)
+        _wins(s, alpha, actions, others, c2, tier, "2", valid)
 
         def read(val):
             t = val(th)
@@ -283,13 +310,14 @@ def find_nonconvex(alpha: np.ndarray, actions: np.ndarray, a: int) -> SmtWitness
 
     def confirm(w):
         b1, b2, b3 = w
-        return (exact_winner(alpha, actions, b1)[1] == a and exact_winner(alpha, actions, b3)[1] == a
-                and exact_winner(alpha, actions, b2)[1] != a)
+        return (exact_winner(alpha, actions, b1, valid)[1] == a and exact_winner(alpha, actions, b3, valid)[1] == a
+                and exact_winner(alpha, actions, b2, valid)[1] != a)
 
     return _tiers(build, confirm)
 
 
-def find_order_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int) -> SmtWitness | None:
+def find_order_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int,
+                      valid: Valid = None) -> SmtWitness | None:
     """Two classes: beliefs b_on, b_off with d acting at b_on and another action at b_off,
     b_on < b_off if y = 1 (the region of d is not an upper interval), b_on > b_off if y = 0
     (not a lower interval). Returns (b_on, b_off) or None."""
@@ -299,29 +327,30 @@ def find_order_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int) ->
         s = _Query()
         on, off = s.simplex("p", 2), s.simplex("q", 2)
         s.add(f"(< {on[1]} {off[1]})" if y == 1 else f"(> {on[1]} {off[1]})")
-        _wins(s, alpha, actions, {d}, on, tier, "on")
-        _wins(s, alpha, actions, others, off, tier, "off")
+        _wins(s, alpha, actions, {d}, on, tier, "on", valid)
+        _wins(s, alpha, actions, others, off, tier, "off", valid)
         return s, lambda val: (on.read(val), off.read(val))
 
     def confirm(w):
         b_on, b_off = w
-        return (exact_winner(alpha, actions, b_on)[1] == d
-                and exact_winner(alpha, actions, b_off)[1] != d)
+        return (exact_winner(alpha, actions, b_on, valid)[1] == d
+                and exact_winner(alpha, actions, b_off, valid)[1] != d)
 
     return _tiers(build, confirm)
 
 
-def threshold_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int) -> SmtWitness | None:
+def threshold_defect(alpha: np.ndarray, actions: np.ndarray, d: int, y: int,
+                     valid: Valid = None) -> SmtWitness | None:
     """The region of declaration d (of class y) must be convex and, if not empty, contain the
     vertex "certainly y" — for two classes exactly "an upper (y = 1) or lower (y = 0)
     interval", queried directly as an order defect. Returns witness beliefs, or None."""
     n = alpha.shape[1]
     if n == 2:
-        return find_order_defect(alpha, actions, d, y)
+        return find_order_defect(alpha, actions, d, y, valid)
     vertex = tuple(Fraction(int(i == y)) for i in range(n))
-    if exact_winner(alpha, actions, vertex)[1] != d:
-        w = find_action(alpha, actions, d)
+    if exact_winner(alpha, actions, vertex, valid)[1] != d:
+        w = find_action(alpha, actions, d, valid=valid)
         if w is not None:
             return SmtWitness(w.beliefs + (vertex,), w.tier)
         return None
-    return find_nonconvex(alpha, actions, d)
+    return find_nonconvex(alpha, actions, d, valid)

@@ -1,0 +1,117 @@
+"""The verifier does not trust flight rules (issue 20): a rule-compliant policy is verified from
+its regions like any other, passes the confidence and evidence properties in every scope, its
+executor is proved equal; a file whose validity intervals are edited to let a declaration act
+below the threshold is caught."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from lifedet import mission as M
+from lifedet import solvers
+from lifedet.model import build_model
+from lifedet.policy import AlphaVectorPolicy, in_memory
+from verify.run import verify_policy
+from verify.specs import open_specs
+
+SPECS = """
+[[property]]
+id = "confidence-{scope}"
+kind = "declaration_confidence"
+scope = "{scope}"
+min_posterior = {{ biotic = 0.95, abiotic = 0.95 }}
+paired_with = "within"
+"""
+# (in scope all the wrong-declaration probability reaches 1 − 0.95 = 0.05 exactly at the
+# threshold belief: a limit the cells around the breakpoint cannot separate, INCONCLUSIVE)
+EVIDENCE = """
+[[property]]
+id = "misclassification-{scope}"
+kind = "misclassification_bound"
+scope = "{scope}"
+epsilon = 0.05
+paired_with = "within"
+
+[[property]]
+id = "evidence-{scope}"
+kind = "evidence_before_declaration"
+scope = "{scope}"
+min_outcomes = 1
+paired_with = "within"
+"""
+WITHIN = """
+[[property]]
+id = "within"
+kind = "declares_within"
+scope = "resets"
+steps = 200
+probability = 0.5
+"""
+RULES = """
+[rules]
+min_outcomes_before_declaration = 1
+
+[rules.declare-biotic]
+min_posterior = 0.95
+
+[rules.declare-abiotic]
+min_posterior = 0.95
+"""
+
+
+@pytest.fixture(scope="module")
+def ruled(tiny_mission):
+    mission = M.loads(tiny_mission.text.rstrip() + "\n" + RULES, source="<tiny with rules>")
+    model = build_model(mission)
+    policy = solvers.run(model, precision=1e-6, timeout=60).to_policy(model, mission)
+    return mission, model, policy
+
+
+def _specs(tmp_path):
+    text = "".join(SPECS.format(scope=s) for s in ("reachable", "resets", "all"))
+    text += "".join(EVIDENCE.format(scope=s) for s in ("reachable", "resets")) + WITHIN
+    p = tmp_path / "specs.toml"
+    p.write_text(text)
+    return open_specs(p)
+
+
+def test_a_rule_compliant_policy_passes_confidence_and_evidence_in_every_scope(ruled, tmp_path):
+    mission, model, policy = ruled
+    rep = verify_policy(in_memory(policy, mission, model, "<ruled>"), _specs(tmp_path))
+    status = {r.prop.id: r.verdict.status.name for r in rep.rows}
+    assert all(v == "PROVED" for v in status.values()), status
+    assert rep.exit_code == 0
+
+
+def test_validity_edited_to_declare_below_the_threshold_is_caught(ruled, tmp_path):
+    """The rules in the file are not trusted: widen a declare-biotic vector's validity down to
+    b = 0.5 (a forged file) and the regions the verifier computes declare below 0.95."""
+    mission, model, policy = ruled
+    bio = model.action_index("declare-biotic")
+    rows = np.flatnonzero(policy.action == bio)
+    lo = policy.valid_lo.copy()
+    lo[rows] = 0.5
+    forged = AlphaVectorPolicy(alpha=policy.alpha, action=policy.action, volume=policy.volume,
+                               action_names=policy.action_names, model_fingerprint=policy.model_fingerprint,
+                               mission_toml=policy.mission_toml, solver=policy.solver,
+                               valid_lo=lo, valid_hi=policy.valid_hi)
+    rep = verify_policy(in_memory(forged, mission, model, "<forged>"), _specs(tmp_path))
+    status = {r.prop.id: r.verdict.status.name for r in rep.rows}
+    assert status["confidence-all"] == "VIOLATED", status
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler for the generated executor")
+def test_the_executor_of_a_rule_compliant_policy_is_proved_equal(ruled, tmp_path):
+    from lifedet.executor import export_executor
+    from verify.executor import check_executor
+
+    mission, model, policy = ruled
+    policy.save(tmp_path / "p.npz")
+    from lifedet.policy import open_policy
+
+    case = open_policy(tmp_path / "p.npz")
+    export_executor(case, tmp_path / "flight")
+    res = check_executor(tmp_path / "flight", case)
+    assert res.ok, res.render()
