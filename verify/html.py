@@ -43,6 +43,7 @@ class Baseline:
 
     case: Any
     report: Report
+    simulation: dict | None = None  # its rollouts (`simulate_for_report(...)["policy"]`), same protocol
 
     @property
     def path(self) -> str:
@@ -335,6 +336,89 @@ def baseline_section(inp: Inputs, figures) -> dict | None:
             "same_model": b.model.fingerprint == inp.model.fingerprint, "diff": diff}
 
 
+def _start_value(case) -> str:
+    """The value at the start (volume 0, the prior) as the solver bracketed it, or the policy's
+    own evaluation there (a lower bound) when the file has no solver bounds."""
+    sv = case.policy.solver or {}
+    lo, hi = sv.get("root_lower"), sv.get("root_upper")
+    if isinstance(lo, list) and isinstance(hi, list) and lo and hi:
+        return bounds_text(float(lo[0]), float(hi[0]))
+    return "–"
+
+
+def rules_cost_section(inp: Inputs, figures) -> dict | None:
+    """What the flight rules cost: this policy beside the baseline (typically the unconstrained
+    optimum of the same reward) and the ConOps — value at the start, throughput, error rates,
+    verdicts. Shown when the two policies were planned under different rule tables."""
+    b = inp.baseline
+    if b is None:
+        return None
+    mine, theirs = inp.mission.rules, b.mission.rules
+    if mine == theirs:
+        return None
+    sim = inp.simulation or {}
+
+    def verdicts(rep: Report) -> dict:
+        c = {st.name.lower(): sum(r.verdict.status == st for r in rep.rows) for st in Status}
+        return {**c, "blocking": [r.prop.id for r in rep.rows if r.blocking]}
+
+    def rates(m: dict | None) -> dict:
+        if not m:
+            return {"sim": False}
+        def rate(k):
+            r = m[k]
+            return {"value": "undefined" if r["value"] is None else f"{100 * r['value']:.3g} %",
+                    "ci": f"[{100 * r['ci95'][0]:.3g}, {100 * r['ci95'][1]:.3g}] %"}
+        return {"sim": True, "fnr": rate("fnr"), "fpr": rate("fpr"),
+                "dpe": f"{m['declarations_per_episode']:.3f}",
+                "vpd": "–" if m["volume_per_declaration"] is None else f"{m['volume_per_declaration']:.2f}",
+                "spd": "–" if m["steps_per_declaration"] is None else f"{m['steps_per_declaration']:.2f}"}
+
+    rows = [{"name": f"this policy ({Path(inp.policy_path).name})", "rules": "the rules above" if mine else "none",
+             "lam": inp.case.lam, "value": _start_value(inp.case), "verdicts": verdicts(inp.report),
+             **rates(sim.get("policy"))},
+            {"name": f"baseline ({Path(b.path).name})",
+             "rules": "none" if not theirs else "its own: " + "; ".join(theirs.describe()),
+             "lam": b.case.lam, "value": _start_value(b.case), "verdicts": verdicts(b.report),
+             **rates(b.simulation)}]
+    if sim.get("conops"):
+        rows.append({"name": sim.get("conops_label", "ConOps"), "rules": "its thresholds", "lam": None,
+                     "value": "–", "verdicts": None, **rates(sim["conops"])})
+    cost = []
+    p, q = sim.get("policy"), b.simulation
+    if p and q and q["declarations_per_episode"] > 0:
+        d = p["declarations_per_episode"] / q["declarations_per_episode"] - 1
+        cost.append(f"declarations per episode {100 * d:+.1f} % against the baseline")
+    sp, sq = (c.policy.solver or {} for c in (inp.case, b.case))
+    if isinstance(sp.get("root_lower"), list) and isinstance(sq.get("root_upper"), list) \
+            and inp.case.lam == b.case.lam and sp["root_lower"] and sq["root_upper"]:
+        lo = float(sp["root_lower"][0]) - float(sq["root_upper"][0])
+        hi = float(sp["root_upper"][0]) - float(sq["root_lower"][0])
+        what = "unchanged within the solver's brackets: the change is in" if lo <= 0.0 <= hi else "changes by"
+        cost.append(f"value at the operational start (volume 0, the prior): {what} {bounds_text(lo, hi)} "
+                    f"(reward units; the same reward, λ = {inp.case.lam:g})")
+    if isinstance(sp.get("root_lower"), list) and isinstance(sq.get("root_upper"), list) \
+            and inp.case.lam == b.case.lam and len(sp["root_lower"]) == len(sq["root_upper"]) > 1:
+        # every volume is a sample start in the "resets" scope: where do the rules cost most?
+        pl, pu = np.asarray(sp["root_lower"], float), np.asarray(sp["root_upper"], float)
+        bl, bu = np.asarray(sq["root_lower"], float), np.asarray(sq["root_upper"], float)
+        loss_lo, loss_hi = bl - pu, bu - pl
+        x = int(np.argmax(loss_lo + loss_hi))
+        cost.append(f"largest loss of value at a sample start (any volume, the prior): "
+                    f"{bounds_text(float(loss_lo[x]), float(loss_hi[x]))} at volume {x}, where the baseline's "
+                    f"value is {bounds_text(float(bl[x]), float(bu[x]))} and this policy's "
+                    f"{bounds_text(float(pl[x]), float(pu[x]))}")
+    same_sim = bool(p and q) and all(p.get(k) == q.get(k) for k in ("fnr", "fpr", "declarations_per_episode",
+                                                                      "volume_per_declaration"))
+    fixed = [r.prop.id for r in b.report.rows if r.blocking and not any(
+        s.prop.id == r.prop.id and s.blocking for s in inp.report.rows)]
+    two = inp.model.n_hidden == 2
+    return {"rows": rows, "cost": cost, "fixed": fixed, "simulated": bool(p and q), "same_sim": same_sim,
+            "rules": mine.describe(), "baseline_rules": theirs.describe(),
+            "baseline_map": figures.action_map_svg(b.policy, b.model, title="the baseline's action at every volume and belief")
+            if two and b.model.n_hidden == 2 else ""}
+
+
 def study_section(inp: Inputs) -> dict | None:
     """The robustness study's section: plain data prepared by the study itself
     (`lifedet.experiments.study.report_section`; verify does not import the studies)."""
@@ -419,7 +503,8 @@ def build(inp: Inputs) -> dict:
             "banner": banner(inp), "properties": property_rows(inp), "failures": failures(inp, figures),
             "findings": findings(inp), "figures": figs, "alpha_volume": alpha_x, "stats": stats,
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
-            "selfcheck": sc, "baseline": baseline_section(inp, figures), "provenance": provenance(inp),
+            "selfcheck": sc, "baseline": baseline_section(inp, figures),
+            "rules_cost": rules_cost_section(inp, figures), "provenance": provenance(inp),
             "study": study_section(inp), "interrupted": interrupted_note(pol.solver),
             "executor": inp.executor, "lam": inp.case.lam,
             "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "actions": list(m.action_names),
@@ -437,6 +522,8 @@ def render(inp: Inputs, now: dt.datetime | None = None) -> str:
         f["figure"] = Markup(f["figure"])
     if data["baseline"]:
         data["baseline"]["diff"] = Markup(data["baseline"]["diff"])
+    if data["rules_cost"]:
+        data["rules_cost"]["baseline_map"] = Markup(data["rules_cost"]["baseline_map"])
     if data["study"]:
         for k in ("figure_rates", "figure_failures"):
             data["study"][k] = Markup(data["study"][k])

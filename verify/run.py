@@ -69,7 +69,8 @@ def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | No
     return R.Report(rows, meta, strict=strict)
 
 
-def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: int = 0) -> dict:
+def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: int = 0,
+                        with_conops: bool = True) -> dict:
     """Rollouts of the policy and of the mission's ConOps (its variant, the default
     thresholds) in the paper's protocol, for the report's simulation section."""
     from lifedet import simulate as S
@@ -81,7 +82,7 @@ def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: in
            "policy_label": f"policy ({case.name})",
            "policy": S.simulate(env, S.PolicyController(case.policy), episodes=episodes, steps=steps,
                                 seed=seed).to_dict()}
-    if model.accumulate >= 0 and model.n_hidden == 2:
+    if with_conops and model.accumulate >= 0 and model.n_hidden == 2:
         c = conops(model, mission.choices.conops, DEFAULT_T_BIOTIC, DEFAULT_T_ABIOTIC)
         out["conops_label"] = c.label
         out["conops"] = S.simulate(env, c, episodes=episodes, steps=steps, seed=seed).to_dict()
@@ -91,9 +92,11 @@ def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: in
 def report_policy(case, specs, *, strict: bool = False, simulate: bool = False,
                   simulation: dict | None = None, baseline=None, command: str = "",
                   selfcheck: bool = True, verified: Report | None = None, executor: dict | None = None,
-                  study=None):
+                  study=None, baseline_verified: Report | None = None):
     """Verify `case` against `specs` (unless `verified` is given), run the tool self-check,
-    optionally simulate and compare with a `baseline` case (verified against the same specs);
+    optionally simulate and compare with a `baseline` case (verified against the same specs,
+    unless `baseline_verified` is its report; simulated too when the two plan under different
+    rules, for the cost of the rules);
     `study` (`lifedet.experiments.study.report_section`) adds the robustness section; returns
     (`verify.html.Inputs`, rendered HTML)."""
     from verify import html as H
@@ -115,14 +118,23 @@ def report_policy(case, specs, *, strict: bool = False, simulate: bool = False,
     if baseline is not None:
         t = time.perf_counter()
         try:  # an error here is the baseline's (the specs on its model), not the specs'
-            brep = verify_policy(baseline, specs, strict=strict)
+            brep = baseline_verified if baseline_verified is not None else \
+                verify_policy(baseline, specs, strict=strict)
         except InputError as e:
             other = (f" (the baseline is a policy of mission '{baseline.mission.name}', the report's of "
                      f"'{case.mission.name}': compare with an earlier policy of the same mission)"
                      if baseline.mission.name != case.mission.name else "")
             raise BaselineError(f"{e}{other}") from None
-        base = H.Baseline(baseline, brep)
         timings["baseline verification"] = time.perf_counter() - t
+        bsim = None
+        if simulation is not None and baseline.mission.rules != case.mission.rules:
+            # the cost of the rules needs the baseline's rollouts, in the protocol of the policy's
+            t = time.perf_counter()
+            st = simulation.get("settings", {})
+            bsim = simulate_for_report(baseline, with_conops=False, **{k: st[k] for k in ("episodes", "steps", "seed")
+                                                   if isinstance(st.get(k), int)})["policy"]
+            timings["baseline simulation"] = time.perf_counter() - t
+        base = H.Baseline(baseline, brep, bsim)
     inp = H.Inputs(report=rep, case=case, specs=specs, selfcheck=sc, simulation=simulation, baseline=base,
                    command=command, executor=executor, study=study,
                    extra_timings={**timings, "report": time.perf_counter() - t0})

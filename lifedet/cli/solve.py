@@ -38,9 +38,10 @@ def register(sub) -> None:
                         "excludes --mission, --lambda and --accumulation-rate")
     p.add_argument("--solver", choices=tuple(solvers.SOLVERS), default=solvers.DEFAULT_SOLVER,
                    help="; ".join(f"{k}: {v}" for k, v in solvers.SOLVERS.items()))
-    p.add_argument("--precision", type=positive_float, default=solvers.DEFAULT_PRECISION,
+    p.add_argument("--precision", type=positive_float, default=None,
                    help="stop when the root gap (max over volumes at the prior) is below this "
-                        f"(default {solvers.DEFAULT_PRECISION:g})")
+                        f"(default {solvers.DEFAULT_PRECISION:g}; inside flight rules "
+                        f"{solvers.RULED_PRECISION:g})")
     p.add_argument("--timeout", type=positive_float, default=solvers.DEFAULT_TIMEOUT,
                    help=f"wall-clock limit in seconds (default {solvers.DEFAULT_TIMEOUT:g})")
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the solver's tie-breaking")
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: the bounds are valid, the policy unconverged
         print(f"lifedet: interrupted: wrote the best policy so far to {args.output}, marked "
               f"stop_reason \"interrupted\" (root gap {sol.root_gap:.3e}, asked for "
-              f"{args.precision:g}); `lifedet inspect`, `verify` and `report` show it as interrupted",
+              f"{sol.options['precision']:g}); `lifedet inspect`, `verify` and `report` show it as interrupted",
               file=sys.stderr)
         return ExitCode.INTERRUPTED
     return ExitCode.OK

@@ -38,12 +38,17 @@ SOLVERS = {name: s.description for name, s in REGISTRY.items()}  # name -> descr
 RULED = Solver("sarsop", "SARSOP inside flight rules (validity intervals, cell upper bound)", "lifedet.solvers.ruled")
 DEFAULT_SOLVER = "sarsop"
 DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)
+RULED_PRECISION = 1e-2  # inside flight rules (`lifedet solve` when the mission has [rules]; the demo)
 DEFAULT_TIMEOUT = 200.0  # seconds, the authors' SARSOP budget
 
 
-def run(model: "Model", solver: str = DEFAULT_SOLVER, *, precision: float = DEFAULT_PRECISION,
+def run(model: "Model", solver: str = DEFAULT_SOLVER, *, precision: float | None = None,
         timeout: float = DEFAULT_TIMEOUT, seed: int = 0, progress=None) -> "Solution":
-    """Solve `model`; `progress(report: dict)` receives time, iterations, bounds and alpha count."""
+    """Solve `model` to root gap `precision` (default `DEFAULT_PRECISION`, or `RULED_PRECISION`
+    when the model has flight rules); `progress(report: dict)` receives time, iterations,
+    bounds and alpha count."""
+    if precision is None:
+        precision = RULED_PRECISION if model.rules else DEFAULT_PRECISION
     try:
         s = REGISTRY[solver]
     except KeyError:

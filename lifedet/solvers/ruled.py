@@ -25,6 +25,18 @@ Both of SARSOP's bounds rest on convexity; here each is rebuilt without it.
   chords of the fast informed bound (an upper bound of the unconstrained optimum, hence of the
   constrained one), every backup keeps it sound; only cells the trials visit are backed up.
 
+* **Coverage: dense sweeps and robust plans.** A plan's validity interval is often a sliver
+  (after one of HRMS's ~420 outcome groups the posterior lands just inside a declaration
+  threshold, and a little further the plan breaks the rule), so plans backed up only where
+  trials go leave most beliefs to poor plans, and the policy there is poor: islands of
+  declarations that fail `threshold_structure` at reachable beliefs. Two remedies, both sound
+  (every vector is still a real rule-compliant plan): (1) before the trials, Gauss–Seidel
+  sweeps back up the lower bound at every belief of a log-odds grid (spacing `LOWER_WIDTH`) of
+  every state at once (`sweep_lower`); (2) every trial backup also adds a *robust* plan: after
+  each outcome, among the successor vectors within `ROBUST_SLACK` × precision of the best, the
+  one valid furthest on both sides of the posterior, so the plan is valid on a wider interval
+  at a value loss of at most γ·slack.
+
 Trials are SARSOP's: from the root with the largest gap, the upper bound's action (computed at
 the trial's belief from the successors' cells), the outcome with the largest weighted excess
 gap; backups along the trial forward and backward; stop at the target root gap, the timeout
@@ -52,6 +64,10 @@ VERSION = "1-rules"
 EPS = 1e-14
 CELL_WIDTH = 1.0 / 64  # log-odds width of an upper-bound cell
 CELL_RANGE = 30.0  # cells cover l in [l_prior − 30, l_prior + 30]; beyond, one outer cell per side
+LOWER_WIDTH = 1.0 / 8  # log-odds spacing of the beliefs the dense lower sweeps back up
+LOWER_RANGE = 16.0  # ... over l in [l_prior − 16, l_prior + 16] (b from about 1e-8 to 1 − 1e-8)
+STOP_FRAC = 0.1  # dense lower sweeps stop when a pass raises no root by more than this × precision
+ROBUST_SLACK = 0.1  # robust plans may give up this fraction of the target precision per outcome
 
 
 # ---------------------------------------------------------------------------------------------
@@ -66,6 +82,8 @@ class ValidLower:
         self.act = np.zeros(0, dtype=np.int64)
         self.lo = np.zeros(0)
         self.hi = np.zeros(0)
+        self.version = 0  # bumped on every change (the cached envelope keys on it)
+        self._env: tuple | None = None
 
     def __len__(self) -> int:
         return len(self.act)
@@ -81,6 +99,21 @@ class ValidLower:
 
     def value(self, b: float) -> float:
         return float(self.best(np.array([b]))[1][0])
+
+    def robust(self, b: np.ndarray, slack: float) -> np.ndarray:
+        """Per belief, among the valid vectors within `slack` of the best there, the row whose
+        validity interval reaches furthest on its nearer side (log-odds distance to lo or hi)."""
+        b = np.asarray(b, dtype=float)
+        val = self.vec[:, 0][None, :] * (1.0 - b)[:, None] + self.vec[:, 1][None, :] * b[:, None]
+        ok = (self.lo[None, :] <= b[:, None]) & (b[:, None] <= self.hi[None, :])
+        val = np.where(ok, val, -np.inf)
+        near = val >= val.max(axis=1, keepdims=True) - slack
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lb = np.log(b) - np.log1p(-b)
+            reach = np.minimum(lb[:, None] - (np.log(self.lo) - np.log1p(-self.lo))[None, :],
+                               (np.log(self.hi) - np.log1p(-self.hi))[None, :] - lb[:, None])
+        reach = np.where(near, np.nan_to_num(reach, nan=np.inf), -np.inf)
+        return np.argmax(reach, axis=1)
 
     def add(self, vec: np.ndarray, act: int, lo: float, hi: float, b: float, scale: float) -> bool:
         """Insert the vector if it beats the bound at b (where it is valid); drop the vectors it
@@ -101,7 +134,37 @@ class ValidLower:
         self.act = np.append(self.act, act)
         self.lo = np.append(self.lo, lo)
         self.hi = np.append(self.hi, hi)
+        self.version += 1
         return True
+
+    def extend(self, vec: np.ndarray, act: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Append vectors as they are (`prune` then drops the ones that act nowhere)."""
+        self.vec = np.vstack([self.vec, vec])
+        self.act = np.append(self.act, act)
+        self.lo = np.append(self.lo, lo)
+        self.hi = np.append(self.hi, hi)
+        self.version += 1
+
+    def envelope(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`lifedet.policy.valid_envelope` of the vectors (points, point rows, open rows),
+        cached until they change."""
+        from lifedet.policy import valid_envelope
+
+        if self._env is None or self._env[0] != self.version:
+            self._env = (self.version, *valid_envelope(self.vec, np.arange(len(self)), self.lo, self.hi))
+        return self._env[1:]
+
+    def prune(self) -> None:
+        """Keep only the vectors that act somewhere (the regions of the valid envelope): the
+        best valid vector at every belief, hence the bound and the policy, are unchanged."""
+        if len(self) > 1:
+            pts, prow, orow = self.envelope()
+            keep = np.unique(np.concatenate([prow, orow]))
+            new = np.full(len(self), -1, dtype=np.int64)
+            new[keep] = np.arange(len(keep))
+            self.vec, self.act, self.lo, self.hi = self.vec[keep], self.act[keep], self.lo[keep], self.hi[keep]
+            self.version += 1
+            self._env = (self.version, pts, new[prow], new[orow])  # the same envelope, renumbered
 
 
 # ---------------------------------------------------------------------------------------------
@@ -210,8 +273,13 @@ class RuledSarsop:
         self.backups = self.trials = 0
         self.sampled: set[tuple[int, float]] = set()
         self._cache: dict = {}
-        self.sweeps = 0
+        self.sweeps = self.lower_sweeps = 0
         self.cells_converged = False
+        k = int(math.ceil(LOWER_RANGE / LOWER_WIDTH))
+        grid = B.expit(B.logit(self.prior_b) + np.arange(-k, k + 1) * LOWER_WIDTH)
+        self.lower_grid = np.unique(np.append(grid[(grid > 0) & (grid < 1)], self.prior_b))
+        self.dense_lower = True
+        self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
         self._init_bounds()
 
     # -- states ----------------------------------------------------------------------------
@@ -368,6 +436,102 @@ class RuledSarsop:
                         self.cU[x] = u
         return float(np.max(before - self.cU))
 
+    # -- dense sweeps of the lower bound (a grid of beliefs per state) ----------------------
+
+    def _lookup(self, sp: int, q: np.ndarray) -> np.ndarray:
+        """Rows of state sp's best valid vector at each belief q (any shape), by binary search
+        in its valid envelope; rows whose interval misses q by rounding at an end are
+        recomputed exactly by `ValidLower.best`."""
+        env = self.low[sp]
+        pts, prow, orow = env.envelope()
+        flat = q.ravel()
+        k = np.searchsorted(pts, flat, side="left")
+        kc = np.minimum(k, len(pts) - 1)
+        rows = np.where(pts[kc] == flat, prow[kc], orow[np.maximum(k - 1, 0)])
+        bad = ~((env.lo[rows] <= flat) & (flat <= env.hi[rows]))
+        if bad.any():
+            rows[bad] = env.best(flat[bad])[0]
+        return rows.reshape(q.shape)
+
+    def _dense_backup(self, s: int, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`_lower_backup` at every belief of the array b at once: per belief the best allowed
+        action's (value, vector, action, [lo, hi]); value −inf where no plan is valid."""
+        m, gamma = self.m, self.gamma
+        x, j = divmod(s, self.J)
+        n = len(b)
+        lb = np.log(b) - np.log1p(-b)
+        best_v = np.full(n, -np.inf)
+        best_a = np.zeros((n, 2))
+        best_act = np.zeros(n, dtype=np.int64)
+        best_lo, best_hi = np.ones(n), np.zeros(n)
+        for a in range(m.n_actions):
+            if not m.feasible[a, x]:
+                continue
+            lo0, hi0 = float(self.al.lo[a, j]), float(self.al.hi[a, j])
+            ok = (lo0 <= b) & (b <= hi0)
+            if not ok.any():
+                continue
+            R = m.reward[a, x]
+            kind = m.kind[a]
+            lo, hi = np.full(n, lo0), np.full(n, hi0)
+            if kind == ActionKind.INSTRUMENT:
+                sp = self._child(a, s)
+                env = self.low[sp]
+                if m.informative[a, x]:
+                    g = self.groups[a]
+                    post = B.expit(lb[:, None] + g.llr[None, :])  # (n, G)
+                    rows = self._lookup(sp, post)
+                    alpha = R + gamma * np.einsum("gc,ngc->nc", g.S, env.vec[rows])
+                    f = g.finite
+                    with np.errstate(divide="ignore"):
+                        rl, rh = env.lo[rows[:, f]], env.hi[rows[:, f]]
+                        l_lo = np.log(rl) - np.log1p(-rl) - g.llr[f][None, :]
+                        l_hi = np.log(rh) - np.log1p(-rh) - g.llr[f][None, :]
+                    lo = np.maximum(lo, B.expit(np.max(l_lo, axis=1, initial=-np.inf)))
+                    hi = np.minimum(hi, B.expit(np.min(l_hi, axis=1, initial=np.inf)))
+                else:
+                    rows = self._lookup(sp, b)
+                    alpha = R + gamma * env.vec[rows]
+                    lo, hi = np.maximum(lo, env.lo[rows]), np.minimum(hi, env.hi[rows])
+            elif kind == ActionKind.ACCUMULATE:
+                alpha = np.broadcast_to(R + gamma * m.acc_kernel.dot(x, self.cL), (n, 2))
+            elif m.declaration == "terminal":
+                alpha = np.broadcast_to(R, (n, 2))
+            else:
+                alpha = np.broadcast_to(R + gamma * self.cL[x], (n, 2))
+            val = alpha[:, 0] * (1.0 - b) + alpha[:, 1] * b
+            win = ok & (lo <= b) & (b <= hi) & (val > best_v)
+            best_v = np.where(win, val, best_v)
+            best_a = np.where(win[:, None], alpha, best_a)
+            best_act = np.where(win, a, best_act)
+            best_lo, best_hi = np.where(win, lo, best_lo), np.where(win, hi, best_hi)
+        return best_v, best_a, best_act, np.stack([best_lo, best_hi], axis=1)
+
+    def sweep_lower(self) -> float:
+        """One Gauss–Seidel pass over the states (ascending volume, as `sweep_upper`) backing up
+        the lower bound at every belief of a fixed log-odds grid at once, so that every belief,
+        not only the ones trials visit, has a plan. New vectors that beat the bound at their
+        belief are added and the state is pruned to the vectors that act somewhere. Returns the
+        largest increase of a root's lower bound."""
+        b = self.lower_grid
+        before = self.cL.copy()
+        for x in range(self.X):
+            for j in range(self.J):
+                s = self.state(x, j)
+                v, alpha, act, iv = self._dense_backup(s, b)
+                env = self.low[s]
+                _, cur = env.best(b)
+                gain = np.isfinite(v) & (v > cur + EPS * max(self.scale, 1.0))
+                if not gain.any():
+                    continue
+                cand = np.unique(np.column_stack([act[gain], alpha[gain], iv[gain]]), axis=0)
+                env.extend(cand[:, 1:3], cand[:, 0].astype(np.int64), cand[:, 3], cand[:, 4])
+                env.prune()
+                self.backups += int(gain.sum())
+                if j == 0:
+                    self.cL[x] = env.value(self.prior_b)
+        return float(np.max(self.cL - before))
+
     def _blind_validity(self, a: int, j: int) -> tuple[float, float]:
         """Where "always take a" obeys the rules: instruments and accumulation everywhere (they
         are never restricted), a terminal declaration where it is allowed, a reset declaration
@@ -401,9 +565,13 @@ class RuledSarsop:
 
     # -- backups ---------------------------------------------------------------------------
 
-    def _lower_backup(self, s: int, b: float):
-        """The best rule-compliant plan at (s, b) from the current vectors: (vec, act, lo, hi)
-        or None, plus the per-action children for the trial."""
+    def _lower_backup(self, s: int, b: float, slack: float = 0.0):
+        """The best rule-compliant plan at (s, b) from the current vectors: (value, vec, act,
+        lo, hi) or None. With `slack` > 0 the *robust* plan instead: after each outcome, among
+        the vectors valid at the posterior and within `slack` of the best there, the one whose
+        validity reaches furthest on both sides (in log-odds) — at most γ·slack worse at b, but
+        valid on a wider interval, so the policy near b has a good plan too (the exact best
+        plans of trials are valid on slivers, and between them a poor one would act)."""
         m, gamma = self.m, self.gamma
         x, j = divmod(s, self.J)
         bv = np.array([1.0 - b, b])
@@ -419,15 +587,15 @@ class RuledSarsop:
                 if m.informative[a, x]:
                     g = self.groups[a]
                     post = B.posteriors(b, g.llr)
-                    rows, _ = self.low[sp].best(post)
                     env = self.low[sp]
+                    rows = env.robust(post, slack) if slack > 0 else env.best(post)[0]
                     alpha = R + gamma * (g.S * env.vec[rows]).sum(axis=0)
                     f = g.finite
                     plo, phi = _preimage(env.lo[rows[f]], env.hi[rows[f]], g.llr[f])
                     lo, hi = max(lo, plo), min(hi, phi)
                 else:
                     env = self.low[sp]
-                    rows, _ = env.best(np.array([b]))
+                    rows = env.robust(np.array([b]), slack) if slack > 0 else env.best(np.array([b]))[0]
                     alpha = R + gamma * env.vec[rows[0]]
                     lo, hi = max(lo, float(env.lo[rows[0]])), min(hi, float(env.hi[rows[0]]))
             elif kind == ActionKind.ACCUMULATE:
@@ -551,6 +719,8 @@ class RuledSarsop:
             _, alpha, a, lo, hi = best
             if self.low[s].add(alpha, a, lo, hi, b, self.scale) and j == 0:
                 self.cL[x] = self.low[s].value(self.prior_b)
+            if self.slack > 0:
+                self._add_robust(s, b, lo, hi)
         if not self.cells_converged:  # after converged dense sweeps a cell backup changes nothing
             self._cell_backup(s, int(self.grid.of_belief(np.array([b]))[0]))
         qU, kids = self._upper_q(s, b)
@@ -562,6 +732,23 @@ class RuledSarsop:
             self.uprior[s] = u
             self.cU[x] = u
         return qU, a_up, kids
+
+    def _add_robust(self, s: int, b: float, lo: float, hi: float) -> None:
+        """Add the robust plan at (s, b) where it reaches beyond the best plan's [lo, hi] and
+        beats the bound there (probed halfway, in log-odds, into each widened side)."""
+        rob = self._lower_backup(s, b, self.slack)
+        if rob is None:
+            return
+        _, alpha, a, rlo, rhi = rob
+        for inner, outer in ((lo, rlo), (hi, rhi)):
+            if outer == inner or not 0.0 < inner < 1.0:
+                continue
+            li = B.logit(inner)
+            lo_ = B.logit(outer) if 0.0 < outer < 1.0 else li + (-8.0 if outer < inner else 8.0)
+            probe = float(B.expit(0.5 * (li + lo_)))
+            if self.low[s].add(alpha, a, rlo, rhi, probe, self.scale) and s % self.J == 0 \
+                    and rlo <= self.prior_b <= rhi:
+                self.cL[s // self.J] = self.low[s].value(self.prior_b)
 
     def gap(self, s: int, b: float, qmax: float | None = None) -> float:
         u = float(self.upper_at(s, np.array([b]))[0])
@@ -625,6 +812,7 @@ class RuledSarsop:
         t0 = time.perf_counter()
         last = -1.0
         reason = StopReason.MAX_ITERATIONS
+        self.slack = ROBUST_SLACK * precision
         with stop_on_sigint() as stop:
             for _ in range(max_sweeps):
                 if stop.requested or time.perf_counter() - t0 > timeout:
@@ -632,6 +820,12 @@ class RuledSarsop:
                 self.sweeps += 1
                 if self.sweep_upper() <= 0.01 * precision:
                     self.cells_converged = True
+                    break
+            for _ in range(max_sweeps if self.dense_lower else 0):
+                if stop.requested or time.perf_counter() - t0 > timeout:
+                    break
+                self.lower_sweeps += 1
+                if self.sweep_lower() <= STOP_FRAC * precision:
                     break
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
@@ -654,21 +848,14 @@ class RuledSarsop:
 
     def report(self, wall: float) -> dict:
         return {"time": wall, "trials": self.trials, "backups": self.backups, "sweeps": self.sweeps,
+                "lower_sweeps": self.lower_sweeps,
                 "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e) for e in self.low))}
 
     def prune(self) -> None:
-        """Keep, per state, only the vectors that win somewhere (the regions of the valid
-        envelope): the best valid vector at every belief is unchanged, and so is the policy."""
-        from lifedet.policy import valid_envelope
-
+        """`ValidLower.prune` every state: the policy is unchanged."""
         for env in self.low:
-            if len(env) <= 1:
-                continue
-            rows = np.arange(len(env))
-            _, prow, orow = valid_envelope(env.vec, rows, env.lo, env.hi)
-            keep = np.unique(np.concatenate([prow, orow]))
-            env.vec, env.act, env.lo, env.hi = env.vec[keep], env.act[keep], env.lo[keep], env.hi[keep]
+            env.prune()
 
     def policy_arrays(self):
         """(alpha, action, volume, counter, valid_lo, valid_hi), rows sorted by state; only the
@@ -720,7 +907,8 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, p
     alpha, action, volume, counter, lo, hi = s.policy_arrays()
     return Solution(solver=NAME, version=VERSION, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
-                    iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled)},
+                    iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled),
+                                "upper_sweeps": s.sweeps, "lower_sweeps": s.lower_sweeps},
                     stop_reason=reason, wall_s=time.perf_counter() - t0,
                     options={"precision": precision, "timeout": timeout, "seed": seed,
                              "rules": model.rules.as_dict(), "cell_width": s.grid.h},

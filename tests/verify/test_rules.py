@@ -86,17 +86,23 @@ def test_a_rule_compliant_policy_passes_confidence_and_evidence_in_every_scope(r
 
 
 def test_validity_edited_to_declare_below_the_threshold_is_caught(ruled, tmp_path):
-    """The rules in the file are not trusted: widen a declare-biotic vector's validity down to
-    b = 0.5 (a forged file) and the regions the verifier computes declare below 0.95."""
+    """The rules in the file are not trusted: widen the declare-biotic vectors' validity down to
+    b = 0.5 and cut every other vector out of (0.93, 0.95) (a forged file that still covers
+    every belief), and the regions the verifier computes declare below 0.95."""
     mission, model, policy = ruled
     bio = model.action_index("declare-biotic")
-    rows = np.flatnonzero(policy.action == bio)
-    lo = policy.valid_lo.copy()
+    rows = policy.action == bio
+    lo, hi = policy.valid_lo.copy(), policy.valid_hi.copy()
     lo[rows] = 0.5
+    other = ~rows & (lo < 0.95) & (hi > 0.93)
+    cut_hi = other & (lo <= 0.93)  # keep its part below the band
+    hi[cut_hi] = 0.93
+    lo[other & ~cut_hi] = 0.95  # or its part above it
+    assert rows.any() and other.any()
     forged = AlphaVectorPolicy(alpha=policy.alpha, action=policy.action, volume=policy.volume,
                                action_names=policy.action_names, model_fingerprint=policy.model_fingerprint,
                                mission_toml=policy.mission_toml, solver=policy.solver,
-                               valid_lo=lo, valid_hi=policy.valid_hi)
+                               valid_lo=lo, valid_hi=hi)
     rep = verify_policy(in_memory(forged, mission, model, "<forged>"), _specs(tmp_path))
     status = {r.prop.id: r.verdict.status.name for r in rep.rows}
     assert status["confidence-all"] == "VIOLATED", status
@@ -115,3 +121,46 @@ def test_the_executor_of_a_rule_compliant_policy_is_proved_equal(ruled, tmp_path
     export_executor(case, tmp_path / "flight")
     res = check_executor(tmp_path / "flight", case)
     assert res.ok, res.render()
+
+
+def test_the_report_says_what_the_rules_cost(ruled, tmp_path):
+    """The cost-of-the-rules section, from the report's own inputs: the baseline (the same
+    mission without rules) is verified and simulated in the same protocol; every number on the
+    page is recomputed here from the two policies' files and rollouts."""
+    import html as html_lib
+    import re
+
+    from verify.run import report_policy, simulate_for_report
+
+    mission, model, policy = ruled
+    free = mission.with_rules(type(mission.rules)())
+    fmodel = build_model(free)
+    base = solvers.run(fmodel, precision=1e-6, timeout=60).to_policy(fmodel, free)
+    case, bcase = in_memory(policy, mission, model, "ruled.npz"), in_memory(base, free, fmodel, "free.npz")
+    specs = _specs(tmp_path)
+    sim = simulate_for_report(case, episodes=400, steps=50, seed=3)
+    inp, page = report_policy(case, specs, simulation=sim, baseline=bcase, selfcheck=False)
+    assert 'id="rules-cost"' in page and "What the rules cost" in page
+    text = html_lib.unescape(re.sub(r"<[^>]+>", " ", page))
+    for line in mission.rules.describe():
+        assert line in text
+    # the baseline's rollouts use the report's protocol (episodes, steps, seed), not the default
+    bsim = simulate_for_report(bcase, episodes=400, steps=50, seed=3, with_conops=False)["policy"]
+    assert inp.baseline.simulation == bsim
+    section = page[page.index('id="rules-cost"'):page.index('id="tool"')]
+    section = html_lib.unescape(re.sub(r"<[^>]+>", " ", section))
+    assert f"{bsim['declarations_per_episode']:.3f}" in section
+    assert f"{sim['policy']['declarations_per_episode']:.3f}" in section
+    # the loss at a sample start, from the solvers' brackets at every volume
+    pl, pu = np.array(policy.solver["root_lower"]), np.array(policy.solver["root_upper"])
+    bl, bu = np.array(base.solver["root_lower"]), np.array(base.solver["root_upper"])
+    x = int(np.argmax((bl - pu) + (bu - pl)))
+    assert f"at volume {x}, where" in section
+    # what the rules fixed: the baseline's blocking findings that are not blocking now
+    brep = verify_policy(bcase, specs)
+    fixed = [r.prop.id for r in brep.rows if r.blocking]
+    for pid in fixed:
+        assert pid in section
+    # without a baseline, or with one planned under the same rules, there is no such section
+    _, same = report_policy(case, specs, simulation=sim, baseline=case, selfcheck=False)
+    assert 'id="rules-cost"' not in same
