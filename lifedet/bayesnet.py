@@ -1,7 +1,8 @@
 """The mission's Bayesian network (pgmpy) and the instrument likelihoods compiled from it.
 
-The planner never sees the network: `instrument_likelihoods` runs one exact joint query per
-instrument and compiles P(outcome | hidden class) into numpy arrays once. pgmpy is imported
+The planner never sees the network: `instrument_likelihoods` computes one exact joint per
+instrument (numpy's einsum, checked against pgmpy's variable elimination) and compiles
+P(outcome | hidden class) into numpy arrays once. pgmpy is imported
 lazily (it costs 2–3 s and ~300 MiB), so commands that do not build a model start fast.
 (The CPDs themselves are compiled by the mission loader: `lifedet.cpds`.)
 """
@@ -55,12 +56,20 @@ def build_network(mission: "Mission", *, numbered: bool = False):
     return net
 
 
+CROSS_CHECK_RTOL = 1e-12  # einsum and pgmpy's elimination agree to a few ulps; more is a bug
+
+
 def instrument_likelihoods(mission: "Mission", net=None) -> tuple[np.ndarray, ...]:
     """P(joint outcome | hidden class) per instrument, shape (K, n_hidden).
 
-    One joint query P(observed nodes, hidden) per instrument, divided by the prior. Outcome k is
-    the C-order (first listed node slowest) flat index over the instrument's `observes` nodes.
-    `net`: a network from `build_network(mission, numbered=True)` (nodes named by index).
+    One joint P(observed nodes, hidden) per instrument (`joint`), divided by the prior. Outcome
+    k is the C-order (first listed node slowest) flat index over the instrument's `observes`
+    nodes. The numbers come from numpy's own einsum loops, not from pgmpy: pgmpy contracts with
+    BLAS, whose kernel is chosen by the CPU (OpenBLAS's AVX-512 kernel changes the last bit of
+    14 of the default mission's 12,482 likelihoods), so the same mission gave other bits — other
+    executor tables, other breakpoints — on another machine. pgmpy's variable elimination on
+    the checked network (`net`, from `build_network(mission, numbered=True)`) stays the second
+    method: every table must agree with it to `CROSS_CHECK_RTOL`, or the build stops.
     """
     if mission.kind == "tabular":
         return tuple(i.likelihood for i in mission.instruments)
@@ -71,14 +80,38 @@ def instrument_likelihoods(mission: "Mission", net=None) -> tuple[np.ndarray, ..
     hidden = index[mission.hidden_node]
     out = []
     for inst in mission.instruments:
-        want = [index[o] for o in inst.observes] + [hidden]
+        want = list(inst.observes) + [mission.hidden_node]
+        ours = joint(mission, want).reshape(-1, len(mission.hidden_states))
+        ids = [index[o] for o in inst.observes] + [hidden]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            f = ve.query(variables=want, joint=True, show_progress=False)
-        vals = np.transpose(f.values, [f.variables.index(v) for v in want])
-        joint = vals.reshape(-1, len(mission.hidden_states))
-        out.append(np.ascontiguousarray(joint / mission.prior))
+            f = ve.query(variables=ids, joint=True, show_progress=False)
+        theirs = np.transpose(f.values, [f.variables.index(v) for v in ids]).reshape(ours.shape)
+        if not np.allclose(ours, theirs, rtol=CROSS_CHECK_RTOL, atol=0.0):
+            k = int(np.argmax(np.abs(ours - theirs)))
+            raise RuntimeError(f"instrument {inst.name}: the einsum joint and pgmpy's elimination disagree "
+                               f"(flat entry {k}: {ours.flat[k]!r} vs {theirs.flat[k]!r})")
+        out.append(np.ascontiguousarray(ours / mission.prior))
     return tuple(out)
+
+
+def joint(mission: "Mission", want: list[str]) -> np.ndarray:
+    """P(want) over the network, axes in the order of `want`: one einsum of the CPDs of
+    `want`'s ancestors (every other node sums out to 1 and is left out), with numpy's own loops
+    (`optimize=False`: no BLAS, so the same bits on every CPU)."""
+    need: set[str] = set()
+    todo = list(want)
+    while todo:
+        n = todo.pop()
+        if n not in need:
+            need.add(n)
+            todo.extend(mission.nodes[n].parents)
+    label = {name: i for i, name in enumerate(mission.nodes)}
+    args: list = []
+    for name, n in mission.nodes.items():  # the mission's order: a fixed expression
+        if name in need:
+            args += [np.asarray(n.cpd, dtype=np.float64), [label[p] for p in n.parents] + [label[name]]]
+    return np.einsum(*args, [label[w] for w in want], optimize=False)
 
 
 def outcome_cards(mission: "Mission", instrument_index: int) -> tuple[int, ...]:

@@ -365,3 +365,41 @@ def test_likelihoods_do_not_depend_on_the_hash_seed(tmp_path):
         assert r.returncode == 0, r.stderr[-2000:]
         digests.add(r.stdout.strip().splitlines()[-1])
     assert len(digests) == 1, digests
+
+
+# sha256 of the default mission's likelihood tables (C order, float64): the same bits on every
+# CPU. pgmpy's BLAS contractions gave other last bits under OpenBLAS's AVX-512 kernel than
+# under its AVX2 one (14 of 12,482 entries), which moved executor tables and breakpoints.
+DEFAULT_LIKELIHOODS_SHA256 = "4402d7d228e42226157927f05ad213f38bff6bd809e34de63de3660ca4f88e12"
+
+
+def _digest(tables) -> str:
+    import hashlib
+
+    return hashlib.sha256(b"".join(np.ascontiguousarray(a).tobytes() for a in tables)).hexdigest()
+
+
+def test_likelihood_bits_do_not_depend_on_the_blas_kernel_or_simd():
+    import os
+    import subprocess
+    import sys
+
+    assert _digest(instrument_likelihoods(M.load())) == DEFAULT_LIKELIHOODS_SHA256
+    code = ("import hashlib, numpy as np; from lifedet import mission as M; "
+            "from lifedet.bayesnet import instrument_likelihoods as f; "
+            "print(hashlib.sha256(b''.join(np.ascontiguousarray(a).tobytes() for a in f(M.load()))).hexdigest())")
+    for env in ({"OPENBLAS_CORETYPE": "Prescott"}, {"OPENBLAS_CORETYPE": "Haswell"},
+                {"NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL"}):
+        r = subprocess.run([sys.executable, "-c", code], env={**os.environ, **env}, capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.strip() == DEFAULT_LIKELIHOODS_SHA256, env
+
+
+def test_a_disagreement_with_pgmpy_stops_the_build(monkeypatch):
+    from lifedet import bayesnet
+
+    real = bayesnet.joint
+    monkeypatch.setattr(bayesnet, "joint", lambda m, want: real(m, want) * (1 + 1e-9))
+    with pytest.raises(RuntimeError, match="disagree"):
+        instrument_likelihoods(M.load())
