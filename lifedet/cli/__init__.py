@@ -29,7 +29,7 @@ from lifedet.fileio import OutputFileError
 
 # A sub-command is a module of this package with `NAME`, `ORDER` (its place in `--help`) and
 # `register(subparsers)`; adding a command is adding a module.
-HELPERS = ("common", "__main__")
+HELPERS = ("common", "specsearch", "__main__")
 
 EPILOG = """exit codes:
   0    success (verify: nothing critical or major violated)

@@ -50,6 +50,12 @@ def register(sub) -> None:
                    "-> a minimum posterior per declaration, evidence_before_declaration -> outcomes "
                    "before a declaration), written into the policy's mission as its [rules] table; "
                    "the properties that cannot be rules are listed (the verifier checks them)")
+    input_arg(p, "--specs", metavar="SPECS", default=None,
+              help="search λ for a policy that passes these specs: every candidate solved (inside "
+                   "the rules, if any) and verified; writes the passing candidate nearest the "
+                   "mission's λ, or the closest one and exit 1 when none passes")
+    p.add_argument("--strict", action="store_true",
+                   help="with --specs: an INCONCLUSIVE verdict fails a candidate too")
     output_arg(p, "-o", "--output", required=True, type=npz_path, metavar="POLICY.npz")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress table on stderr")
@@ -73,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         mission = load_mission_with_overrides(args)
     if args.rules_from is not None:
         mission = rules_from(args.rules_from, mission, quiet=args.quiet)
+    if args.specs is not None:
+        return search_specs(args, mission)
     model = build_model(mission)
     t_model = time.perf_counter() - t0
     table = SolveTable(quiet=args.quiet)
@@ -123,3 +131,42 @@ def rules_from(specs_path: str, mission, quiet: bool = False):
             print("not rules (the verifier checks them): " + "; ".join(f"{i} ({why})" for i, why in d.not_enforced),
                   file=sys.stderr)
     return out
+
+
+def search_specs(args: argparse.Namespace, mission) -> int:
+    """`--specs`: the λ search of `lifedet.cli.specsearch`; writes the chosen candidate's policy."""
+    from lifedet.cli import specsearch
+    from lifedet.cli.common import flagged
+    from verify.specs import open_specs
+
+    if mission.reward is None:
+        raise InputError("--specs: searches the reward weight λ; this mission has no [reward] (a tabular model)")
+    specs = flagged("--specs", open_specs, args.specs)
+    if not args.quiet:
+        print(f"searching λ from {mission.reward.lam:g} for a policy that passes {len(specs.properties)} "
+              f"properties of {args.specs} (each candidate solved and verified)", file=sys.stderr, flush=True)
+    evaluate = specsearch.evaluator(mission, specs, solver=args.solver, precision=args.precision,
+                                    timeout=args.timeout, seed=args.seed, strict=args.strict)
+    res = specsearch.search(evaluate, mission.reward.lam, stream=None if args.quiet else sys.stderr)
+    best = res.best
+    best.case.policy.save(args.output)
+    sol = best.solution
+    summary = {
+        "policy": str(args.output), "solver": sol.solver, "mission": mission.name, "specs": str(args.specs),
+        "found": res.found, "lambda": best.lam, "mission_lambda": mission.reward.lam, "why": res.why,
+        "blocking": list(best.blocking), "candidates": [c.row() for c in res.tried],
+        "model_fingerprint": best.case.model.fingerprint, "stop_reason": sol.stop_reason,
+        "root_gap": sol.root_gap, "start": {"lower": float(sol.root_lower[0]), "upper": float(sol.root_upper[0])},
+        "alpha_count": int(len(sol.alpha)),
+    }
+    if args.json:
+        print(jsonsafe.dumps(summary, indent=2))
+    else:
+        head = (f"λ = {best.lam:g} passes every property" if res.found else
+                f"no candidate passes; the closest, λ = {best.lam:g}, fails {', '.join(best.blocking) or 'under --strict'}")
+        print(f"{head} ({len(res.tried)} candidates; {res.why}); value at the start in "
+              f"[{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; {len(sol.alpha)} alpha vectors -> {args.output}")
+        for r in best.report.rows:
+            if r.blocking:
+                print(f"  {r.prop.id}: {r.verdict.reason}")
+    return ExitCode.OK if res.found else ExitCode.VIOLATION
