@@ -40,6 +40,12 @@ def register(sub) -> None:
     where.add_argument("--scheduler", metavar="ADDRESS", default=None,
                        help="run on a Dask distributed scheduler, e.g. tcp://127.0.0.1:8786 "
                             "(needs pip install 'lifedet[cluster]')")
+    C.input_arg(p, "--rules-from", metavar="SPECS", default=None,
+                help="also solve the λ sweep inside the flight rules this spec set states (as "
+                     "`solve --rules-from`): a second SARSOP front in the Pareto and throughput "
+                     "figures, beside the unconstrained one and the ConOps")
+    p.add_argument("--rules-precision", type=positive_float, default=None, metavar="P",
+                   help="root-gap target of the solves inside the rules (default: the ruled default)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -55,8 +61,14 @@ def run(args: argparse.Namespace) -> int:
         from lifedet.experiments.backends import check_scheduler
 
         flagged("--scheduler", check_scheduler, args.scheduler)
-    cfg = E.Config(episodes=args.episodes, steps=args.steps, seed=args.seed,
-                   **({"precision": args.precision} if args.precision is not None else {}))
+    extra: dict = {}
+    if args.precision is not None:
+        extra["precision"] = args.precision
+    if args.rules_precision is not None:
+        extra["rules_precision"] = args.rules_precision
+    if args.rules_from is not None:
+        extra["rules"] = rules_table(args.rules_from)
+    cfg = E.Config(episodes=args.episodes, steps=args.steps, seed=args.seed, **extra)
     t0 = time.perf_counter()
     try:
         result = E.run(args.which, cfg, args.out, jobs=jobs, quiet=args.quiet, scheduler=args.scheduler)
@@ -69,3 +81,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {os.path.join(args.out, 'index.html')} ({result.computed} computed, "
           f"{result.cached} cached, {time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     return ExitCode.OK
+
+
+def rules_table(specs_path: str) -> dict:
+    """The [rules] table `--rules-from SPECS` derives, for the default mission's declarations
+    (every shipped pairing plans with the same actions and classes; a pairing whose mission
+    cannot take the table is refused when its model is built)."""
+    from lifedet import mission as M
+    from verify.specs import open_specs, rules_from_specs
+
+    specs = flagged("--rules-from", open_specs, specs_path)
+    mission = M.load()
+    d = rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+    return dict(d.table)

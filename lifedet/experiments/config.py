@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from lifedet.conops import DEFAULT_T_ABIOTIC, DEFAULT_T_BIOTIC
-from lifedet.solvers import DEFAULT_PRECISION
+from lifedet.solvers import DEFAULT_PRECISION, RULED_PRECISION
 
 EXPERIMENT_VERSION = "1"  # part of every cache key: bump when a job's meaning changes
 SOLVER = "sarsop"
@@ -65,6 +65,10 @@ class Config:
     precision: float = DEFAULT_PRECISION
     timeout: float = 120.0
     pairings: tuple[Pairing, ...] = DEFAULT_PAIRINGS
+    # flight rules (a `[rules]` table as a dict, `lifedet.rules.from_dict`): the λ sweep is
+    # solved inside them as well, a second SARSOP front (`experiment pareto --rules-from`)
+    rules: dict | None = None
+    rules_precision: float = RULED_PRECISION
 
 
 def tiny_config(**kw) -> Config:

@@ -95,7 +95,7 @@ class Figure:
     caption: str
 
 
-_COLOURS = {"sarsop": "#2471a3", "algorithm1": "#c0392b", "authors": "#e67e22"}
+_COLOURS = {"sarsop": "#2471a3", "sarsop-rules": "#17a589", "algorithm1": "#c0392b", "authors": "#e67e22"}
 _NAMES = {"algorithm1": "ConOps Algorithm 1", "authors": "ConOps authors' code"}
 # (panel title, (FPR, FNR) of a run): the headline pooled rates, then the paper's metric
 _PANELS: tuple[tuple[str, Callable[[Metrics], tuple[Rate | PaperRate, Rate | PaperRate]]], ...] = (
@@ -121,12 +121,17 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
             continue
         mine = [r for r in res.rows if r.pairing == key and r.section == "pareto"]
         sar = [r for r in mine if r.method == "sarsop"]
+        ruled = [r for r in mine if r.method == "sarsop-rules"]
         low = [r for r in sar if r.lam <= 0.8 + 1e-9]
         panels = []
         for title, pick in _PANELS:
             x, y = _xy(sar, pick)
             series = [{"label": f"SARSOP λ ∈ [{min(cfg.lambdas):g}, {max(cfg.lambdas):g}]",
                        "x": x, "y": y, "color": _COLOURS["sarsop"], "frontier": True}]
+            if ruled:
+                x, y = _xy(ruled, pick)
+                series.append({"label": "SARSOP inside the flight rules", "x": x, "y": y,
+                               "color": _COLOURS["sarsop-rules"], "frontier": True, "marker": "^"})
             for variant in prep.pairing.conops_variants:
                 x, y = _xy([r for r in mine if r.method == "conops" and r.variant == variant], pick)
                 series.append({"label": _NAMES.get(variant, variant) + " (threshold grid)",
@@ -184,6 +189,9 @@ def _throughput_figure(rows: list[ResultRow], variants: tuple[str, ...], tp: Thr
     from lifedet import figures
 
     groups = [("sarsop", "SARSOP λ sweep", [r for r in rows if r.method == "sarsop"], "o")]
+    if any(r.method == "sarsop-rules" for r in rows):
+        groups.append(("sarsop-rules", "SARSOP λ sweep inside the flight rules",
+                       [r for r in rows if r.method == "sarsop-rules"], "^"))
     groups += [(v, _NAMES.get(v, v) + " (threshold grid)",
                 [r for r in rows if r.method == "conops" and r.variant == v], "s") for v in variants]
     panels = []
@@ -311,6 +319,8 @@ def render_html(res: ExperimentResult, figs: list[Figure]) -> str:
         hl: list[_HighlightRow] = []
         if s.pareto is not None:
             hl += [_HighlightRow.of(f"SARSOP λ = {rate_label(b.lam)}", b) for b in s.pareto.highlight]
+            hl += [_HighlightRow.of(f"SARSOP inside the flight rules λ = {rate_label(b.lam)}", b)
+                   for b in s.pareto.highlight_rules]
             for best in s.pareto.best_conops:
                 p, q = best.by_pooled, best.by_paper
                 hl.append(_HighlightRow.of(f"best ConOps {best.variant} by pooled error (T_biotic "

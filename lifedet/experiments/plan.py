@@ -82,7 +82,7 @@ class Row:
 
     section: str  # "pareto" | "offnominal"
     pairing: str  # Pairing.key
-    method: str  # "sarsop" | "conops"
+    method: str  # "sarsop" | "sarsop-rules" (planned inside the flight rules) | "conops"
     variant: str  # the ConOps variant; "" for SARSOP
     lam: float | None  # λ of the policy; None for the ConOps
     t_biotic: float | None  # ConOps thresholds; None for SARSOP
@@ -128,17 +128,25 @@ class Plan:
     solves: dict[str, SolveJob] = field(default_factory=dict)  # by key
     runs: dict[str, RunJob] = field(default_factory=dict)  # by key
     rows: list[Row] = field(default_factory=list)
-    models: dict[tuple, tuple[str, str]] = field(default_factory=dict)  # (pairing, λ, rate) -> (text, fingerprint)
+    models: dict[tuple, tuple[str, str]] = field(default_factory=dict)  # (pairing, λ, rate, ruled) -> (text, fingerprint)
     hashes: dict[str, str] = field(default_factory=dict)  # policy path -> policy_hash
 
-    def effective(self, prep: Prepared, lam: float | None, rate: float | None) -> tuple[str, str]:
-        """(mission text, model fingerprint) at λ and accumulation rate (None: the file's)."""
-        k = (prep.pairing.key, lam, rate)
+    def effective(self, prep: Prepared, lam: float | None, rate: float | None,
+                  ruled: bool = False) -> tuple[str, str]:
+        """(mission text, model fingerprint) at λ and accumulation rate (None: the file's),
+        inside the configuration's flight rules when `ruled`."""
+        k = (prep.pairing.key, lam, rate, ruled)
         if k not in self.models:
             from lifedet.model import build_model
 
             m = prep.mission.with_overrides(lam=lam, accumulation_rate=None if rate is None or
                                             same(rate, prep.nominal_rate) else rate)
+            if ruled:
+                from lifedet.rules import from_dict
+
+                if self.cfg.rules is None:
+                    raise ValueError("a ruled solve needs Config.rules")
+                m = m.with_rules(from_dict(self.cfg.rules), origin="experiment --rules-from")
             self.models[k] = (m.text, build_model(m, likelihoods=prep.likelihoods).fingerprint)
         return self.models[k]
 
@@ -149,31 +157,32 @@ class Plan:
             self.hashes[path] = policy_hash(AlphaVectorPolicy.load(path))
         return self.hashes[path]
 
-    def _solve_job(self, prep: Prepared, lam: float, rate: float | None) -> SolveJob:
-        text, fp = self.effective(prep, lam, rate)
+    def _solve_job(self, prep: Prepared, lam: float, rate: float | None, ruled: bool = False) -> SolveJob:
+        text, fp = self.effective(prep, lam, rate, ruled)
+        precision = self.cfg.rules_precision if ruled else self.cfg.precision
         key = cache_key({"v": EXPERIMENT_VERSION, "solver": SOLVER, "model": fp,
-                         "precision": self.cfg.precision, "timeout": self.cfg.timeout, "seed": 0})
+                         "precision": precision, "timeout": self.cfg.timeout, "seed": 0})
         return SolveJob(key=key, path=str(self.cache / "policies" / f"{key}.npz"), mission_text=text,
                         source=prep.mission.source, likelihoods=prep.likelihoods,
-                        precision=self.cfg.precision, timeout=self.cfg.timeout)
+                        precision=precision, timeout=self.cfg.timeout)
 
-    def policy_path(self, prep: Prepared, lam: float, rate: float | None) -> str:
+    def policy_path(self, prep: Prepared, lam: float, rate: float | None, ruled: bool = False) -> str:
         """The cache path of the policy for (λ, rate), whether or not it is registered."""
-        return self._solve_job(prep, lam, rate).path
+        return self._solve_job(prep, lam, rate, ruled).path
 
-    def policy(self, prep: Prepared, lam: float, rate: float | None) -> str:
+    def policy(self, prep: Prepared, lam: float, rate: float | None, ruled: bool = False) -> str:
         """Register the solve of (λ, rate); returns the policy's cache path."""
-        job = self._solve_job(prep, lam, rate)
+        job = self._solve_job(prep, lam, rate, ruled)
         self.solves.setdefault(job.key, job)
         return job.path
 
     def run(self, prep: Prepared, controller: Controller, section: str, *, lam: float | None = None,
             solve_rate: float | None = None, env_rate: float | None = None,
-            policy_mode: str = "") -> None:
+            policy_mode: str = "", ruled: bool = False) -> None:
         """Register a rollout and its row; a `PolicySpec` needs its policy solved already.
         `lam`, `solve_rate`: the planning model's (None: the file's); `env_rate`: the true
-        accumulation rate (None: the model's)."""
-        text, fp = self.effective(prep, lam, solve_rate)
+        accumulation rate (None: the model's); `ruled`: the policy was planned inside the rules."""
+        text, fp = self.effective(prep, lam, solve_rate, ruled)
         if isinstance(controller, PolicySpec):
             ctrl_id: dict = {"policy": self.policy_id(controller.path)}
         else:
@@ -195,7 +204,8 @@ class Plan:
         policy = isinstance(controller, PolicySpec)
         conops = controller if isinstance(controller, ConopsSpec) else None
         self.rows.append(Row(
-            section=section, pairing=prep.pairing.key, method="sarsop" if policy else "conops",
+            section=section, pairing=prep.pairing.key,
+            method=("sarsop-rules" if ruled else "sarsop") if policy else "conops",
             variant=conops.variant if conops else "", lam=lam,
             t_biotic=conops.t_biotic if conops else None,
             t_abiotic=conops.t_abiotic if conops else None, policy_mode=policy_mode,
@@ -216,6 +226,8 @@ def pareto_policies(plan: Plan) -> None:
         if prep.pairing.pareto:
             for lam in plan.cfg.lambdas:
                 plan.policy(prep, lam, None)
+                if plan.cfg.rules is not None:
+                    plan.policy(prep, lam, None, ruled=True)
 
 
 def offnominal_policies(plan: Plan) -> None:
@@ -235,6 +247,9 @@ def pareto_runs(plan: Plan) -> None:
         for lam in cfg.lambdas:
             plan.run(prep, PolicySpec(plan.policy(prep, lam, None)), "pareto", lam=lam,
                      policy_mode="nominal")
+            if cfg.rules is not None:
+                plan.run(prep, PolicySpec(plan.policy(prep, lam, None, ruled=True)), "pareto", lam=lam,
+                         policy_mode="nominal", ruled=True)
         for variant in prep.pairing.conops_variants:
             for tb in cfg.t_biotic:
                 for ta in cfg.t_abiotic:

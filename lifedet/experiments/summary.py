@@ -124,6 +124,7 @@ class ParetoSummary:
     best_conops: tuple[Best, ...]  # per ConOps variant
     best_sarsop: Best
     throughput: Throughput | None = None
+    highlight_rules: tuple[Brief, ...] = ()  # the sweep inside the flight rules, at Config.highlight
 
     def to_dict(self) -> dict:
         d = {"highlight": {rate_label(b.lam): b.to_dict() for b in self.highlight},
@@ -132,6 +133,8 @@ class ParetoSummary:
              "best_sarsop": self.best_sarsop.to_dict()}
         if self.throughput is not None:
             d["throughput"] = self.throughput.to_dict()
+        if self.highlight_rules:  # only with --rules-from (results.json of a plain sweep unchanged)
+            d["highlight_rules"] = {rate_label(b.lam): b.to_dict() for b in self.highlight_rules}
         return d
 
 
@@ -250,6 +253,7 @@ def summarise(cfg: Config, rows: Iterable[ResultRow]) -> Summary:
     for p in cfg.pairings:
         mine = [r for r in rows if r.pairing == p.key]
         sweep = [r for r in mine if r.section == "pareto" and r.method == "sarsop"]
+        ruled = [r for r in mine if r.section == "pareto" and r.method == "sarsop-rules"]
         pareto = None
         if sweep:
             highlight = {rate_label(lam): Brief.of(r) for lam in cfg.highlight
@@ -265,7 +269,8 @@ def summarise(cfg: Config, rows: Iterable[ResultRow]) -> Summary:
                 highlight=tuple(highlight.values()),
                 no_declarations=tuple(r.lam for r in sweep if r.metrics.declarations == 0),
                 best_conops=tuple(best.values()), best_sarsop=_best(sweep),
-                throughput=throughput(sweep, grid_all, cfg.highlight))
+                throughput=throughput(sweep, grid_all, cfg.highlight),
+                highlight_rules=tuple(Brief.of(r) for lam in cfg.highlight for r in ruled if same(r.lam, lam)))
         off = [r for r in mine if r.section == "offnominal"]
         out.append(PairingSummary(key=p.key, label=p.label, planning=p.planning,
                                   truth=p.truth or "(its own CPDs)", continuous=p.continuous,
@@ -383,6 +388,9 @@ def format_summary(res: ExperimentResult) -> str:
                 lines.append(f"  SARSOP λ={rate_label(b.lam):<6} pooled FNR {pct(b.fnr)}, FPR "
                              f"{pct(b.fpr)}; paper FNR {pct(b.paper_fnr)}, FPR {pct(b.paper_fpr)} "
                              f"(package counter {pct(b.paper_fpr_package)})")
+            for b in s.pareto.highlight_rules:
+                lines.append(f"  SARSOP inside the rules λ={rate_label(b.lam):<6} pooled FNR {pct(b.fnr)}, FPR "
+                             f"{pct(b.fpr)}; {b.declarations_per_episode:.2f} declarations per episode")
             for best in s.pareto.best_conops:
                 p, q = best.by_pooled, best.by_paper
                 lines.append(f"  best ConOps {best.variant}: by pooled (T_b {p.t_biotic:g}, T_a "

@@ -261,3 +261,43 @@ def test_ctrl_c_stops_the_workers_and_keeps_the_finished_jobs(tmp_path):
     assert done and len(done) < 2 * 61 and not list(policies.glob(".*"))  # no temporary left
     for p in done:
         AlphaVectorPolicy.load(p)
+
+
+def test_pareto_inside_the_rules_draws_a_second_front(tmp_path):
+    """`experiment pareto --rules-from`: the sweep is solved a second time inside the rules;
+    those policies obey them at every belief of a fine grid (read from their regions), their
+    rows and front appear beside the unconstrained sweep's, and the plain rows are the same
+    runs as without rules."""
+    import numpy as np
+
+    from lifedet.policy import AlphaVectorPolicy
+    from verify.specs import open_specs, rules_from_specs
+
+    m = E.tiny_config().pairings[0]
+    from lifedet import mission as M
+
+    mission = M.load()
+    table = rules_from_specs(open_specs("specs"), {x.name: x.declares for x in mission.declarations},
+                             mission.hidden_states).table
+    pair = (E.Pairing("consistent", "default", m.planning, conops_variants=("algorithm1",)),)
+    cfg = E.tiny_config(lambdas=(0.935,), highlight=(0.935,), alpha_lambda=0.935, rates=(0.03,),
+                        episodes=100, steps=30, pairings=pair, rules=dict(table), rules_precision=5e-2)
+    res = E.run("pareto", cfg, tmp_path, jobs=1, quiet=True)
+    ruled = [r for r in res.rows if r.method == "sarsop-rules"]
+    plain = [r for r in res.rows if r.method == "sarsop"]
+    assert len(ruled) == len(plain) == 1 and ruled[0].model_fingerprint != plain[0].model_fingerprint
+    policies = [AlphaVectorPolicy.load(p) for p in (tmp_path / ".cache" / "policies").glob("*.npz")]
+    inside = [p for p in policies if "[rules]" in p.mission_toml]
+    assert len(inside) == 1 and len(policies) == 2
+    pol = inside[0]
+    b = np.linspace(0.0, 1.0, 2001)
+    xx, bb = np.meshgrid(np.arange(pol.n_volumes), b, indexing="ij")
+    acts = np.asarray(pol.action_names)[pol.regions.actions(xx.ravel(), bb.ravel())]
+    assert not ((acts == "declare-biotic") & (bb.ravel() < 0.95)).any()
+    assert not ((acts == "declare-abiotic") & (bb.ravel() > 0.05)).any()
+    assert not np.isin(acts[np.isclose(bb.ravel(), 0.1)], ["declare-biotic", "declare-abiotic"]).any()
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert "0.935" in data["summary"]["pairings"]["consistent"]["highlight_rules"]
+    assert "inside the flight rules" in (tmp_path / "pareto-consistent.svg").read_text()
+    assert "inside the flight rules" in (tmp_path / "index.html").read_text()
+    assert "SARSOP inside the rules" in E.format_summary(res)
