@@ -153,7 +153,9 @@ def write_figures(res: ExperimentResult, plan: Plan) -> list[Figure]:
                                "Pooled FNR + FPR against declarations per episode (left) and "
                                "volume per declaration (right) for every λ of the sweep and every "
                                "ConOps threshold pair; ringed: the non-dominated points (no other "
-                               "run has lower error and better throughput)."))
+                               "run has lower error and better throughput)."
+                               + (" Green triangles: the sweep solved inside the flight rules (not "
+                                  "part of the ringed set)." if ruled else "")))
         pols = {lam: AlphaVectorPolicy.load(plan.policy_path(prep, lam, None)) for lam in cfg.highlight}
         maps = []
         beliefs = np.linspace(0.0, 1.0, 501)
