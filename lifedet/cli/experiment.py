@@ -50,6 +50,14 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+FILES = ("runs.csv", "results.json", "index.html")  # beside the figures (named per pairing)
+
+
+def derived_paths(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The files the experiment writes in --out (an input among them is refused before the run)."""
+    return {f"--out ({f})": os.path.join(args.out, f) for f in FILES}, {}
+
+
 def run(args: argparse.Namespace) -> int:
     from lifedet import experiments as E
     from lifedet.errors import InputError
