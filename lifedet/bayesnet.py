@@ -80,7 +80,7 @@ def instrument_likelihoods(mission: "Mission", net=None) -> tuple[np.ndarray, ..
     hidden = index[mission.hidden_node]
     out = []
     for inst in mission.instruments:
-        want = list(inst.observes) + [mission.hidden_node]
+        want = [*inst.observes, str(mission.hidden_node)]
         ours = joint(mission, want).reshape(-1, len(mission.hidden_states))
         ids = [index[o] for o in inst.observes] + [hidden]
         with warnings.catch_warnings():
@@ -102,15 +102,15 @@ def joint(mission: "Mission", want: list[str]) -> np.ndarray:
     need: set[str] = set()
     todo = list(want)
     while todo:
-        n = todo.pop()
-        if n not in need:
-            need.add(n)
-            todo.extend(mission.nodes[n].parents)
+        name = todo.pop()
+        if name not in need:
+            need.add(name)
+            todo.extend(mission.nodes[name].parents)
     label = {name: i for i, name in enumerate(mission.nodes)}
     args: list = []
-    for name, n in mission.nodes.items():  # the mission's order: a fixed expression
+    for name, node in mission.nodes.items():  # the mission's order: a fixed expression
         if name in need:
-            args += [np.asarray(n.cpd, dtype=np.float64), [label[p] for p in n.parents] + [label[name]]]
+            args += [np.asarray(node.cpd, dtype=np.float64), [label[p] for p in node.parents] + [label[name]]]
     return np.einsum(*args, [label[w] for w in want], optimize=False)
 
 

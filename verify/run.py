@@ -92,18 +92,20 @@ def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: in
 def report_policy(case, specs, *, strict: bool = False, simulate: bool = False,
                   simulation: dict | None = None, baseline=None, command: str = "",
                   selfcheck: bool = True, verified: Report | None = None, executor: dict | None = None,
-                  study=None, baseline_verified: Report | None = None):
+                  study=None, baseline_verified: Report | None = None, second_opinion: str | None = None):
     """Verify `case` against `specs` (unless `verified` is given), run the tool self-check,
     optionally simulate and compare with a `baseline` case (verified against the same specs,
     unless `baseline_verified` is its report; simulated too when the two plan under different
     rules, for the cost of the rules);
-    `study` (`lifedet.experiments.study.report_section`) adds the robustness section; returns
-    (`verify.html.Inputs`, rendered HTML)."""
+    `study` (`lifedet.experiments.study.report_section`) adds the robustness section;
+    `second_opinion="storm"`: Storm re-computes the policy's proved intervals (`verify_policy`);
+    returns (`verify.html.Inputs`, rendered HTML)."""
     from verify import html as H
     from verify import selfcheck as SC
 
     t0 = time.perf_counter()
-    rep = verified if verified is not None else verify_policy(case, specs, strict=strict)
+    rep = verified if verified is not None else verify_policy(case, specs, strict=strict,
+                                                              second_opinion=second_opinion)
     timings: dict[str, float] = {}
     sc = None
     if selfcheck:

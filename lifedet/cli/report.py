@@ -44,6 +44,10 @@ def register(sub) -> None:
     input_arg(p, "--study", metavar="DIR", default=None,
                    help="add the section 'Robustness to expert uncertainty' from a "
                         "`lifedet study robustness --out DIR` folder")
+    p.add_argument("--second-opinion", choices=("storm",), default=None,
+                   help="storm: Storm re-computes every proved interval on the same abstraction, "
+                        "shown in the tool-confidence section (a disagreement: TOOL CHECK FAILED, "
+                        "exit 3; needs pip install 'lifedet[storm]')")
     p.add_argument("--no-selfcheck", action="store_true",
                    help="skip the tool-confidence check on seeded defects (the page says so)")
     p.set_defaults(func=run)
@@ -91,6 +95,13 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.policy}: file not found (expected a policy .npz)")
     if args.simulate and args.simulation:
         raise InputError("--simulate and --simulation: give one of them")
+    if args.second_opinion == "storm":
+        from verify.storm import StormMissing, load_stormpy
+
+        try:
+            load_stormpy()
+        except StormMissing as e:
+            raise InputError(f"--second-opinion storm: {e}") from None
     sim = load_simulation(args.simulation) if args.simulation else None
     out = Path(args.output) if args.output else default_output(args.policy)
     from lifedet.cli.common import flagged
@@ -118,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         inp, html = report_policy(case, specs, strict=args.strict, simulate=args.simulate, simulation=sim,
                                   baseline=baseline, command=H.command_line(),
-                                  selfcheck=not args.no_selfcheck, executor=executor, study=study)
+                                  selfcheck=not args.no_selfcheck, executor=executor, study=study,
+                                  second_opinion=args.second_opinion)
     except BaselineError as e:  # the baseline is at fault, not the spec file its message names
         raise InputError(f"--baseline {args.baseline}: {e}") from None
     write_text(out, html)

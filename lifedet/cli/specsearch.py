@@ -20,8 +20,9 @@ candidate, and the note of each result names every candidate it tried.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 # which way λ moves a failing property of each kind (+1 raise: fewer wrong or premature
 # declarations; -1 lower: faster declarations); kinds absent here give no direction

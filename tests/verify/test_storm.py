@@ -73,6 +73,14 @@ def test_without_stormpy_the_flag_exits_2_with_the_install_command(monkeypatch, 
     assert "--second-opinion storm" in err and "pip install 'lifedet[storm]'" in err
 
 
+def test_report_without_stormpy_exits_2_too(monkeypatch, capsys, tmp_path):
+    monkeypatch.setitem(sys.modules, "stormpy", None)
+    code = main(["report", str(POLICIES / "orbilander-lambda-0.72.npz"), "--second-opinion", "storm",
+                 "-o", str(tmp_path / "r.html")])
+    assert code == 2 and "pip install 'lifedet[storm]'" in capsys.readouterr().err
+    assert not (tmp_path / "r.html").exists()
+
+
 # -- the small models: exact arithmetic, no tolerance -----------------------------------------
 
 
@@ -254,6 +262,31 @@ def test_lambda_072_agrees_on_every_interval_and_the_report_shows_it(tmp_path, c
     tool = page[page.index('id="tool"'):page.index('id="provenance"')]
     assert "Second opinion: Storm" in tool and "Every proved interval contains Storm" in tool
     assert all(i in tool for i in want)
+
+
+@needs_storm
+def test_report_second_opinion_shows_storm_and_a_disagreement_fails_the_tool_check(monkeypatch, tmp_path, capsys):
+    """`lifedet report --second-opinion storm`: the page a board signs carries Storm's numbers;
+    an engine that under-states its bounds makes the banner TOOL CHECK FAILED and the exit 3."""
+    specs = tmp_path / "specs.toml"
+    specs.write_text('[[property]]\nid = "mis"\nkind = "misclassification_bound"\nscope = "reachable"\n'
+                     'severity = "major"\nepsilon = 0.05\ndescription = "d"\n')
+    pol = str(POLICIES / "orbilander-lambda-0.72.npz")
+    assert main(["report", pol, str(specs), "--second-opinion", "storm", "--no-selfcheck",
+                 "-o", str(tmp_path / "ok.html")]) == 0
+    page = (tmp_path / "ok.html").read_text()
+    assert "Second opinion: Storm" in page and "Every proved interval contains Storm" in page
+    real = IV.unbounded
+
+    def halved(*args, **kw):
+        b = real(*args, **kw)
+        return IV.Bounds(b.lower * 0.5, b.upper * 0.5, b.iterations, b.converged)
+
+    monkeypatch.setattr(IV, "unbounded", halved)
+    assert main(["report", pol, str(specs), "--second-opinion", "storm", "--no-selfcheck",
+                 "-o", str(tmp_path / "bad.html")]) == 3
+    assert "TOOL CHECK FAILED" in (tmp_path / "bad.html").read_text()
+    capsys.readouterr()
 
 
 @needs_storm

@@ -7,7 +7,6 @@ import json
 from types import SimpleNamespace
 
 import numpy as np
-import pytest
 
 from lifedet.cli import main
 from lifedet.cli import specsearch as S
