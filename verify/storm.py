@@ -87,7 +87,7 @@ from lifedet.policy import AlphaVectorPolicy
 from verify.abstraction import iteration as IV
 from verify.abstraction.counter import counter_product
 from verify.abstraction.graph import _ranges
-from verify.subject import Scope, Subject, mask_digest, threshold_margin
+from verify.subject import Scope, Subject, mask_digest
 
 INSTALL = "pip install 'lifedet[storm]'  (or: pip install 'stormpy>=2.0,<2.1')"
 PRECISION = 1e-12  # relative precision of Storm's sound value iteration (unbounded values)
@@ -670,18 +670,10 @@ def _event(s: Subject, prop):
 
         mp = min_posterior(s, prop)
 
-        def below(ab, active, surely: bool):
-            part = ab.partition
-            y = m.declares[part.action]
-            out = np.zeros(part.n_cells, dtype=bool)
-            for cls, t in mp.items():
-                lt = math.log(t) - math.log1p(-t) if 0 < t < 1 else (-math.inf if t <= 0 else math.inf)
-                mg = float(threshold_margin(lt)) if math.isfinite(lt) else 0.0
-                if cls == 1:
-                    out |= (y == 1) & ((part.hi <= lt - mg) if surely else (part.lo < lt + mg))
-                elif cls == 0:
-                    out |= (y == 0) & ((part.lo >= -lt + mg) if surely else (part.hi > -lt - mg))
-            return out
+        def below(ab, active, surely: bool):  # the checker's own masks (exact)
+            from verify.properties.confidence import below_threshold_masks
+
+            return below_threshold_masks(ab.partition, m.declares, mp)[0 if surely else 1]
 
         return plain_event(m, lambda ab, active: below(ab, active, True),
                            lambda ab, active: below(ab, active, False))

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from fractions import Fraction
 from functools import cached_property
 
 import numpy as np
@@ -23,18 +24,13 @@ from verify.abstraction.cells import Partition, Resolution, build_partition
 from verify.abstraction.graph import Abstraction, build_abstraction, outcome_groups, same_but_kernel, with_kernel
 from verify.abstraction.iteration import levels as sweep_order
 from verify.abstraction.reach import reach_backward, reach_forward
+from verify.arithmetic import logit_bracket
 from verify.regions.exact import ExactRegions, certify
 
 
 def mask_digest(mask: np.ndarray) -> str:
     """A short key for a cell mask (results computed for a mask are shared by that key)."""
     return hashlib.sha256(np.packbits(mask).tobytes()).hexdigest()
-
-
-def threshold_margin(lt):
-    """How far the float log-odds of a belief threshold may be from the real one (1e-12
-    relative: the float logit of a float threshold is accurate to a few ulps)."""
-    return 1e-12 * np.maximum(1.0, np.abs(lt))
 
 
 class Scope(str, Enum):
@@ -93,10 +89,9 @@ class Subject:
             r = self.budget.resolution
             res = Resolution(r.spacing / 2 ** refine, r.half_width, r.outer_spacing / 2 ** refine,
                              r.outer_limit, r.refine_levels)
-            # each threshold cut three times: at its float log-odds and THRESHOLD_MARGIN either
-            # side, so the cells beyond the margins are surely on one side of the real value
-            lt = np.array([np.log(t) - np.log1p(-t) for t in self.thresholds if 0 < t < 1])
-            thr = np.concatenate([lt, lt - threshold_margin(lt), lt + threshold_margin(lt)])
+            # each threshold cut at the two doubles that bracket its exact log-odds: every other
+            # cell lies wholly on one side of it (`properties.confidence.below_threshold_masks`)
+            thr = np.array([d for t in self.thresholds if 0 < t < 1 for d in logit_bracket(Fraction(t))])
             sp = {k: np.array(v) for k, v in (splits or {}).items()}
             t = time.perf_counter()
             self._partitions[key] = build_partition(self.policy, self.regions, self.model.prior, res, thr, sp)

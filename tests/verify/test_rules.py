@@ -5,6 +5,7 @@ below the threshold is caught."""
 from __future__ import annotations
 
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -164,3 +165,69 @@ def test_the_report_says_what_the_rules_cost(ruled, tmp_path):
     # without a baseline, or with one planned under the same rules, there is no such section
     _, same = report_policy(case, specs, simulation=sim, baseline=case, selfcheck=False)
     assert 'id="rules-cost"' not in same
+
+
+def test_a_declaration_a_few_ulps_below_the_threshold_is_a_bad_cell(ruled):
+    """A threshold 100 ulps above the point where the policy starts declaring biotic (3e-14
+    in log-odds, inside the 1e-12 margin the first version left around a float threshold,
+    whose cells the search skipped: a policy declaring biotic from 100 ulps below 0.95 was
+    PROVED in scope resets). The exact masks mark the declaring cells between the breakpoint
+    and the threshold as bad, every member below it; at the breakpoint itself, none."""
+    from fractions import Fraction
+
+    from verify.properties.confidence import below_threshold_masks, thresholds_declaration_confidence
+    from verify.subject import Subject
+
+    mission, model, policy = ruled
+    bio = model.action_index("declare-biotic")
+    s = Subject(model, policy, mission)
+    vr = s.regions.volumes[0]
+    k = next(i for i, r in enumerate(vr.open_row) if policy.action[r] == bio)  # the first biotic interval
+    b_star = vr.points[k]  # exact: where declaring biotic starts at volume 0
+    for T, bad in ((float(b_star), False), (float(np.nextafter(float(b_star), 1)), None)):
+        t = T
+        for _ in range(100 if bad is None else 0):
+            t = float(np.nextafter(t, 1))
+        mp = {1: t}
+        spec = SimpleNamespace(params={"min_posterior": {"biotic": t}})
+        part = Subject(model, policy, mission, thresholds=thresholds_declaration_confidence(spec)).partition()
+        sure, poss = below_threshold_masks(part, model.declares, mp)
+        flagged = np.flatnonzero(poss & (part.volume == 0))
+        if bad is None:  # 100 ulps above: the cells from b* up to t declare below it
+            lt = np.log(t / (1 - t))
+            strad = poss & ~sure
+            assert len(flagged) >= 2 and not (sure & ~poss).any()
+            for c in np.flatnonzero(strad):  # only t's own gap
+                assert part.lo[c] <= lt <= part.hi[c], (part.describe(int(c)), repr(lt))
+            assert all(part.action[c] == bio for c in flagged)
+            assert all(_top_member(part, int(c)) < _dec(t) for c in np.flatnonzero(sure & (part.volume == 0)))
+            assert all(abs(part.hi[c] - np.log(t / (1 - t))) < 1e-12 * abs(np.log(t / (1 - t))) + 1e-15
+                       for c in flagged if part.hi[c] < np.inf)  # inside the old margin
+        else:  # at the double nearest b*: a flagged cell declares, and holds members below t
+            assert all(part.action[c] == bio and part.lo[c] < np.log(t / (1 - t)) for c in flagged)
+            assert all(_top_member(part, int(c)) < _dec(t) for c in np.flatnonzero(sure & (part.volume == 0)))
+
+
+def _top_member(part, c: int):
+    """The supremum of a cell's members as a 60-digit decimal (independent of the verifier's
+    arithmetic): its exact breakpoint for a cell below one, else expit of its upper end."""
+    from decimal import Decimal, localcontext
+
+    from verify.abstraction.cells import CellKind
+
+    if int(part.kind[c]) in (CellKind.SLIVER_BELOW, CellKind.SLIVER_BETWEEN):
+        b = part.exact_points[c + 1]
+        return Decimal(b.numerator) / Decimal(b.denominator)
+    if int(part.kind[c]) == CellKind.BREAKPOINT:
+        b = part.exact_points[c]
+        return Decimal(b.numerator) / Decimal(b.denominator)
+    with localcontext() as ctx:
+        ctx.prec = 60
+        hi = float(part.hi[c])
+        return Decimal(1) if hi == float("inf") else 1 / (1 + (-Decimal(hi)).exp())
+
+
+def _dec(t: float):
+    from decimal import Decimal
+
+    return Decimal(t)  # a double's exact value
