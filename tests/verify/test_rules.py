@@ -173,7 +173,6 @@ def test_a_declaration_a_few_ulps_below_the_threshold_is_a_bad_cell(ruled):
     whose cells the search skipped: a policy declaring biotic from 100 ulps below 0.95 was
     PROVED in scope resets). The exact masks mark the declaring cells between the breakpoint
     and the threshold as bad, every member below it; at the breakpoint itself, none."""
-    from fractions import Fraction
 
     from verify.properties.confidence import below_threshold_masks, thresholds_declaration_confidence
     from verify.subject import Subject
