@@ -97,7 +97,7 @@ def test_solve_specs_on_the_default_mission(tmp_path, capsys):
     probability 5.3e-4 at λ 0.72, 4.1e-4 at 0.8, 2.2e-4 at 0.9 (proved bounds): a limit of 3e-4
     must make the search raise λ until an independent `lifedet verify` of the written file
     proves it, with a failing candidate within the tolerance below. Mean steps grow with λ
-    (3.12 at 0.72, 3.14 at 0.8): a limit of 3.13 on them as well leaves no λ that passes."""
+    (3.12 at 0.72, 3.14 at 0.8): a limit of 3.10 on them as well fails at once both ways."""
     spec = tmp_path / "tight.toml"
     spec.write_text(SPEC.format(eps=3e-4, steps=50))
     out = tmp_path / "p.npz"
@@ -110,11 +110,13 @@ def test_solve_specs_on_the_default_mission(tmp_path, capsys):
     assert below, lams
     assert main(["verify", str(out), str(spec)]) == 0  # the file, read back, proves it
     capsys.readouterr()
-    # nothing passes: fewer errors need a larger λ, fewer steps a smaller one
-    spec.write_text(SPEC.format(eps=3e-4, steps=3.13))
+    # nothing passes: at λ 0.72 fewer errors need a larger λ and fewer steps (3.12 > 3.10) a
+    # smaller one (the search between two such candidates: the synthetic tests above)
+    spec.write_text(SPEC.format(eps=3e-4, steps=3.10))
     code = main(["solve", "--precision", "1e-3", "--specs", str(spec), "-o", str(out), "--json", "--quiet"])
     s = json.loads(capsys.readouterr().out)
-    assert code == 1 and not s["found"] and len(s["blocking"]) == 1 and "no λ on this reward" in s["why"]
+    assert code == 1 and not s["found"] and len(s["blocking"]) == 2 and "opposite" in s["why"]
+    assert [c["lambda"] for c in s["candidates"]] == [0.72]
     assert main(["solve", "--precision", "1e-3", "--specs", str(spec), "-o", str(out)]) == 1  # the terminal form
     assert f"{s['blocking'][0]}: P(the first declaration" in capsys.readouterr().out
     assert main(["verify", str(out), str(spec)]) == 1  # the closest candidate, written, fails as said
