@@ -147,7 +147,18 @@ def search_specs(args: argparse.Namespace, mission) -> int:
               f"properties of {args.specs} (each candidate solved and verified)", file=sys.stderr, flush=True)
     evaluate = specsearch.evaluator(mission, specs, solver=args.solver, precision=args.precision,
                                     timeout=args.timeout, seed=args.seed, strict=args.strict)
-    res = specsearch.search(evaluate, mission.reward.lam, stream=None if args.quiet else sys.stderr)
+    try:
+        res = specsearch.search(evaluate, mission.reward.lam, stream=None if args.quiet else sys.stderr)
+    except specsearch.Interrupted as e:  # Ctrl-C: keep what the search has, say which it is
+        if e.best is not None:
+            e.best.case.policy.save(args.output)
+            what = (f"the best verified candidate so far, λ = {e.best.lam:g} "
+                    f"({'passes' if e.best.passes else 'fails: ' + ', '.join(e.best.blocking)})")
+        else:
+            e.policy.save(args.output)
+            what = f"the interrupted solve of λ = {e.lam:g}, marked stop_reason \"interrupted\" (not verified)"
+        print(f"lifedet: interrupted while solving λ = {e.lam:g}: wrote {what} to {args.output}", file=sys.stderr)
+        return ExitCode.INTERRUPTED
     best = res.best
     best.case.policy.save(args.output)
     sol = best.solution

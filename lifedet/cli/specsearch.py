@@ -36,6 +36,15 @@ TOLERANCE = 0.005  # bisection stops when the bracket is this narrow
 MAX_CANDIDATES = 12
 
 
+class Interrupted(Exception):
+    """Ctrl-C during a candidate's solve: the search stops; `policy` is that solve's best so far
+    (marked interrupted), `best` the best verified candidate before it (None: the first)."""
+
+    def __init__(self, lam: float, policy, best: "Candidate | None" = None):
+        super().__init__(f"interrupted while solving λ = {lam:g}")
+        self.lam, self.policy, self.best = lam, policy, best
+
+
 @dataclass
 class Candidate:
     """One λ tried: its policy (an opened `PolicyCase`), its solution and its verdicts."""
@@ -106,6 +115,7 @@ def evaluator(mission, specs, *, solver: str, precision: float | None, timeout: 
     from lifedet import solvers
     from lifedet.model import build_model
     from lifedet.policy import in_memory
+    from lifedet.vocab import StopReason
     from verify.run import verify_policy
 
     def evaluate(lam: float) -> Candidate:
@@ -113,6 +123,8 @@ def evaluator(mission, specs, *, solver: str, precision: float | None, timeout: 
         m = mission.with_overrides(lam=lam)
         model = build_model(m)
         sol = solvers.run(model, solver, precision=precision, timeout=timeout, seed=seed)
+        if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: no verdict on a partial solve
+            raise Interrupted(lam, sol.to_policy(model, m))
         case = in_memory(sol.to_policy(model, m), m, model, f"<{label} λ = {lam:g}>")
         rep = verify_policy(case, specs, strict=strict)
         c = Candidate(lam, case, sol, rep, 0.0, tuple(r.prop.id for r in rep.rows if r.blocking))
@@ -136,7 +148,11 @@ def search(evaluate: Callable[[float], Candidate], lam0: float, *, lo: float = L
     def at(lam: float) -> Candidate:
         lam = round(min(max(lam, lo), hi), 4)
         if lam not in cache:
-            c = evaluate(lam)
+            try:
+                c = evaluate(lam)
+            except Interrupted as e:
+                e.best = min(tried, key=lambda c: c.score(lam0)) if tried else None
+                raise
             cache[lam] = c
             tried.append(c)
             if out is not None:

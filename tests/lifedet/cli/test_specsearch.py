@@ -127,3 +127,38 @@ def test_solve_specs_refuses_a_model_without_lambda(tmp_path, capsys):
     spec.write_text(SPEC.format(eps=0.2, steps=50))
     assert main(["solve", "--mission", "tiger", "--specs", str(spec), "-o", str(tmp_path / "p.npz")]) == 2
     assert "λ" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_the_search_and_keeps_the_best_verified_candidate(tmp_path, monkeypatch, capsys):
+    """A stop request during the second candidate's solve (as after Ctrl-C): exit 130, the first
+    candidate (verified, failing) is written and named; during the first: its partial solve,
+    marked interrupted."""
+    import contextlib
+
+    import lifedet.solvers.sarsop as sarsop
+    from lifedet.policy import AlphaVectorPolicy
+    from lifedet.solvers.interrupt import StopFlag
+
+    calls = []
+
+    @contextlib.contextmanager
+    def second_is_stopped():
+        calls.append(1)
+        flag = StopFlag()
+        flag.requested = len(calls) >= 2
+        yield flag
+
+    monkeypatch.setattr(sarsop, "stop_on_sigint", second_is_stopped)
+    spec = tmp_path / "tight.toml"
+    spec.write_text(SPEC.format(eps=3e-4, steps=50))
+    out = tmp_path / "p.npz"
+    assert main(["solve", "--precision", "1e-3", "--specs", str(spec), "-o", str(out), "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted while solving λ = 0.77" in err and "λ = 0.72 (fails: errors-0.0003)" in err
+    pol = AlphaVectorPolicy.load(out)
+    assert pol.solver["stop_reason"] != "interrupted" and "lambda = 0.72" in pol.mission_toml
+    calls.clear()
+    calls.append(1)  # the first solve is stopped now
+    assert main(["solve", "--precision", "1e-3", "--specs", str(spec), "-o", str(out), "--quiet"]) == 130
+    assert "not verified" in capsys.readouterr().err
+    assert AlphaVectorPolicy.load(out).solver["stop_reason"] == "interrupted"
