@@ -175,7 +175,7 @@ def search_specs(args: argparse.Namespace, mission) -> int:
     else:
         head = (f"λ = {best.lam:g} passes every property" if res.found else
                 f"no candidate passes; the closest, λ = {best.lam:g}, fails {', '.join(best.blocking) or 'under --strict'}")
-        print(f"{head} ({len(res.tried)} candidate{"s" if len(res.tried) != 1 else ""}; {res.why}); value at the start in "
+        print(f"{head} ({len(res.tried)} candidate{'s' if len(res.tried) != 1 else ''}; {res.why}); value at the start in "
               f"[{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; {len(sol.alpha)} alpha vectors -> {args.output}")
         for r in best.report.rows:
             if r.blocking:
