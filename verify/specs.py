@@ -309,6 +309,11 @@ class RuleDerivation:
     not_enforced: tuple[tuple[str, str], ...]  # (id, why)
 
 
+def mission_rules(specs, mission) -> RuleDerivation:
+    """`rules_from_specs` for a mission's declaration actions and hidden classes."""
+    return rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+
+
 def rules_from_specs(specs, declarations: dict[str, int], classes: tuple[str, ...]) -> RuleDerivation:
     """`declaration_confidence` → a minimum posterior per declaration action (the largest any
     property asks of that class), `evidence_before_declaration` → `min_outcomes_before_declaration`

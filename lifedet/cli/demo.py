@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     from verify import html as H
     from verify import report as R
     from verify.run import report_policy, simulate_for_report, verify_policy
-    from verify.specs import open_specs, rules_from_specs
+    from verify.specs import mission_rules, open_specs
 
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     elif mission.rules:  # the mission states its own rules: plan inside those
         ruled = mission
     else:
-        d = rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+        d = mission_rules(specs, mission)
         ruled = mission.with_rules(from_dict(d.table), origin="derived by `lifedet demo` from the shipped specs")
     lines = []
 

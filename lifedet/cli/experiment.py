@@ -96,9 +96,9 @@ def rules_table(specs_path: str) -> dict:
     (every shipped pairing plans with the same actions and classes; a pairing whose mission
     cannot take the table is refused when its model is built)."""
     from lifedet import mission as M
-    from verify.specs import open_specs, rules_from_specs
+    from verify.specs import mission_rules, open_specs
 
     specs = flagged("--rules-from", open_specs, specs_path)
     mission = M.load()
-    d = rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+    d = mission_rules(specs, mission)
     return dict(d.table)

@@ -116,13 +116,13 @@ def run(args: argparse.Namespace) -> int:
 
 def rules_from(specs_path: str, mission, quiet: bool = False):
     """The mission with the [rules] table `--rules-from SPECS` derives (`verify.specs.
-    rules_from_specs`), and a note on stderr of what became a rule and what is only checked."""
+    mission_rules`), and a note on stderr of what became a rule and what is only checked."""
     from lifedet.cli.common import flagged
     from lifedet.rules import from_dict
-    from verify.specs import open_specs, rules_from_specs
+    from verify.specs import mission_rules, open_specs
 
     specs = flagged("--rules-from", open_specs, specs_path)
-    d = rules_from_specs(specs, {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+    d = mission_rules(specs, mission)
     rules = from_dict(d.table)
     out = mission.with_rules(rules, origin=f"derived by `lifedet solve --rules-from {specs_path}`")
     if not quiet:

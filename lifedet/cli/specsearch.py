@@ -118,10 +118,12 @@ def evaluator(mission, specs, *, solver: str, precision: float | None, timeout: 
     from lifedet.vocab import StopReason
     from verify.run import verify_policy
 
+    likelihoods = build_model(mission).likelihoods  # λ changes no likelihood: built once
+
     def evaluate(lam: float) -> Candidate:
         t0 = time.perf_counter()
         m = mission.with_overrides(lam=lam)
-        model = build_model(m)
+        model = build_model(m, likelihoods=likelihoods)
         sol = solvers.run(model, solver, precision=precision, timeout=timeout, seed=seed)
         if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: no verdict on a partial solve
             raise Interrupted(lam, sol.to_policy(model, m))

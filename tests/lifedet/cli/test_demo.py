@@ -16,7 +16,7 @@ def test_demo_solves_inside_the_rules_verifies_and_reports(tmp_path, capsys):
     the shipped specs state, both verified; the report is on the rule-compliant one. A coarser
     root gap than the demo's default keeps the test short; the banner still follows from the
     proofs (the benchmark and the note record the default's)."""
-    from verify.specs import open_specs, rules_from_specs
+    from verify.specs import mission_rules, open_specs
 
     out = tmp_path / "reports" / "demo"
     assert main(["demo", "--out", str(out), "--rules-precision", "5e-2"]) == 0
@@ -32,7 +32,7 @@ def test_demo_solves_inside_the_rules_verifies_and_reports(tmp_path, capsys):
     from lifedet import mission as M
 
     mission = M.loads(policy.mission_toml, source="<policy>")
-    d = rules_from_specs(open_specs(), {x.name: x.declares for x in mission.declarations}, mission.hidden_states)
+    d = mission_rules(open_specs(), mission)
     assert mission.rules.as_dict() == d.table and not M.loads(base.mission_toml, source="<b>").rules
     report = json.loads((out / "verdicts.json").read_text())
     ids = {v["id"] for v in report["verdicts"]}

@@ -271,14 +271,13 @@ def test_pareto_inside_the_rules_draws_a_second_front(tmp_path):
     import numpy as np
 
     from lifedet.policy import AlphaVectorPolicy
-    from verify.specs import open_specs, rules_from_specs
+    from verify.specs import mission_rules, open_specs
 
     m = E.tiny_config().pairings[0]
     from lifedet import mission as M
 
     mission = M.load()
-    table = rules_from_specs(open_specs("specs"), {x.name: x.declares for x in mission.declarations},
-                             mission.hidden_states).table
+    table = mission_rules(open_specs("specs"), mission).table
     pair = (E.Pairing("consistent", "default", m.planning, conops_variants=("algorithm1",)),)
     cfg = E.tiny_config(lambdas=(0.935,), highlight=(0.935,), alpha_lambda=0.935, rates=(0.03,),
                         episodes=100, steps=30, pairings=pair, rules=dict(table), rules_precision=5e-2)
