@@ -14,6 +14,14 @@ Two variants (mission key `choices.conops`; `VARIANTS`):
   start of the previous step; the prior after a reset and at the start), and fall back to
   accumulation after a5 or when the next instrument does not fit.
 
+With `[resources]` (x is then a product state, `lifedet.observed`) Algorithm 1 reads the
+volume of x, and two steps extend it: in Phase 2 an instrument the battery cannot power
+(`model.powered`) is skipped like one that was never in the sequence, and at the age limit
+(the next run would lose the sample) it declares the more probable class (biotic on a tie at
+b = ½ is not possible: b ≥ ½ declares biotic) — a declaration that cannot be powered is not
+made, and the cycle goes on. Without resources these steps never fire. The authors' variant
+reads the volume of x and is otherwise unchanged (their code has no resources).
+
 Each variant is a controller for `lifedet.simulate.rollout` (vectorised, with per-episode state
 owned by the run) and has a scalar twin (`scalar()`) written as the plain state machine; the
 reference loop uses the twin, so the two implementations check each other.
@@ -43,6 +51,16 @@ class _Actions:
     declare_abiotic: int
     declare_biotic: int
     capacity: int
+    volume: np.ndarray  # (X,) volume of each observed state (x itself without resources)
+    powered: np.ndarray | None = None  # (A, X): the battery can power the action
+    age: np.ndarray | None = None  # (X,) sample age, with the age limit below
+    max_age: int = 0
+
+    def can(self, a: int, x: int) -> bool:
+        return self.powered is None or bool(self.powered[a, x])
+
+    def at_limit(self, x: int) -> bool:
+        return self.age is not None and int(self.age[x]) >= self.max_age
 
 
 def _actions(model: Model) -> _Actions:
@@ -52,8 +70,11 @@ def _actions(model: Model) -> _Actions:
                          "and two hidden classes")
     decl = {int(model.declares[a]): int(a) for a in np.flatnonzero(model.kind == ActionKind.DECLARE)}
     inst = tuple(int(a) for a in model.instruments)
+    sp = model.space
     return _Actions(instruments=inst, use=tuple(int(model.use[a]) for a in inst), accumulate=acc,
-                    declare_abiotic=decl[0], declare_biotic=decl[1], capacity=model.capacity)
+                    declare_abiotic=decl[0], declare_biotic=decl[1], capacity=model.capacity,
+                    volume=sp.volume, powered=model.powered,
+                    age=sp.age if sp.has_age else None, max_age=sp.n_age - 1)
 
 
 def _check_thresholds(t_biotic: float, t_abiotic: float) -> None:
@@ -103,20 +124,35 @@ class Algorithm1:
 
     def decide(self, s: _A1State, x: np.ndarray, b: np.ndarray) -> np.ndarray:
         A = self.acts
+        v = A.volume[x]
         a = np.full(len(x), A.accumulate, dtype=np.int64)
         checked = s.running & (s.nxt > 0)  # an instrument of this cycle has updated b
         bio = checked & (b >= self.t_biotic)
         abio = checked & ~bio & (b <= self.t_abiotic)
+        if A.age is not None:  # the next run would lose the sample: declare the likelier class
+            limit = checked & ~bio & ~abio & (A.age[x] >= A.max_age)
+            bio |= limit & (b >= 0.5)
+            abio |= limit & (b < 0.5)
+        if A.powered is not None:  # a declaration the battery cannot power is not made
+            bio &= A.powered[A.declare_biotic, x]
+            abio &= A.powered[A.declare_abiotic, x]
         a[bio], a[abio] = A.declare_biotic, A.declare_abiotic
         dec = bio | abio
         s.running[dec], s.nxt[dec] = False, 0
-        full = ~dec & ~s.running & (x >= A.capacity)
+        full = ~dec & ~s.running & (v >= A.capacity)
         s.running[full], s.nxt[full] = True, 0
         run = ~dec & s.running
         n_inst = len(A.instruments)
-        j = np.minimum(s.nxt, n_inst - 1)
         inst, use = np.asarray(A.instruments), np.asarray(A.use)
-        ok = run & (s.nxt < n_inst) & (use[j] <= x)
+        if A.powered is not None:  # skip the instruments the battery cannot power
+            for _ in range(n_inst):
+                j = np.minimum(s.nxt, n_inst - 1)
+                skip = run & (s.nxt < n_inst) & (use[j] <= v) & ~A.powered[inst[j], x]
+                if not skip.any():
+                    break
+                s.nxt[skip] += 1
+        j = np.minimum(s.nxt, n_inst - 1)
+        ok = run & (s.nxt < n_inst) & (use[j] <= v)
         a[ok] = inst[j[ok]]
         s.nxt[ok] += 1
         stop = run & ~ok  # sequence over or the next instrument does not fit: accumulate again
@@ -135,18 +171,25 @@ class Algorithm1Scalar:
 
     def act(self, x: int, b: float) -> int:
         A = self.c.acts
+        v = int(A.volume[x])
         if self.running and self.nxt > 0:  # Phase 4: decision after an update
-            if b >= self.c.t_biotic:
+            bio, abio = b >= self.c.t_biotic, b <= self.c.t_abiotic
+            if not (bio or abio) and A.at_limit(x):  # the age limit: the likelier class
+                bio, abio = b >= 0.5, b < 0.5
+            if bio and A.can(A.declare_biotic, x):
                 self.running, self.nxt = False, 0
                 return A.declare_biotic
-            if b <= self.c.t_abiotic:
+            if abio and A.can(A.declare_abiotic, x):
                 self.running, self.nxt = False, 0
                 return A.declare_abiotic
         if not self.running:  # Phase 1: accumulate to full
-            if x < A.capacity:
+            if v < A.capacity:
                 return A.accumulate
             self.running, self.nxt = True, 0
-        if self.nxt < len(A.instruments) and A.use[self.nxt] <= x:  # Phase 2: next instrument
+        while self.nxt < len(A.instruments) and A.use[self.nxt] <= v and \
+                not A.can(A.instruments[self.nxt], x):  # skip what the battery cannot power
+            self.nxt += 1
+        if self.nxt < len(A.instruments) and A.use[self.nxt] <= v:  # Phase 2: next instrument
             self.nxt += 1
             return A.instruments[self.nxt - 1]
         self.running, self.nxt = False, 0
@@ -196,13 +239,14 @@ class AuthorsConOps:
         abio = ~bio & (L <= self.t_abiotic)
         a[bio], a[abio] = A.declare_biotic, A.declare_abiotic
         dec = bio | abio
+        v = A.volume[x]
         mode = s.mode_acc.copy()
-        start = ~dec & mode & (x >= self.refill)  # else stay accumulating
+        start = ~dec & mode & (v >= self.refill)  # else stay accumulating
         a[start] = A.instruments[0]
         seq = ~dec & ~mode
         inst, use = np.asarray(A.instruments), np.asarray(A.use)
         j = np.minimum(s.prev, len(inst) - 1)  # a_{prev+1}, 0-based
-        ok = seq & (s.prev < self.sequence) & (use[j] < x)  # strict, as coded
+        ok = seq & (s.prev < self.sequence) & (use[j] < v)  # strict, as coded
         a[ok] = inst[j[ok]]
         back = seq & ~ok
         s.mode_acc[dec | back], s.prev[dec | back] = True, 0
@@ -227,12 +271,13 @@ class AuthorsScalar:
         if L >= c.t_biotic or L <= c.t_abiotic:
             self.mode_acc, self.prev, self.lag = True, 0, c.prior_b
             return A.declare_biotic if L >= c.t_biotic else A.declare_abiotic
+        v = int(A.volume[x])
         if self.mode_acc:
-            if x < c.refill:
+            if v < c.refill:
                 return A.accumulate
             self.mode_acc, self.prev = False, 1
             return A.instruments[0]
-        if self.prev < c.sequence and A.use[self.prev] < x:
+        if self.prev < c.sequence and A.use[self.prev] < v:
             self.prev += 1
             return A.instruments[self.prev - 1]
         self.mode_acc, self.prev = True, 0

@@ -98,6 +98,8 @@ class Metrics:
     informative_uses: int
     mean_reward: float
     action_counts: dict[str, int]
+    samples_lost: int | None = None  # to age (`[resources.sample_age]` only)
+    starved_steps: int | None = None  # steps whose action lacked energy (`[resources.energy]`)
 
     @property
     def declarations(self) -> int:
@@ -119,7 +121,8 @@ class Metrics:
             "impossible_under_truth": self.impossible_under_truth,
             "informative_uses": self.informative_uses,
             "mean_reward": self.mean_reward, "action_counts": dict(self.action_counts),
-        }
+        } | {k: v for k, v in (("samples_lost", self.samples_lost),
+                               ("starved_steps", self.starved_steps)) if v is not None}
 
     @classmethod
     def from_dict(cls, d: dict) -> Metrics:
@@ -141,6 +144,8 @@ class Metrics:
             impossible_under_truth=int(d["impossible_under_truth"]),
             informative_uses=int(d["informative_uses"]), mean_reward=float(d["mean_reward"]),
             action_counts={str(k): int(v) for k, v in d["action_counts"].items()},
+            samples_lost=None if d.get("samples_lost") is None else int(d["samples_lost"]),
+            starved_steps=None if d.get("starved_steps") is None else int(d["starved_steps"]),
         )
         if "declarations" in d and d["declarations"] != m.declarations:
             raise ValueError(f"declarations {d['declarations']} != tp + fn + fp + tn = {m.declarations}")
@@ -198,4 +203,6 @@ def metrics(r: Rollouts) -> Metrics:
         zero_likelihood=int(r.zero_likelihood.sum()), impossible_under_truth=int(r.impossible.sum()),
         informative_uses=int(r.informative_uses.sum()), mean_reward=float(r.reward.mean()),
         action_counts={n: int(c) for n, c in zip(r.action_names, r.action_counts)},
+        samples_lost=None if r.lost is None else int(r.lost.sum()),
+        starved_steps=None if r.starved is None else int(r.starved.sum()),
     )

@@ -25,6 +25,8 @@ from lifedet.belief import ZERO_LIKELIHOOD_RULES
 from lifedet.cpds import SUM_TOL, Node, check_rows, load_nodes, read_nested
 from lifedet.distributions import DISCRETISATIONS
 from lifedet.errors import MissionError
+from lifedet.resources import Resources
+from lifedet.resources import parse as parse_resources
 from lifedet.rules import Names, Rules
 from lifedet.rules import parse as parse_rules
 from lifedet.tomlsource import Reader, set_value, short, tname
@@ -66,6 +68,7 @@ class Instrument:
     outcomes: tuple[str, ...] = ()
     likelihood: np.ndarray | None = field(default=None, repr=False)
     reward: np.ndarray | None = field(default=None, repr=False)  # tabular only, per hidden state
+    energy: int = 0  # energy units drawn per run ([resources.energy] only)
 
 
 @dataclass(frozen=True)
@@ -131,10 +134,17 @@ class Mission:
     choices: Choices
     uncertainty: Uncertainty | None = field(default=None, repr=False)  # the [uncertainty] table
     rules: Rules = field(default_factory=Rules)  # flight rules (`[rules]`): empty if absent
+    resources: Resources = field(default_factory=Resources)  # `[resources]`: empty if absent
 
     @property
     def n_volumes(self) -> int:
         return self.capacity + 1
+
+    @property
+    def n_states(self) -> int:
+        """Observed states: volume levels × energy levels × ages (`lifedet.observed`)."""
+        e, g = self.resources.energy, self.resources.sample_age
+        return self.n_volumes * (e.levels if e else 1) * (g.levels if g else 1)
 
     def with_overrides(self, *, lam: float | None = None, accumulation_rate: float | None = None,
                        tau: float | None = None) -> "Mission":
@@ -249,7 +259,8 @@ def _common(r: Reader, data: dict) -> tuple[str, str, float, Choices]:
 def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     r.keys(data, (), {"format_version", "kind", "name", "discount", "chamber", "hidden", "nodes",
                       "instruments", "accumulation", "reward"}, {"description", "choices",
-                                                                   "uncertainty", "rules"})
+                                                                   "uncertainty", "rules",
+                                                                   "resources"})
     name, desc, discount, choices = _common(r, data)
 
     ch = r.get(data, (), "chamber", "table")
@@ -280,9 +291,10 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     inst_list = r.get(data, (), "instruments", "list[table]")
     if not inst_list:
         r.fail(("instruments",), "expected at least one [[instruments]] table")
+    res = parse_resources(data["resources"], r.fail) if "resources" in data else Resources()
     for i, t in enumerate(inst_list):
         p = ("instruments", i)
-        r.keys(t, p, {"name", "observes", "use"}, {"long_name"})
+        r.keys(t, p, {"name", "observes", "use"}, {"long_name", "energy"})
         iname = r.get(t, p, "name", "str")
         if iname in seen:
             r.fail(p + ("name",), f"instrument names must be unique; '{iname}' appears twice")
@@ -303,8 +315,19 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                                  f"got {tname(use)} {short(use)}")
         if use > capacity:
             r.fail(p + ("use",), f"expected at most the chamber capacity ({capacity}), got {use}")
+        draw = t.get("energy", 0)
+        if "energy" in t and res.energy is None:
+            r.fail(p + ("energy",), "an instrument's energy draw needs a [resources.energy] table")
+        if res.energy is not None:
+            if "energy" not in t:
+                r.fail(p + ("energy",), "expected the energy units one run draws (required with "
+                                        "[resources.energy])")
+            if isinstance(draw, bool) or not isinstance(draw, int) or \
+                    not 0 <= draw <= res.energy.capacity:
+                r.fail(p + ("energy",), f"expected an integer in [0, {res.energy.capacity}] "
+                                        f"(the battery capacity), got {tname(draw)} {short(draw)}")
         instruments.append(Instrument(name=iname, long_name=r.get(t, p, "long_name", "str", iname),
-                                      use=int(use), observes=tuple(obs)))
+                                      use=int(use), observes=tuple(obs), energy=int(draw)))
 
     acc = r.get(data, (), "accumulation", "table")
     r.keys(acc, ("accumulation",), {"rate"}, {"sd_fraction", "kernel", "support_sd"})
@@ -352,7 +375,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
                    accumulation=Accumulation(rate=rate, sd_fraction=sdf, kernel=kernel,
                                              support_sd=support),
                    reward=reward, discount=discount, choices=choices, uncertainty=uncertainty,
-                   rules=_rules(r, data, decls, hidden_states))
+                   rules=_rules(r, data, decls, hidden_states), resources=res)
 
 
 def _check_ancestry(r: Reader, nodes: dict[str, Node], hidden: str) -> None:

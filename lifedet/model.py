@@ -37,6 +37,7 @@ from lifedet.errors import MissionError
 from lifedet.kernel import DEFAULT_SUPPORT_SD as DEFAULT_SUPPORT_SD  # re-exported: its old home
 from lifedet.kernel import AccumulationKernel, accumulation_kernel, deterministic_kernel
 from lifedet.mission import Mission
+from lifedet.observed import ProductKernel, StateSpace
 from lifedet.rules import Allowed, Rules, allowed
 
 FINGERPRINT_DIGITS = 12
@@ -60,7 +61,7 @@ class Model:
     informative: np.ndarray = field(repr=False)  # (A, X) bool
     feasible: np.ndarray = field(repr=False)  # (A, X) bool
     next_volume: np.ndarray = field(repr=False)  # (A, X) deterministic successor, -1 for accumulate
-    acc_kernel: AccumulationKernel = field(repr=False)  # P(x' | x, accumulate), O(X) memory
+    acc_kernel: AccumulationKernel | ProductKernel = field(repr=False)  # P(x' | x, accumulate), O(X) memory
     prior: np.ndarray = field(repr=False)  # (n_y,)
     reward: np.ndarray = field(repr=False)  # (A, X, n_y) R(x, y, a), pre-transition state
     discount: float
@@ -71,6 +72,24 @@ class Model:
     obs_cards: tuple[tuple[int, ...], ...] = ()  # per action: their cardinalities
     likelihoods: tuple[np.ndarray, ...] = field(default=(), repr=False)  # per instrument, for reuse
     rules: Rules = field(default_factory=Rules)  # flight rules the policy must obey (lifedet.rules)
+    # `[resources]` (lifedet.observed): the decoding of x, and where a step loses the sample
+    states: StateSpace | None = field(default=None, repr=False)  # None: x is the volume
+    ends: np.ndarray | None = field(default=None, repr=False)  # (A, X) bool, None: never
+    energy_start: int = 0  # energy level an episode starts at
+    powered: np.ndarray | None = field(default=None, repr=False)  # (A, X) bool, None: no energy
+
+    @property
+    def space(self) -> StateSpace:
+        """The observed state space (volumes only when the mission has no resources)."""
+        return self.states if self.states is not None else StateSpace(capacity=self.capacity)
+
+    @property
+    def start_state(self) -> int:
+        """x of an episode's start: an empty chamber, the initial energy, a new sample."""
+        return int(self.space.encode(0, self.energy_start, 0))
+
+    def ends_at(self, a: int, x: int) -> bool:
+        return self.ends is not None and bool(self.ends[a, x])
 
     @property
     def n_actions(self) -> int:
@@ -78,7 +97,9 @@ class Model:
 
     @property
     def n_volumes(self) -> int:
-        return self.capacity + 1
+        """Number of observed states x: the volume levels, times energy levels and ages with
+        `[resources]` (the name predates them; every per-state array has this many rows)."""
+        return self.capacity + 1 if self.states is None else self.states.size
 
     @property
     def n_hidden(self) -> int:
@@ -153,7 +174,7 @@ def build_model(mission: Mission, likelihoods: tuple[np.ndarray, ...] | None = N
 def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
     from lifedet.bayesnet import outcome_cards
 
-    V, X, ny = m.capacity, m.capacity + 1, len(m.hidden_states)
+    V, ny = m.capacity, len(m.hidden_states)
     ni = len(m.instruments)
     names = tuple(i.name for i in m.instruments) + ("accumulate",) + tuple(d.name for d in m.declarations)
     A = len(names)
@@ -161,7 +182,14 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                     + [ActionKind.DECLARE] * len(m.declarations), dtype=np.int64)
     use = np.array([i.use for i in m.instruments] + [0] * (A - ni), dtype=np.int64)
     declares = np.array([-1] * (ni + 1) + [d.declares for d in m.declarations], dtype=np.int64)
-    x = np.arange(X)
+    acc = m.accumulation
+    vkernel = accumulation_kernel(V, acc.rate, acc.sd_fraction, acc.kernel, acc.support_sd)
+    res = m.resources
+    space = StateSpace(capacity=V, n_energy=res.energy.levels if res.energy else 1,
+                       n_age=res.sample_age.levels if res.sample_age else 1,
+                       reserve=res.energy.reserve if res.energy else 0)
+    X = space.size
+    x = space.volume  # the volume of every observed state (x itself without resources)
 
     feasible = np.ones((A, X), dtype=bool)
     feasible[:ni] = x[None, :] >= use[:ni, None]
@@ -171,12 +199,14 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
     else:  # 'post_volume': the authors' rule, informative only if x - use >= use
         informative[:ni] = (x[None, :] - use[:ni, None]) >= use[:ni, None]
 
-    next_volume = np.tile(x, (A, 1))
+    next_volume = np.tile(np.arange(X), (A, 1))
     next_volume[:ni] = np.maximum(x[None, :] - use[:ni, None], 0)
     next_volume[ni] = -1
-
-    acc = m.accumulation
-    kernel = accumulation_kernel(V, acc.rate, acc.sd_fraction, acc.kernel, acc.support_sd)
+    ends = powered = None
+    kernel: AccumulationKernel | ProductKernel = vkernel
+    if not space.trivial:
+        feasible, informative, next_volume, ends, powered, kernel = _resource_dynamics(
+            m, space, vkernel, feasible, informative, next_volume)
 
     rw = m.reward
     reward = np.zeros((A, X, ny))
@@ -185,12 +215,14 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
         reward[: ni + 1] = run[None, :, None]
     else:  # 'volume_used'
         reward[:ni] = (-(1.0 - rw.lam) * use[:ni] / V)[:, None, None]
-    reward[:ni][~feasible[:ni]] = rw.infeasible_penalty
     for j, d in enumerate(m.declarations):
         a = ni + 1 + j
         r = np.full(ny, -rw.lam)
         r[d.declares] = -rw.tau * rw.lam if d.declares == 0 else 0.0
         reward[a] = r[None, :]
+    if ends is not None:  # a sample lost to age: its own cost on top of the run's
+        reward[ends] += -res.sample_age.loss_cost * rw.lam
+    reward[~feasible] = rw.infeasible_penalty  # accumulation is always feasible
 
     obs = tuple(liks) + (None,) * (A - ni)
     nodes = tuple(i.observes for i in m.instruments) + ((),) * (A - ni)
@@ -201,7 +233,49 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
                  prior=m.prior.copy(), reward=reward, discount=m.discount,
                  declaration=m.choices.declaration, capacity=V,
                  zero_likelihood=m.choices.zero_likelihood, obs_nodes=nodes,
-                 obs_cards=cards, likelihoods=tuple(liks), rules=m.rules)
+                 obs_cards=cards, likelihoods=tuple(liks), rules=m.rules,
+                 states=None if space.trivial else space, ends=ends, powered=powered,
+                 energy_start=res.energy.initial if res.energy else 0)
+
+
+def _resource_dynamics(m: Mission, space: StateSpace, vkernel: AccumulationKernel,
+                       feasible: np.ndarray, informative: np.ndarray, next_volume: np.ndarray):
+    """Energy and age over the product states (`lifedet.resources` states the rules): the
+    chamber's masks and successors, with energy drawn, ages advanced and the sample-loss mask."""
+    res = m.resources
+    ni = len(m.instruments)
+    A, X = feasible.shape
+    e, g = space.energy, space.age
+    draw = np.zeros(A, dtype=np.int64)
+    e_next = np.broadcast_to(e, (A, X)).copy()
+    powered = None
+    if res.energy is not None:
+        en = res.energy
+        draw[:ni] = [i.energy for i in m.instruments]
+        draw[ni] = en.accumulate
+        draw[ni + 1:] = en.declare
+        avail = np.minimum(e + en.recharge_units, en.capacity)
+        powered = avail[None, :] - draw[:, None] >= en.reserve
+        powered[ni] = True  # the pump always runs (resources.py)
+        feasible = feasible & powered
+        informative = informative & powered
+        e_next = np.maximum(avail[None, :] - draw[:, None], 0)
+    g_next = np.zeros((A, X), dtype=np.int64)
+    ends = None
+    if res.sample_age is not None:
+        g_next[:ni] = g[None, :] + 1
+        ends = np.zeros((A, X), dtype=bool)
+        ends[:ni] = g[None, :] >= res.sample_age.max_age
+        g_next[ends] = 0
+    vol = np.where(next_volume >= 0, next_volume, 0)
+    vol = np.where(np.arange(A)[:, None] < ni, vol, space.volume[None, :])
+    next_volume = space.encode(vol, e_next, g_next).astype(np.int64)
+    next_volume[ni] = -1
+    # accumulation: volume from the kernel, energy recharged and drawn, a new sample (age 0)
+    r = np.arange(space.rest)
+    rest_next = space.encode(0, e_next[ni][r], 0).astype(np.int64)  # x = r has volume 0
+    return (feasible, informative, next_volume, ends, powered,
+            ProductKernel(vkernel, space.rest, rest_next))
 
 
 def _build_tabular(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
@@ -261,7 +335,7 @@ def estimate_model_bytes(mission: Mission) -> dict[str, int]:
     (a normaliser per level, the base weights of its support); `working` — what building and
     using it adds per level (build temporaries, the solvers' initial bound tables and
     per-level bounds), measured; `total` — their sum."""
-    X = mission.n_volumes
+    X = mission.n_states
     A = len(mission.instruments) + len(mission.declarations) + int(mission.accumulation is not None)
     ny = len(mission.hidden_states)
     per_volume = A * X * (1 + 1 + 8 + 8 * ny)  # informative, feasible, next_volume, reward
@@ -301,11 +375,13 @@ def check_fits(mission: Mission, available: int | None = None) -> None:
         return
     from lifedet.tomlsource import line_of
 
-    X, A = mission.n_volumes, len(mission.instruments) + len(mission.declarations) + 1
+    X, A = mission.n_states, len(mission.instruments) + len(mission.declarations) + 1
+    states = f"{X} volume levels" if X == mission.n_volumes else \
+        f"{X} observed states ({mission.n_volumes} volume levels × {mission.resources.describe()})"
     raise MissionError(
         mission.source, "chamber.capacity",
         f"a model of capacity {mission.capacity} does not fit in memory: it needs an estimated "
-        f"{_size(need['total'])} ({X} volume levels × {A} actions × {len(mission.hidden_states)} "
+        f"{_size(need['total'])} ({states} × {A} actions × {len(mission.hidden_states)} "
         f"hidden classes: {_size(need['arrays'])} of model arrays, {_size(need['working'])} to "
         f"build and solve it); this machine has {_size(have)} available and a model may use "
         f"at most {MEMORY_SHARE:.0%} of it. Use a coarser volume unit (a smaller capacity, "
@@ -394,10 +470,19 @@ def fingerprint(model: Model) -> str:
         h.update(f"zero_likelihood={model.zero_likelihood};".encode())
     if model.rules:  # absent rules are not hashed (the fingerprints of rule-free models stay)
         h.update(f"rules={model.rules.to_json()};".encode())
+    if model.states is not None:  # nor are absent resources
+        sp = model.states
+        h.update(f"states={sp.n_volume}x{sp.n_energy}x{sp.n_age};reserve={sp.reserve};"
+                 f"start={model.energy_start};".encode())
+        if model.ends is not None:
+            h.update(_canon(model.ends.astype(np.int64)))
     h.update(_canon(np.array([model.discount])))
     for arr in (model.kind, model.use, model.declares, model.informative.astype(np.int64),
                 model.feasible.astype(np.int64), model.next_volume, model.acc_kernel,
                 model.prior, model.reward):
+        if isinstance(arr, ProductKernel):
+            h.update(_canon(arr.rest_next))
+            arr = arr.base
         chunks = _kernel_chunks(arr) if isinstance(arr, AccumulationKernel) else _canon_chunks(arr)
         for c in chunks:
             h.update(c)

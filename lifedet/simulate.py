@@ -22,6 +22,7 @@ from lifedet import belief as B
 from lifedet.errors import InputError
 from lifedet.metrics import Metrics, metrics
 from lifedet.model import AccumulationKernel, ActionKind, Model, accumulation_kernel
+from lifedet.observed import ProductKernel
 from lifedet.testnet import cdf_rows, check_compatible, draw_rows, model_tables, network_sampler
 
 SIM_VERSION = "2"  # part of every cache key: bump when the random stream or a metric changes
@@ -41,7 +42,7 @@ class Environment:
 
     model: Model
     sampler: Any  # OutcomeSampler
-    acc_kernel: AccumulationKernel = field(repr=False)  # P(x' | x, accumulate)
+    acc_kernel: AccumulationKernel | ProductKernel = field(repr=False)  # P(x' | x, accumulate)
     accumulation_rate: float | None
     llr: tuple[np.ndarray | None, ...] = field(repr=False)  # per action, planning model
     truth_cdf: np.ndarray = field(repr=False)  # cumulative P(hidden class), the truth's prior
@@ -87,6 +88,8 @@ def environment(model: Model, mission=None, *, truth=None, continuous: bool = Fa
         acc = mission.accumulation
         kernel = accumulation_kernel(model.capacity, accumulation_rate, acc.sd_fraction, acc.kernel,
                                      acc.support_sd)
+        if isinstance(model.acc_kernel, ProductKernel):  # the resources move as in the model
+            kernel = ProductKernel(kernel, model.acc_kernel.rest, model.acc_kernel.rest_next)
     llr = tuple(None if o is None else B.log_likelihood_ratio(o) for o in model.obs)
     p = model.prior
     return Environment(model=model, sampler=sampler, acc_kernel=kernel,
@@ -154,6 +157,9 @@ class Rollouts:
     volume_to_declare: int  # Σ over declarations of the volume consumed in that window
     action_names: tuple[str, ...] = ()
     trace: dict[str, np.ndarray] | None = field(default=None, repr=False)  # (T, N) each, optional
+    # `[resources]` only (None without): samples lost to age, steps whose action lacked energy
+    lost: np.ndarray | None = None
+    starved: np.ndarray | None = None
 
 
 def _new_trace(steps: int, n: int) -> dict[str, np.ndarray]:
@@ -173,10 +179,12 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
     N, A = episodes, m.n_actions
     rng = np.random.default_rng(seed)
     y = draw_rows(np.broadcast_to(env.truth_cdf, (N, len(env.truth_cdf))), rng.random(N))
-    x = np.zeros(N, dtype=np.int64)
+    x = np.full(N, m.start_state, dtype=np.int64)
     lo = np.full(N, env.prior_l)
     b = np.full(N, env.prior_b)
     ny = m.n_hidden
+    lost = np.zeros(N, dtype=np.int64)
+    starved = np.zeros(N, dtype=np.int64)
     conf = np.zeros((N, ny, ny), dtype=np.int64)
     conf_last = np.zeros_like(conf)
     discarded = np.zeros((N, ny), dtype=np.int64)
@@ -189,6 +197,7 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
     since_vol = np.zeros(N, dtype=np.int64)
     tot_steps = tot_vol = 0
     kind_of, decl_of = m.kind, m.declares
+    vol_of = m.space.volume
     state = controller.begin(N)
     tr = _new_trace(steps, N) if trace else None
     for t in range(steps):
@@ -200,12 +209,15 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
         counts += np.bincount(a, minlength=A)
         since_steps += 1
         kind = kind_of[a]
+        if m.powered is not None:
+            starved += ~m.powered[a, x]
+        gone = np.flatnonzero(m.ends[a, x]) if m.ends is not None else np.zeros(0, dtype=np.int64)
 
         ins = np.flatnonzero(kind == ActionKind.INSTRUMENT)
         if len(ins):
             ai, xi = a[ins], x[ins]
             x_new = m.next_volume[ai, xi]
-            since_vol[ins] += xi - x_new
+            since_vol[ins] += vol_of[xi] - vol_of[x_new]
             x[ins] = x_new
             inf = m.informative[ai, xi]
             for i in np.unique(ai[inf]):
@@ -218,6 +230,10 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
                 zero[idx[z]] += 1
                 imposs[idx[m.obs[i][k, y[idx]] == 0]] += 1
                 info_uses[idx] += 1
+        if len(gone):  # samples lost to age: a new sample, as after a declaration
+            lost[gone] += 1
+            y[gone] = draw_rows(np.broadcast_to(env.truth_cdf, (len(gone), ny)), u[SLOT_LIFE, gone])
+            lo[gone], b[gone] = env.prior_l, env.prior_b
 
         acc = np.flatnonzero(kind == ActionKind.ACCUMULATE)
         if len(acc):
@@ -236,13 +252,16 @@ def rollout(env: Environment, controller, *, episodes: int, steps: int, seed: in
             tot_vol += int(since_vol[dec].sum())
             since_steps[dec] = 0
             since_vol[dec] = 0
+            x[dec] = m.next_volume[a[dec], x[dec]]  # the same volume; energy drawn, age 0
             y[dec] = draw_rows(np.broadcast_to(env.truth_cdf, (len(dec), ny)), u[SLOT_LIFE, dec])
             lo[dec], b[dec] = env.prior_l, env.prior_b
     return Rollouts(episodes=N, steps=steps, seed=seed, conf=conf, conf_last=conf_last,
                     discarded=discarded, zero_likelihood=zero, impossible=imposs,
                     informative_uses=info_uses, reward=reward, action_counts=counts,
                     steps_to_declare=tot_steps, volume_to_declare=tot_vol,
-                    action_names=tuple(m.action_names), trace=tr)
+                    action_names=tuple(m.action_names), trace=tr,
+                    lost=lost if m.ends is not None else None,
+                    starved=starved if m.powered is not None else None)
 
 
 def rollout_reference(env: Environment, controller, *, episodes: int, steps: int, seed: int,
@@ -264,6 +283,9 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
     reward = np.zeros(N)
     counts = np.zeros(A, dtype=np.int64)
     tot_steps = tot_vol = 0
+    lost = np.zeros(N, dtype=np.int64)
+    starved = np.zeros(N, dtype=np.int64)
+    vol_of = m.space.volume
     tr = _new_trace(steps, N) if trace else None
 
     def life(u: float) -> int:
@@ -271,7 +293,7 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
 
     for n in range(N):
         ctrl = controller.scalar()
-        y, x, lo, b = life(u0[n]), 0, env.prior_l, env.prior_b
+        y, x, lo, b = life(u0[n]), m.start_state, env.prior_l, env.prior_b
         since_s = since_v = 0
         r = 0.0
         for t in range(steps):
@@ -283,9 +305,12 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
             counts[a] += 1
             since_s += 1
             kind = int(m.kind[a])
+            if m.powered is not None and not m.powered[a, x]:
+                starved[n] += 1
             if kind == ActionKind.INSTRUMENT:
+                gone = m.ends_at(a, x)
                 x_new = int(m.next_volume[a, x])
-                since_v += x - x_new
+                since_v += int(vol_of[x] - vol_of[x_new])
                 informative = bool(m.informative[a, x])
                 x = x_new
                 if informative:
@@ -298,6 +323,9 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
                     if m.obs[a][k, y] == 0:
                         imposs[n] += 1
                     info_uses[n] += 1
+                if gone:
+                    lost[n] += 1
+                    y, lo, b = life(u[SLOT_LIFE]), env.prior_l, env.prior_b
             elif kind == ActionKind.ACCUMULATE:
                 discarded[n, y] += 1
                 x = env.acc_kernel.sample_one(x, float(u[SLOT_VOLUME]))
@@ -310,13 +338,16 @@ def rollout_reference(env: Environment, controller, *, episodes: int, steps: int
                 tot_steps += since_s
                 tot_vol += since_v
                 since_s = since_v = 0
+                x = int(m.next_volume[a, x])
                 y, lo, b = life(u[SLOT_LIFE]), env.prior_l, env.prior_b
         reward[n] = r
     return Rollouts(episodes=N, steps=steps, seed=seed, conf=conf, conf_last=conf_last,
                     discarded=discarded, zero_likelihood=zero, impossible=imposs,
                     informative_uses=info_uses, reward=reward, action_counts=counts,
                     steps_to_declare=tot_steps, volume_to_declare=tot_vol,
-                    action_names=tuple(m.action_names), trace=tr)
+                    action_names=tuple(m.action_names), trace=tr,
+                    lost=lost if m.ends is not None else None,
+                    starved=starved if m.powered is not None else None)
 
 
 def _check_size(episodes: int, steps: int) -> None:

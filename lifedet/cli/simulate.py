@@ -185,6 +185,11 @@ def format_simulation(o: dict, label: str) -> str:
         f"reward       {o['mean_reward']:.4f} per episode (undiscounted)",
         "actions      " + ", ".join(f"{k} {v}" for k, v in o["action_counts"].items()),
     ]
+    if o.get("samples_lost") is not None:
+        lines.append(f"lost to age  {o['samples_lost']} samples "
+                     f"({o['samples_lost'] / o['episodes']:.3f} per episode)")
+    if o.get("starved_steps") is not None:
+        lines.append(f"starved      {o['starved_steps']} steps whose action lacked energy")
     return "\n".join(lines)
 
 

@@ -15,7 +15,7 @@ def _fresh_sample(model: Model, a: int, fresh: np.ndarray) -> np.ndarray:
     """Continuation value (X,) after accumulate / reset when a fresh sample is worth `fresh[x']`."""
     if model.kind[a] == ActionKind.ACCUMULATE:
         return model.acc_kernel.matvec(fresh)
-    return fresh  # reset declaration: same volume, prior belief
+    return fresh[model.next_volume[a]]  # reset declaration: prior belief at the next state
 
 
 def _backup_table(model: Model, a: int, per_class: np.ndarray, fresh: np.ndarray) -> np.ndarray:
@@ -25,6 +25,10 @@ def _backup_table(model: Model, a: int, per_class: np.ndarray, fresh: np.ndarray
     gamma = model.discount
     if kind == ActionKind.INSTRUMENT:
         nxt = per_class[model.next_volume[a]]
+        if model.ends is not None and model.ends[a].any():  # the run loses the sample (age)
+            lost = model.ends[a]
+            nxt[lost] = 0.0 if model.declaration == "terminal" else \
+                fresh[model.next_volume[a, lost]][:, None]
     elif kind == ActionKind.DECLARE and model.declaration == "terminal":
         nxt = np.zeros_like(per_class)
     else:

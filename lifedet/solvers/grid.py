@@ -175,7 +175,7 @@ def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
         """(upper value at every padded point, lower-bound vector for every padded point)."""
         R = model.reward[a, x]
         k = model.kind[a]
-        if k == ActionKind.INSTRUMENT:
+        if k == ActionKind.INSTRUMENT and not model.ends_at(a, x):
             xp = model.next_volume[a, x]
             if not model.informative[a, x]:  # the single uninformative outcome: b stays put
                 return bel @ R + gamma * U[xp], R + gamma * Lvec[xp]
@@ -194,9 +194,10 @@ def solve(model: Model, *, precision: float, timeout: float, points: int = 4001,
             cu = model.acc_kernel.dot(x, U[:, prior_pt])
             cl = model.acc_kernel.dot(x, Lvec[:, prior_pt] @ model.prior)
             return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
-        if model.declaration == "terminal":
+        if model.declaration == "terminal":  # a declaration, or a sample lost to age
             return bel @ R, np.broadcast_to(R, (G + 2, 2))
-        cu, cl = U[x, prior_pt], Lvec[x, prior_pt] @ model.prior  # reset: prior, same volume
+        xn = model.next_volume[a, x]  # reset: the prior at the next observed state
+        cu, cl = U[xn, prior_pt], Lvec[xn, prior_pt] @ model.prior
         return bel @ R + gamma * cu, np.broadcast_to(R + gamma * cl, (G + 2, 2))
 
     sweeps, reason = 0, StopReason.MAX_ITERATIONS

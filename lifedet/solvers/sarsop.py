@@ -213,7 +213,16 @@ class Sarsop:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            if kind == ActionKind.INSTRUMENT:
+            ends = kind == ActionKind.DECLARE or m.ends_at(a, x)  # the sample is over
+            if ends and m.declaration == "terminal":
+                alpha = R.copy()
+                qU[a] = R @ bv
+            elif ends:  # reset: a new sample (the prior) at the next observed state
+                xp = int(m.next_volume[a, x])
+                alpha = R + gamma * self.cL[xp]
+                qU[a] = R @ bv + gamma * self.cU[xp]
+                kids[a] = ("reset", xp)
+            elif kind == ActionKind.INSTRUMENT:
                 xp = int(m.next_volume[a, x])
                 if m.informative[a, x]:
                     post, p = self._posteriors(a, b)
@@ -227,18 +236,11 @@ class Sarsop:
                 qU[a] = R @ bv + gamma * float(p @ uvals)
                 lvals = vecs[:, 0] * (1.0 - post) + vecs[:, 1] * post
                 kids[a] = ("obs", xp, post, p, uvals - lvals)
-            elif kind == ActionKind.ACCUMULATE:
+            else:  # accumulate
                 K = m.acc_kernel
                 alpha = R + gamma * K.dot(x, self.cL)
                 qU[a] = R @ bv + gamma * K.dot(x, self.cU)
                 kids[a] = ("acc",)
-            elif m.declaration == "terminal":
-                alpha = R.copy()
-                qU[a] = R @ bv
-            else:
-                alpha = R + gamma * self.cL[x]
-                qU[a] = R @ bv + gamma * self.cU[x]
-                kids[a] = ("reset",)
             val = float(alpha @ bv)
             if val > best_val:
                 best_vec, best_val, best_act = alpha, val, a
@@ -305,8 +307,9 @@ class Sarsop:
             if ties > 1:
                 self.rng.choice(ties)
             return None
-        score = (self.cU[x] - self.cL[x]) - thresh  # reset: the prior at the same volume
-        return (x, self.prior_b) if score > 0 else None
+        xp = kid[1]  # reset: the prior at the next observed state
+        score = (self.cU[xp] - self.cL[xp]) - thresh
+        return (xp, self.prior_b) if score > 0 else None
 
     # -- main loop -------------------------------------------------------------------------
 
