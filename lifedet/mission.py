@@ -147,18 +147,22 @@ class Mission:
         return self.n_volumes * (e.levels if e else 1) * (g.levels if g else 1)
 
     def with_overrides(self, *, lam: float | None = None, accumulation_rate: float | None = None,
-                       tau: float | None = None) -> "Mission":
+                       tau: float | None = None, degradation: float | None = None) -> "Mission":
         """The effective mission after overrides, written into the TOML text itself (comments
         kept), then validated like the file: an out-of-range value fails naming its key."""
         text = self.text
         for section, key, value in (("reward", "lambda", lam), ("reward", "tau", tau),
-                                    ("accumulation", "rate", accumulation_rate)):
+                                    ("accumulation", "rate", accumulation_rate),
+                                    ("resources.energy", "degradation", degradation)):
             if value is None:
                 continue
             if self.kind != "bayesnet":
                 raise MissionError(self.source, f"{section}.{key}", "only bayesnet missions have "
                                    f"it; this one is {self.kind}")
-            text = set_value(text, (section,), key, float(value))
+            if section == "resources.energy" and self.resources.energy is None:
+                raise MissionError(self.source, f"{section}.{key}", "needs a [resources.energy] "
+                                   "table; this mission has none")
+            text = set_value(text, tuple(section.split(".")), key, float(value))
         return loads(text, source=self.source)
 
     def with_rules(self, rules: Rules, origin: str = "") -> "Mission":

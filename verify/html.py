@@ -222,7 +222,7 @@ def failures(inp: Inputs, figures) -> list[dict]:
         if v.status != Status.VIOLATED:
             continue
         steps = [] if v.trace is None else [
-            {"i": i, "volume": s.volume, "belief": f"{s.belief:.6g}", "exact": s.belief_exact,
+            {"i": i, "volume": s.volume, "state": dict(s.state), "belief": f"{s.belief:.6g}", "exact": s.belief_exact,
              "action": s.action_name, "outcome": s.outcome_label, "p": _fmt(s.probability)}
             for i, s in enumerate(v.trace.steps)]
         fig = ""

@@ -238,9 +238,10 @@ def limit_text(r: Row) -> str:
 
 def format_trace(tr) -> list[str]:
     out = []
+    width = max((len(s.state_label) for s in tr.steps), default=5)
     for i, s in enumerate(tr.steps):
         loop = "↻ " if tr.loop_start is not None and i == tr.loop_start else "  "
-        out.append(f"{loop}{i:>3}  x={s.volume:<3} P(biotic)={s.belief:<12.6g} {s.action_name:<16} "
+        out.append(f"{loop}{i:>3}  {s.state_label:<{width}} P(biotic)={s.belief:<12.6g} {s.action_name:<16} "
                    f"{s.outcome_label}  (p={s.probability:.3g})")
     if tr.loop_start is not None:
         out.append(f"     steps {tr.loop_start}.. repeat forever")

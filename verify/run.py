@@ -22,6 +22,19 @@ class BaselineError(InputError):
     checked on it): the command names the baseline's flag, not the spec file."""
 
 
+def with_states(v, model):
+    """`v` with its trace's steps decoded into volume, energy and age (`Step.state`) when the
+    model's observed state is a product (`lifedet.observed`); unchanged otherwise."""
+    import dataclasses
+
+    sp = model.space
+    if v.trace is None or sp.trivial:
+        return v
+    steps = tuple(dataclasses.replace(s, state=tuple(sp.decode(s.volume).items()))
+                  for s in v.trace.steps)
+    return dataclasses.replace(v, trace=dataclasses.replace(v.trace, steps=steps))
+
+
 def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | None = None) -> Report:
     """Check every property of `specs` (a `SpecSet`) on the opened policy `case` (a
     `PolicyCase`): a `Report`. `second_opinion="storm"` has Storm re-compute every proved
@@ -41,7 +54,7 @@ def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | No
     policy, mission, model = case.policy, case.mission, case.model
     props = list(specs.properties)
     subject = Subject(model, policy, mission, thresholds=P.thresholds_of(props))
-    results = P.run(subject, props)
+    results = [(p, with_states(v, model), dt) for p, v, dt in P.run(subject, props)]
     t_run = time.perf_counter()
     opinion = None
     if second_opinion == "storm":

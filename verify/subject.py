@@ -3,7 +3,8 @@
 Derived structures (exact regions, outcome groups, cell partitions, abstractions) are computed
 once per run and shared by the checkers; they live in this object, never in module globals.
 Scopes name the start points: `reachable` = the operational start (empty chamber, prior
-belief), `resets` = the prior at every volume level, `all` = every cell of every volume.
+belief; with resources the initial energy), `resets` = the prior wherever a new sample can
+start (every volume; with resources age 0 at every energy above the reserve), `all` = every cell of every state.
 """
 from __future__ import annotations
 
@@ -98,6 +99,14 @@ class Subject:
             self.timings["partition_s"] = self.timings.get("partition_s", 0.0) + time.perf_counter() - t
         return self._partitions[key]
 
+    @cached_property
+    def reset_states(self) -> np.ndarray:
+        """Observed states where a new sample can start: every volume level; with resources
+        age 0 at every energy level the reserve allows (below it only a breach of the floor
+        leads, which `energy_floor` reports; `lifedet.observed`)."""
+        sp = self.model.space
+        return np.flatnonzero((sp.age == 0) & (sp.energy >= sp.reserve))
+
     def abstraction(self, part: Partition, scope: Scope) -> Abstraction:
         """The abstraction of `part` expanded from the priors (serves `reachable` and `resets`)
         or from every cell (`all`)."""
@@ -117,9 +126,9 @@ class Subject:
 
     def starts(self, part: Partition, scope: Scope) -> np.ndarray:
         if scope == Scope.REACHABLE:
-            return part.prior_cell[:1]
+            return part.prior_cell[[self.model.start_state]]
         if scope == Scope.RESETS:
-            return part.prior_cell
+            return part.prior_cell[self.reset_states]
         return np.arange(part.n_cells)
 
     def active(self, ab: Abstraction, scope: Scope) -> np.ndarray:

@@ -28,12 +28,25 @@ class Step:
     outcome_label: str
     probability: float
     belief_exact: str = ""  # the same belief as an exact fraction "p/q" (re-checked)
+    # with `[resources]` `volume` is the observed state x; these decode it (`lifedet.observed`)
+    state: tuple[tuple[str, int], ...] = ()  # (("volume", v), ("energy", e), ("age", g))
+
+    @property
+    def state_label(self) -> str:
+        """`x=37`, or `v=37 e=5 age=2` for a product state."""
+        if not self.state:
+            return f"x={self.volume}"
+        short = {"volume": "v", "energy": "e", "age": "age"}
+        return " ".join(f"{short.get(k, k)}={v}" for k, v in self.state)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"volume": self.volume, "belief": self.belief, "belief_exact": self.belief_exact,
-                "action": self.action, "action_name": self.action_name,
-                "outcome": self.outcome, "outcome_label": self.outcome_label,
-                "probability": self.probability}
+        out = {"volume": self.volume, "belief": self.belief, "belief_exact": self.belief_exact,
+               "action": self.action, "action_name": self.action_name,
+               "outcome": self.outcome, "outcome_label": self.outcome_label,
+               "probability": self.probability}
+        if self.state:
+            out["state"] = dict(self.state)
+        return out
 
 
 @dataclass(frozen=True)

@@ -111,8 +111,8 @@ def run(args: argparse.Namespace) -> int:
         if sol.stop_reason == StopReason.INTERRUPTED:
             return None, sol
         lines.append(f"solve   {what}, SARSOP λ = {m.reward.lam:g}: root gap {sol.root_gap:.1e} in "
-                     f"{sol.wall_s:.1f} s, value at the start in [{sol.root_lower[0]:.6f}, "
-                     f"{sol.root_upper[0]:.6f}] -> {path}")
+                     f"{sol.wall_s:.1f} s, value at the start in [{sol.root_lower[sol.start]:.6f}, "
+                     f"{sol.root_upper[sol.start]:.6f}] -> {path}")
         return in_memory(policy, m, model, str(path)), sol
 
     def interrupted(path: Path) -> int:  # Ctrl-C: stop here, the policy is kept (and marked)

@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         "policy": str(args.output), "solver": sol.solver, "mission": mission.name,
         "lambda": lam, "model_fingerprint": model.fingerprint, "stop_reason": sol.stop_reason,
         "root_gap": sol.root_gap, "mean_gap": sol.mean_gap,
-        "start": {"lower": float(sol.root_lower[0]), "upper": float(sol.root_upper[0])},
+        "start": {"lower": float(sol.root_lower[sol.start]), "upper": float(sol.root_upper[sol.start])},
         "root_lower": sol.root_lower.tolist(), "root_upper": sol.root_upper.tolist(),
         "alpha_count": int(len(sol.alpha)), "iterations": sol.iterations,
         "wall_s": round(sol.wall_s, 4), "model_s": round(t_model, 4),
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{sol.solver}: {sol.stop_reason} after {sol.wall_s:.2f} s "
               f"(model {t_model:.2f} s); root gap {sol.root_gap:.3e} (mean {sol.mean_gap:.3e}); "
-              f"value at the start in [{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; "
+              f"value at the start in [{sol.root_lower[sol.start]:.8f}, {sol.root_upper[sol.start]:.8f}]; "
               f"{len(sol.alpha)} alpha vectors -> {args.output}")
     if sol.stop_reason == StopReason.INTERRUPTED:  # Ctrl-C: the bounds are valid, the policy unconverged
         print(f"lifedet: interrupted: wrote the best policy so far to {args.output}, marked "
@@ -167,7 +167,7 @@ def search_specs(args: argparse.Namespace, mission) -> int:
         "found": res.found, "lambda": best.lam, "mission_lambda": mission.reward.lam, "why": res.why,
         "blocking": list(best.blocking), "candidates": [c.row() for c in res.tried],
         "model_fingerprint": best.case.model.fingerprint, "stop_reason": sol.stop_reason,
-        "root_gap": sol.root_gap, "start": {"lower": float(sol.root_lower[0]), "upper": float(sol.root_upper[0])},
+        "root_gap": sol.root_gap, "start": {"lower": float(sol.root_lower[sol.start]), "upper": float(sol.root_upper[sol.start])},
         "alpha_count": int(len(sol.alpha)),
     }
     if args.json:
@@ -176,7 +176,7 @@ def search_specs(args: argparse.Namespace, mission) -> int:
         head = (f"λ = {best.lam:g} passes every property" if res.found else
                 f"no candidate passes; the closest, λ = {best.lam:g}, fails {', '.join(best.blocking) or 'under --strict'}")
         print(f"{head} ({len(res.tried)} candidate{'s' if len(res.tried) != 1 else ''}; {res.why}); value at the start in "
-              f"[{sol.root_lower[0]:.8f}, {sol.root_upper[0]:.8f}]; {len(sol.alpha)} alpha vectors -> {args.output}")
+              f"[{sol.root_lower[sol.start]:.8f}, {sol.root_upper[sol.start]:.8f}]; {len(sol.alpha)} alpha vectors -> {args.output}")
         for r in best.report.rows:
             if r.blocking:
                 print(f"  {r.prop.id}: {r.verdict.reason}")

@@ -73,7 +73,7 @@ class Candidate:
     def row(self) -> dict:
         return {"lambda": self.lam, "passes": self.passes, "exit_code": int(self.report.exit_code),
                 "blocking": list(self.blocking), "push": self.push,
-                "start": [float(self.solution.root_lower[0]), float(self.solution.root_upper[0])],
+                "start": [float(self.solution.root_lower[self.solution.start]), float(self.solution.root_upper[self.solution.start])],
                 "root_gap": float(self.solution.root_gap), "stop_reason": str(self.solution.stop_reason),
                 "seconds": round(self.seconds, 3)}
 

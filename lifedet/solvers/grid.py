@@ -288,7 +288,7 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, p
                       "upper": float(up[0]), "gap": float((up - lo).max())})
 
     r = solve(model, precision=precision, timeout=timeout, progress=grid_progress)
-    return Solution(solver=NAME, version=VERSION, alpha=r.alpha, action=r.action, volume=r.volume,
+    return Solution(solver=NAME, version=VERSION, start=model.start_state, alpha=r.alpha, action=r.action, volume=r.volume,
                     root_lower=r.root_lower, root_upper=r.root_upper, iterations={"sweeps": r.sweeps},
                     stop_reason=r.stop_reason, wall_s=r.wall_s,
                     options={"precision": precision, "timeout": timeout if math.isfinite(timeout) else None,

@@ -849,7 +849,7 @@ class RuledSarsop:
     def report(self, wall: float) -> dict:
         return {"time": wall, "trials": self.trials, "backups": self.backups, "sweeps": self.sweeps,
                 "lower_sweeps": self.lower_sweeps,
-                "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
+                "lower": float(self.cL[self.m.start_state]), "upper": float(self.cU[self.m.start_state]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e) for e in self.low))}
 
     def prune(self) -> None:
@@ -905,7 +905,7 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, p
     t_init = time.perf_counter() - t0
     reason = s.run(precision, timeout, progress)
     alpha, action, volume, counter, lo, hi = s.policy_arrays()
-    return Solution(solver=NAME, version=VERSION, alpha=alpha, action=action, volume=volume,
+    return Solution(solver=NAME, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
                     iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled),
                                 "upper_sweeps": s.sweeps, "lower_sweeps": s.lower_sweeps},

@@ -343,7 +343,7 @@ class Sarsop:
 
     def report(self, wall: float) -> dict:
         return {"time": wall, "trials": self.trials, "backups": self.backups,
-                "lower": float(self.cL[0]), "upper": float(self.cU[0]), "gap": self.root_gap(),
+                "lower": float(self.cL[self.m.start_state]), "upper": float(self.cU[self.m.start_state]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e.vec) for e in self.low))}
 
     def policy_arrays(self):
@@ -369,7 +369,7 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0,
     t_init = time.perf_counter() - t0
     reason = s.run(precision, timeout, progress)
     alpha, action, volume = s.policy_arrays()
-    return Solution(solver=NAME, version=VERSION, alpha=alpha, action=action, volume=volume,
+    return Solution(solver=NAME, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
                     iterations={"trials": s.trials, "backups": s.backups,
                                 "distinct_beliefs": len(s.sampled)},

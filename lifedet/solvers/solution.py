@@ -33,6 +33,7 @@ class Solution:
     timing: dict[str, float] = field(default_factory=dict)
     valid_lo: np.ndarray | None = None  # validity of each vector (planning inside flight rules)
     valid_hi: np.ndarray | None = None
+    start: int = 0  # the root of an episode's start (`Model.start_state`: x = 0 without resources)
 
     @property
     def root_gap(self) -> float:

@@ -64,10 +64,18 @@ def enumerate_beliefs(model: Model, policy: AlphaVectorPolicy, volume: np.ndarra
             xs, ls, ps, bs = x[m], l[m], p[m], b[m]
             xn = model.next_volume[ai, xs]
             inf = model.informative[ai, xs]
-            if np.any(~inf):
-                nx.append(xn[~inf])
-                nl.append(ls[~inf])
-                npb.append(ps[~inf])
+            kept = np.ones(len(xs), dtype=bool)
+            if model.ends is not None:  # runs that lose the sample: a new one at the prior
+                gone = model.ends[ai, xs]
+                kept = ~gone
+                inf = inf & kept
+                nx.append(xn[gone])
+                nl.append(np.full(int(gone.sum()), prior_l))
+                npb.append(ps[gone])
+            if np.any(~inf & kept):
+                nx.append(xn[~inf & kept])
+                nl.append(ls[~inf & kept])
+                npb.append(ps[~inf & kept])
             if np.any(inf):
                 g = groups[ai]
                 pg = (1 - bs[inf])[:, None] * g.lik[None, :, 0] + bs[inf][:, None] * g.lik[None, :, 1]

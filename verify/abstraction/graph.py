@@ -44,7 +44,8 @@ class EdgeKind(IntEnum):
     OUTCOME = 0  # an informative instrument outcome group
     SILENT = 1  # an uninformative instrument use (belief unchanged)
     ACCUMULATE = 2  # to the prior at a new volume
-    DECLARE = 3  # reset to the prior at the same volume
+    DECLARE = 3  # reset to the prior at the same volume (energy drawn, age 0 with resources)
+    LOST = 4  # an instrument run that loses the sample to age: reset like a declaration
 
 
 def outcome_groups(model: Model) -> tuple[OutcomeGroups | None, ...]:
@@ -302,11 +303,20 @@ def _expand(model: Model, part: Partition, groups, F: np.ndarray, eps, weights) 
     out = []
     act = part.action[F]
     kinds = model.kind[act]
-    # declarations: reset to the prior of the same volume
+    # declarations: reset to the prior at the next observed state (the same volume)
     d = F[kinds == ActionKind.DECLARE]
     if len(d):
-        t = part.prior_cell[part.volume[d]]
+        t = part.prior_cell[model.next_volume[part.action[d], part.volume[d]]]
         out.append(_pack(d, EdgeKind.DECLARE, -1, 1.0, 1.0, t, t))
+    if model.ends is not None:  # runs that lose the sample to age: a new sample, as above
+        ins = kinds == ActionKind.INSTRUMENT
+        gone = np.zeros(len(F), dtype=bool)
+        gone[ins] = model.ends[act[ins], part.volume[F[ins]]]
+        if gone.any():
+            g = F[gone]
+            t = part.prior_cell[model.next_volume[part.action[g], part.volume[g]]]
+            out.append(_pack(g, EdgeKind.LOST, -1, 1.0, 1.0, t, t))
+            kinds = np.where(gone, -1, kinds)  # no outcome hyperedges for them
     # accumulation: prior at every new volume of nonzero kernel probability
     a = F[kinds == ActionKind.ACCUMULATE]
     if len(a):

@@ -105,8 +105,8 @@ def replay_cells(model: Model, policy: AlphaVectorPolicy, part: Partition, group
 def _successors(model: Model, part: Partition, groups, nd: _Node, j: int, a: int, l_prior: float):
     x = nd.volume
     k = model.kind[a]
-    if k == ActionKind.DECLARE:
-        yield _Node(x, l_prior, j, -1)
+    if k == ActionKind.DECLARE or model.ends_at(a, x):  # a new sample at the next state
+        yield _Node(int(model.next_volume[a, x]), l_prior, j, -1)
     elif k == ActionKind.ACCUMULATE:
         for xp in model.acc_kernel.row(x)[0]:
             yield _Node(int(xp), l_prior, j, int(xp))
@@ -145,6 +145,10 @@ def exact_trace(model: Model, policy: AlphaVectorPolicy, part: Partition, groups
         if k == ActionKind.DECLARE:
             steps.append(Step(nd.volume, float(b), a, model.action_names[a], None,
                               "declared; new sample at the prior", 1.0, str(b)))
+            b = part.prior_belief
+        elif model.ends_at(a, nd.volume):
+            steps.append(Step(nd.volume, float(b), a, model.action_names[a], None,
+                              "sample lost to age; new sample at the prior", 1.0, str(b)))
             b = part.prior_belief
         elif k == ActionKind.ACCUMULATE:
             xp = nx.group
@@ -191,6 +195,11 @@ def extend_lasso(model: Model, policy: AlphaVectorPolicy, trace: Trace, prior: F
             x, b = xp, prior
             continue
         xn = int(model.next_volume[a, x])
+        if model.ends_at(a, x):
+            steps.append(Step(x, float(b), a, model.action_names[a], None,
+                              "sample lost to age; new sample at the prior", 1.0, str(b)))
+            x, b = xn, prior
+            continue
         if not model.informative[a, x]:
             steps.append(Step(x, float(b), a, model.action_names[a], None, "uninformative", 1.0, str(b)))
             x = xn

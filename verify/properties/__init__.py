@@ -7,7 +7,8 @@ its evidence:
 * `liveness` — `declares_eventually`, `declares_within`;
 * `confidence` — `declaration_confidence`; `evidence` — `evidence_before_declaration`;
 * `threshold` — `threshold_structure`; `misclassification` — `misclassification_bound`;
-* `robustness` — `robust_to`.
+* `robustness` — `robust_to`;
+* `resources` — `energy_floor`, `sample_loss` (missions with `[resources]`).
 
 Region kinds in scope `all` are decided on the exact regions (`verify.regions`), with z3 as the
 second opinion (`region_check`). Every other check runs on the sound abstraction
@@ -32,6 +33,7 @@ from verify.properties.evidence import check_evidence_before_declaration
 from verify.properties.feasible import ahead_feasible_actions, check_feasible_actions
 from verify.properties.liveness import check_declares_eventually, check_declares_within, check_mean_steps_to_declaration
 from verify.properties.misclassification import check_misclassification_bound
+from verify.properties.resources import check_energy_floor, check_sample_loss
 from verify.properties.robustness import check_robust_to, references_robust_to, validate_robust_to
 from verify.properties.threshold import ahead_threshold_structure, check_threshold_structure
 from verify.subject import Scope, Subject
@@ -76,8 +78,14 @@ KINDS: dict[str, Kind] = {k.name: k for k in (
     Kind("misclassification_bound", (Param("epsilon", "probability"),), _ANY, check_misclassification_bound,
          "P(the first declaration after a sample starts is wrong) ≤ ε from every start point",
          declaration_safety=True),
+    Kind("energy_floor", _RISK, _ANY, check_energy_floor,
+         "the battery never falls below its reserve ([resources.energy])", event=True),
+    Kind("sample_loss", _RISK, _ANY, check_sample_loss,
+         "no sample is lost to age ([resources.sample_age]); with max_probability: P(a loss "
+         "within the horizon) ≤ δ", event=True),
     Kind("robust_to", (Param("properties", "list[str]"),
                        Param("accumulation_rate", "number", required=False),
+                       Param("degradation", "number", required=False),
                        Param("mission", "str", required=False)),
          _ANY, check_robust_to, "re-check listed properties under a changed environment",
          validate=validate_robust_to, references=references_robust_to),

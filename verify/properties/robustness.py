@@ -1,5 +1,5 @@
 """`robust_to`: re-check listed properties with the same policy in a changed environment (another
-mission, or another accumulation rate)."""
+mission, another accumulation rate, or another RTG degradation)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
@@ -23,6 +23,12 @@ def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None)
         path = params["mission"]
         mission = M.load(path)
         change = f"mission {path}"
+    elif "degradation" in params:
+        if s.mission.resources.energy is None:
+            raise InputError(f"{prop.source}: property '{prop.id}': degradation needs a mission "
+                             f"with [resources.energy]")
+        mission = s.mission.with_overrides(degradation=float(params["degradation"]))
+        change = f"RTG degradation {params['degradation']:g}"
     else:
         mission = s.mission.with_overrides(accumulation_rate=float(params["accumulation_rate"]))
         change = f"accumulation rate {params['accumulation_rate']:g}"
@@ -46,8 +52,11 @@ def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None)
 
 def validate_robust_to(params: dict[str, Any], folder: Path, fail: Callable[[str, str], None]) -> None:
     """Exactly one changed environment; a mission path relative to the spec's folder."""
-    if ("accumulation_rate" in params) == ("mission" in params):
-        fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, mission")
+    if sum(k in params for k in ("accumulation_rate", "degradation", "mission")) != 1:
+        fail("accumulation_rate", "robust_to needs exactly one of accumulation_rate, "
+                                  "degradation, mission")
+    if "degradation" in params and not 0 <= params["degradation"] <= 1:
+        fail("degradation", "expected a fraction of the RTG output in [0, 1]")
     if "accumulation_rate" in params and not 0 < params["accumulation_rate"] <= 1:
         fail("accumulation_rate", "expected a fraction of capacity in (0, 1]")
     if "mission" in params:
