@@ -194,14 +194,16 @@ def run(case) -> SelfCheck:
     cls = next((c for c in (1, 0) if c in decl and float(model.prior[c]) < 0.95), None)
     cls_name = model.hidden_states[cls] if cls is not None else model.hidden_states[1]
 
+    s0 = model.start_state  # the operational start (x = 0 without resources)
+
     def infeasible():
-        bad = instruments[~model.feasible[instruments, 0]] if len(instruments) else instruments
+        bad = instruments[~model.feasible[instruments, s0]] if len(instruments) else instruments
         if not len(bad):
             raise NotApplicable("every instrument can run with an empty chamber in this model "
                                 "(none consumes more sample than the start holds), so no "
                                 "infeasible command can be seeded")
         a = int(bad[np.argmax(model.use[bad])])
-        v = _check(model, _with_actions(policy, model, {0: a}), mission, _prop("feasible_actions", "reachable"))
+        v = _check(model, _with_actions(policy, model, {s0: a}), mission, _prop("feasible_actions", "reachable"))
         return v.status.name, v.status == Status.VIOLATED, v.reason
 
     # the livelock repeats accumulate where the model has it, else an action that never declares
@@ -225,7 +227,7 @@ def run(case) -> SelfCheck:
         if cls is None:
             raise NotApplicable("no declared class has a prior below 0.95, so a declaration at the "
                                 "prior can meet a 95 % confidence threshold")
-        bad = _with_actions(policy, model, {0: decl[cls]})
+        bad = _with_actions(policy, model, {s0: decl[cls]})
         v1 = _check(model, bad, mission, _prop("declaration_confidence", "reachable",
                                               min_posterior={cls_name: 0.95}))
         v2 = _check(model, bad, mission, _prop("evidence_before_declaration", "reachable", min_outcomes=1))
@@ -254,6 +256,10 @@ def run(case) -> SelfCheck:
             return _measure_then_declare(model, policy, mission, decl)
         if 1 not in decl:
             raise NotApplicable(f"the model declares no '{model.hidden_states[1]}' (class 1)")
+        if not model.space.trivial:
+            raise NotApplicable("the exact value of the volume-3 case is computed for a model "
+                                "whose observed state is the volume alone; this one also "
+                                "observes energy or sample age")
         if model.n_volumes < 5 or model.acc_kernel.probability(0, 3) <= 0:
             raise NotApplicable("volume 3 is not reachable in one accumulation from the empty chamber")
         abio = decl.get(0, decl[1])
