@@ -152,7 +152,7 @@ def exact_trace(model: Model, policy: AlphaVectorPolicy, part: Partition, groups
             b = part.prior_belief
         elif k == ActionKind.ACCUMULATE:
             xp = nx.group
-            steps.append(Step(nd.volume, float(b), a, model.action_names[a], xp, f"volume -> {xp}",
+            steps.append(Step(nd.volume, float(b), a, model.action_names[a], xp, f"volume -> {int(model.space.volume[xp])}",
                               model.acc_kernel.probability(nd.volume, xp), str(b)))
             b = part.prior_belief
         elif nx.group < 0:  # uninformative
@@ -190,7 +190,7 @@ def extend_lasso(model: Model, policy: AlphaVectorPolicy, trace: Trace, prior: F
             break
         if k == ActionKind.ACCUMULATE:
             xp = model.acc_kernel.most_likely(x)
-            steps.append(Step(x, float(b), a, model.action_names[a], xp, f"volume -> {xp}",
+            steps.append(Step(x, float(b), a, model.action_names[a], xp, f"volume -> {int(model.space.volume[xp])}",
                               model.acc_kernel.probability(x, xp), str(b)))
             x, b = xp, prior
             continue

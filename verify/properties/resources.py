@@ -1,8 +1,8 @@
 """`energy_floor` and `sample_loss`: the on-board resources (`[resources]`, `lifedet.resources`).
 
-* `energy_floor` — the battery never falls below its reserve: a cell is bad when its state's
-  energy is below the reserve or its action leaves less than the reserve (an action the battery
-  cannot power, or an accumulation drawn from the reserve).
+* `energy_floor` — the battery never falls below its reserve: a cell is bad when its action
+  leaves less than the reserve (an action the battery cannot power, or an accumulation drawn
+  from the reserve).
 * `sample_loss` — a sample is (almost) never lost to age: a cell is bad when its action is an
   instrument run at the age limit (`Model.ends`).
 
@@ -35,9 +35,11 @@ def energy_after(model: Model) -> np.ndarray:
 
 
 def low_energy(model: Model) -> np.ndarray:
-    """(A, X) True where the state or the action's result is below the reserve."""
-    sp = model.space
-    return (sp.energy[None, :] < sp.reserve) | (energy_after(model) < sp.reserve)
+    """(A, X) True where the action leaves the battery below the reserve. From a start at or
+    above the reserve (scopes reachable, resets) a state below it is reached only through such
+    an action; in scope `all` a start below the reserve is not itself a breach — the question
+    there is whether the policy's action leaves the battery below the floor."""
+    return energy_after(model) < model.space.reserve
 
 
 def check_energy_floor(s: Subject, prop, siblings=None) -> Verdict:
