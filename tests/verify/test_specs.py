@@ -18,7 +18,12 @@ def test_default_set_is_shipped_and_valid():
     assert len(files) >= 2
     props = load_specs()
     assert len({p.id for p in props}) == len(props)
-    assert {p.kind for p in props} == set(KINDS)  # every kind is exercised
+    # every kind is exercised: by the default set, or (the resource kinds, which need a mission
+    # with [resources]) by the power mission's set
+    power = load_specs(Path(__file__).resolve().parents[2] / "specs" / "orbilander-power")
+    assert {p.kind for p in power} >= {"energy_floor", "sample_loss"}
+    assert {p.kind for p in props} | {p.kind for p in power} == set(KINDS)
+    assert not {p.kind for p in props} & {"energy_floor", "sample_loss"}
     assert all(p.description for p in props)
     # every property states its scope explicitly in the file
     for f in files:
