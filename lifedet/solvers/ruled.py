@@ -879,6 +879,10 @@ def planning_allowed(model: Model) -> Allowed:
     InputError says so (the verifier proves the property either way)."""
     from lifedet.rules import Allowed
 
+    if model.states is not None:  # not yet: its backups know neither energy nor sample age
+        raise InputError(f"{model.name}: planning inside flight rules is not built yet for a "
+                         "mission with [resources] (energy, sample age); solve without the rules "
+                         "and prove them with the verifier")
     al = model.allowed
     k = model.rules.min_outcomes
     if k == 0:
