@@ -152,3 +152,73 @@ def hand_policy():
     """A policy built by hand, `hand_policy(model, mission, {x: [(alpha, action name), ...]})`
     (the executor's tests: point regions, ties, regions next to certainty)."""
     return _hand_policy
+
+
+# ---------------------------------------------------------------------------------------------
+# a tiny mission with energy and sample age (tests of lifedet.resources and the verifier's kinds)
+
+TINY_POWER_TABLES = """[resources.energy]
+capacity = 4
+initial = 4
+recharge = 1
+reserve = 1
+accumulate = 1
+declare = 1
+
+[resources.sample_age]
+max_age = 3
+loss_cost = 0.5
+
+[[instruments]]
+name = "ESA"
+observes = ["o7", "o8"]
+use = 2
+energy = 3
+
+[[instruments]]
+name = "Microscope"
+observes = ["o2", "o3"]
+use = 1
+energy = 2
+
+[[instruments]]
+name = "Nanopore"
+observes = ["o1"]
+use = 1
+energy = 1
+
+"""
+
+
+def _tiny_power_text(default_text: str) -> str:
+    """The default mission cut down to capacity 3 with three instruments and `[resources]`
+    (the same edit as the capacity-3 `tiny_mission` fixture, plus energy draws and an age limit)."""
+    head, rest = default_text.split("[[instruments]]", 1)
+    marker = "# ----------------------------------------------------------------------------------------------\n# Bayesian network"
+    tail = rest[rest.index(marker):]
+    text = head + TINY_POWER_TABLES + tail
+    text = re.sub(r"capacity = 100", "capacity = 3", text)
+    text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
+    return re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)
+
+
+# the reference mission, one where losing the sample is optimal at the age limit (no loss cost,
+# a shorter limit), and one whose accumulation drains the battery below the reserve
+TINY_POWER_VARIANTS = {
+    "brief": {},
+    "cheap-loss": {"max_age = 3": "max_age = 2", "loss_cost = 0.5": "loss_cost = 0.0"},
+    "drain": {"accumulate = 1\ndeclare = 1": "accumulate = 2\ndeclare = 1"},
+}
+
+
+@pytest.fixture(scope="session")
+def tiny_power_text(default_mission):
+    """`tiny_power_text(variant)`: the TOML text of a `TINY_POWER_VARIANTS` mission (capacity
+    3, energy 0..4, age ≤ 3 for the reference one)."""
+    def text(variant: str = "brief") -> str:
+        out = _tiny_power_text(default_mission.text)
+        for old, new in TINY_POWER_VARIANTS[variant].items():
+            assert out.count(old) == 1, old
+            out = out.replace(old, new)
+        return out
+    return text

@@ -45,76 +45,17 @@ SLACK = 1e-9  # float slack of a sound bound against the enumerated probability
 H = 30  # the horizon of the comparisons
 
 # ---------------------------------------------------------------------------------------------
-# the mission (copied from tests/lifedet/solvers/test_resources_reference.py)
-
-RESOURCES_AND_INSTRUMENTS = """[resources.energy]
-capacity = 4
-initial = 4
-recharge = 1
-reserve = 1
-accumulate = 1
-declare = 1
-
-[resources.sample_age]
-max_age = 3
-loss_cost = 0.5
-
-[[instruments]]
-name = "ESA"
-observes = ["o7", "o8"]
-use = 2
-energy = 3
-
-[[instruments]]
-name = "Microscope"
-observes = ["o2", "o3"]
-use = 1
-energy = 2
-
-[[instruments]]
-name = "Nanopore"
-observes = ["o1"]
-use = 1
-energy = 1
-
-"""
-
-
-def tiny_power_text(default_text: str) -> str:
-    """The default mission cut down to capacity 3 with three instruments and `[resources]`
-    (the same edit as the capacity-3 `tiny_mission` fixture, plus energy draws and an age limit)."""
-    head, rest = default_text.split("[[instruments]]", 1)
-    marker = "# ----------------------------------------------------------------------------------------------\n# Bayesian network"
-    tail = rest[rest.index(marker):]
-    text = head + RESOURCES_AND_INSTRUMENTS + tail
-    text = re.sub(r"capacity = 100", "capacity = 3", text)
-    text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
-    return re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)
-
-
-VARIANTS = {
-    "brief": {},
-    "cheap-loss": {"max_age = 3": "max_age = 2", "loss_cost = 0.5": "loss_cost = 0.0"},
-    "drain": {"accumulate = 1\ndeclare = 1": "accumulate = 2\ndeclare = 1"},
-}
-
-
-def variant_text(name: str) -> str:
-    text = tiny_power_text(M.load().text)
-    for old, new in VARIANTS[name].items():
-        assert text.count(old) == 1, old
-        text = text.replace(old, new)
-    return text
+# the missions: `tiny_power_text` in tests/conftest.py (variants brief, cheap-loss, drain)
 
 
 @pytest.fixture(scope="module")
-def solved():
+def solved(tiny_power_text):
     """Per variant: (mission, model, SARSOP policy), built once for the module."""
     cache = {}
 
     def get(name: str):
         if name not in cache:
-            mission = M.loads(variant_text(name), source=f"<tiny-power {name}>")
+            mission = M.loads(tiny_power_text(name), source=f"<tiny-power {name}>")
             model = build_model(mission)
             sol = solvers.run(model, "sarsop", precision=1e-6, timeout=60)
             assert sol.stop_reason == "precision"
@@ -322,7 +263,7 @@ def assert_contains(v, exact: float, what: str) -> None:
 # 1. the verifier's bounds hold the exact probabilities
 
 
-@pytest.mark.parametrize("variant", list(VARIANTS))
+@pytest.mark.parametrize("variant", ["brief", "cheap-loss", "drain"])  # TINY_POWER_VARIANTS
 def test_sound_bounds_contain_the_exact_probabilities(variant, solved, tmp_path):
     """From the operational start (reachable) and the max over sample starts (resets), both
     events, horizon H, with a budget: lower ≤ exact ≤ upper. Each variant's own event is
@@ -493,7 +434,7 @@ def _declare_everywhere(model, mission):
                     solver={"name": "hand"})
 
 
-def test_a_mission_without_resources_is_an_input_error(tiny_mission, tmp_path, capsys):
+def test_a_mission_without_resources_is_an_input_error(tiny_mission, tiny_power_text, tmp_path, capsys):
     """energy_floor and sample_loss on a mission without `[resources]`: an InputError naming
     the spec file, the property and the missing table, in-process and as exit 2 from the CLI;
     a mission with energy but no sample age refuses sample_loss only."""
@@ -513,7 +454,7 @@ def test_a_mission_without_resources_is_an_input_error(tiny_mission, tmp_path, c
     err = capsys.readouterr().err
     assert code == 2 and "property 'floor'" in err and "energy_floor" in err and "Traceback" not in err, err
 
-    text = variant_text("brief")
+    text = tiny_power_text("brief")
     block = "[resources.sample_age]\nmax_age = 3\nloss_cost = 0.5\n\n"
     assert text.count(block) == 1
     energy_only = M.loads(text.replace(block, ""), source="<tiny energy only>")
@@ -530,12 +471,12 @@ def test_a_mission_without_resources_is_an_input_error(tiny_mission, tmp_path, c
 # 5. the CLI end to end
 
 
-def test_cli_solve_then_verify_shows_the_decoded_state(tmp_path, capsys):
+def test_cli_solve_then_verify_shows_the_decoded_state(tiny_power_text, tmp_path, capsys):
     """`lifedet solve --mission tiny.toml` then `lifedet verify p.npz specs/ --json`: exit 1 on
     the (major) sample loss, the JSON trace decodes every step's state, the terminal table
     shows it; the energy floor is proved."""
     mission_file = tmp_path / "tiny.toml"
-    mission_file.write_text(variant_text("cheap-loss"))
+    mission_file.write_text(tiny_power_text("cheap-loss"))
     pol = tmp_path / "p.npz"
     assert main(["solve", "--mission", str(mission_file), "--precision", "1e-4", "-o", str(pol), "--quiet"]) == 0
     capsys.readouterr()
@@ -555,7 +496,7 @@ def test_cli_solve_then_verify_shows_the_decoded_state(tmp_path, capsys):
     assert v["energy-floor"]["status"] == "PROVED"
     loss = v["sample-loss"]
     assert loss["status"] == "VIOLATED" and loss["kind"] == "sample_loss"
-    dyn = Dynamics(M.loads(variant_text("cheap-loss")))
+    dyn = Dynamics(M.loads(tiny_power_text("cheap-loss")))
     steps = loss["trace"]["steps"]
     assert steps
     for st in steps:

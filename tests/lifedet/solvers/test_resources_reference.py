@@ -12,7 +12,6 @@ that run on them.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,66 +29,15 @@ SLACK = 1e-9  # float slack of a bound against the reference value
 GRID_RESOLUTION = 1e-5  # the grid's gap at convergence on these missions (default spacing)
 DEFAULT_FINGERPRINT = "11e3f9107759f4beb881f2d387f7914757f1481d06caee5f3d47e99217568bee"
 
-RESOURCES_AND_INSTRUMENTS = """[resources.energy]
-capacity = 4
-initial = 4
-recharge = 1
-reserve = 1
-accumulate = 1
-declare = 1
-
-[resources.sample_age]
-max_age = 3
-loss_cost = 0.5
-
-[[instruments]]
-name = "ESA"
-observes = ["o7", "o8"]
-use = 2
-energy = 3
-
-[[instruments]]
-name = "Microscope"
-observes = ["o2", "o3"]
-use = 1
-energy = 2
-
-[[instruments]]
-name = "Nanopore"
-observes = ["o1"]
-use = 1
-energy = 1
-
-"""
-
-
-def tiny_power_text(default_text: str) -> str:
-    """The default mission cut down to capacity 3 with three instruments and `[resources]`
-    (the same edit as the capacity-3 `tiny_mission` fixture, plus energy draws and an age limit)."""
-    head, rest = default_text.split("[[instruments]]", 1)
-    marker = "# ----------------------------------------------------------------------------------------------\n# Bayesian network"
-    tail = rest[rest.index(marker):]
-    text = head + RESOURCES_AND_INSTRUMENTS + tail
-    text = re.sub(r"capacity = 100", "capacity = 3", text)
-    text = re.sub(r"rate = 0.03 ", "rate = 0.34 ", text)
-    return re.sub(r"lambda = 0.72 ", "lambda = 0.98 ", text)
-
-
 # The brief's mission, and a variant where losing the sample matters to the optimum: with
 # max_age 3 on a capacity-3 chamber the volume runs out before the age limit on every fresh
 # sample, so a run at the limit happens only from the (v, e, 3) roots, and at loss_cost 0.5 it
 # is never optimal there; with max_age 2 and no loss cost it is reachable and, at the limit's
-# roots, the best action — so a solver that continued after a lost sample would be caught.
-VARIANTS = {"brief": {}, "cheap-loss": {"max_age = 3": "max_age = 2", "loss_cost = 0.5": "loss_cost = 0.0"}}
-
-
-@pytest.fixture(scope="module", params=list(VARIANTS))
-def power_mission(request) -> M.Mission:
-    text = tiny_power_text(M.load().text)
-    for old, new in VARIANTS[request.param].items():
-        assert old in text
-        text = text.replace(old, new)
-    return M.loads(text, source=f"<tiny-power {request.param}>")
+# roots, the best action — so a solver that continued after a lost sample would be caught
+# (the variants: `tiny_power_text` in tests/conftest.py).
+@pytest.fixture(scope="module", params=["brief", "cheap-loss"])
+def power_mission(request, tiny_power_text) -> M.Mission:
+    return M.loads(tiny_power_text(request.param), source=f"<tiny-power {request.param}>")
 
 
 @pytest.fixture(scope="module")
