@@ -295,7 +295,7 @@ def _load_bayesnet(r: Reader, data: dict, text: str, source: str) -> Mission:
     inst_list = r.get(data, (), "instruments", "list[table]")
     if not inst_list:
         r.fail(("instruments",), "expected at least one [[instruments]] table")
-    res = parse_resources(data["resources"], r.fail) if "resources" in data else Resources()
+    res = parse_resources(r, data["resources"]) if "resources" in data else Resources()
     for i, t in enumerate(inst_list):
         p = ("instruments", i)
         r.keys(t, p, {"name", "observes", "use"}, {"long_name", "energy"})

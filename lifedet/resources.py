@@ -27,11 +27,10 @@ age limit is the conservative form (the evidence is intact until the sample is g
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NoReturn
+from typing import Any
 
-Fail = Callable[[tuple, str], NoReturn]
+from lifedet.tomlsource import Reader
 
 MAX_ENERGY_LEVELS = 1000  # a battery gauge finer than this is a modelling error, not precision
 MAX_AGE = 1000
@@ -96,59 +95,36 @@ class Resources:
         return ", ".join(parts) or "none"
 
 
-def _int(fail: Fail, table: dict, path: tuple, key: str, lo: int, hi: int,
-         default: int | None = None) -> int:
-    if key not in table:
-        if default is None:
-            fail(path + (key,), "expected an integer (required)")
-        return default
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-        fail(path + (key,), f"expected an integer in [{lo}, {hi}], got {v!r}")
-    return int(v)
+def _ranged(r: Reader, table: dict, path: tuple, key: str, kind: str, lo: float, hi: float,
+            default: Any = ...) -> Any:
+    """`r.get` (type checked, the line named on failure) and then lo ≤ value ≤ hi."""
+    v = r.get(table, path, key, kind, default)
+    if not lo <= v <= hi:
+        r.fail(path + (key,), f"expected {'an integer' if kind == 'int' else 'a number'} in "
+                              f"[{lo:g}, {hi:g}], got {v!r}")
+    return v
 
 
-def _num(fail: Fail, table: dict, path: tuple, key: str, lo: float, hi: float,
-         default: float | None = None) -> float:
-    if key not in table:
-        if default is None:
-            fail(path + (key,), "expected a number (required)")
-        return default
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-            or not lo <= v <= hi:
-        fail(path + (key,), f"expected a number in [{lo}, {hi}], got {v!r}")
-    return float(v)
-
-
-def _keys(fail: Fail, table: Any, path: tuple, allowed: set[str]) -> None:
-    if not isinstance(table, dict):
-        fail(path, f"expected a table, got {type(table).__name__}")
-    for k in table:
-        if k not in allowed:
-            fail(path + (k,), f"unknown key (expected one of: {', '.join(sorted(allowed))})")
-
-
-def parse(data: Any, fail: Fail) -> Resources:
-    """Validate a `[resources]` table (every error names its key through `fail`)."""
-    _keys(fail, data, ("resources",), {"energy", "sample_age"})
+def parse(r: Reader, data: Any) -> Resources:
+    """Validate a `[resources]` table (every error names its key and line)."""
+    r.keys(data, ("resources",), set(), {"energy", "sample_age"})
     energy = age = None
     if "energy" in data:
         p = ("resources", "energy")
         t = data["energy"]
-        _keys(fail, t, p, {"capacity", "initial", "recharge", "degradation", "reserve",
-                           "accumulate", "declare"})
-        cap = _int(fail, t, p, "capacity", 1, MAX_ENERGY_LEVELS - 1)
-        reserve = _int(fail, t, p, "reserve", 0, cap)
-        energy = Energy(capacity=cap, initial=_int(fail, t, p, "initial", reserve, cap, cap),
-                        recharge=_num(fail, t, p, "recharge", 0.0, float(cap)),
-                        degradation=_num(fail, t, p, "degradation", 0.0, 1.0, 0.0),
-                        reserve=reserve, accumulate=_int(fail, t, p, "accumulate", 0, cap),
-                        declare=_int(fail, t, p, "declare", 0, cap))
+        r.keys(t, p, {"capacity", "recharge", "reserve", "accumulate", "declare"},
+               {"initial", "degradation"})
+        cap = _ranged(r, t, p, "capacity", "int", 1, MAX_ENERGY_LEVELS - 1)
+        reserve = _ranged(r, t, p, "reserve", "int", 0, cap)
+        energy = Energy(capacity=cap, initial=_ranged(r, t, p, "initial", "int", reserve, cap, cap),
+                        recharge=_ranged(r, t, p, "recharge", "number", 0.0, cap),
+                        degradation=_ranged(r, t, p, "degradation", "number", 0.0, 1.0, 0.0),
+                        reserve=reserve, accumulate=_ranged(r, t, p, "accumulate", "int", 0, cap),
+                        declare=_ranged(r, t, p, "declare", "int", 0, cap))
     if "sample_age" in data:
         p = ("resources", "sample_age")
         t = data["sample_age"]
-        _keys(fail, t, p, {"max_age", "loss_cost"})
-        age = SampleAge(max_age=_int(fail, t, p, "max_age", 1, MAX_AGE),
-                        loss_cost=_num(fail, t, p, "loss_cost", 0.0, 1e6))
+        r.keys(t, p, {"max_age", "loss_cost"})
+        age = SampleAge(max_age=_ranged(r, t, p, "max_age", "int", 1, MAX_AGE),
+                        loss_cost=_ranged(r, t, p, "loss_cost", "number", 0.0, 1e6))
     return Resources(energy=energy, sample_age=age)

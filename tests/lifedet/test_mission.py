@@ -421,3 +421,54 @@ def test_with_overrides_round_trips_any_float(default_mission, lam, rate):
     assert new.reward.lam == lam and new.accumulation.rate == rate
     assert M.loads(new.text).reward.lam == lam
     assert not math.isnan(new.reward.lam)
+
+
+# ---------------------------------------------------------------------------------------------
+# [resources] (lifedet.resources)
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("reserve = 2 ", "reserve = 20 ", "resources.energy.reserve"),  # above the capacity
+    ("initial = 8 ", "initial = 1 ", "resources.energy.initial"),  # below the reserve
+    ("recharge = 3.0 ", 'recharge = "x" ', "resources.energy.recharge"),
+    ("degradation = 0.22 ", "degradation = 1.5 ", "resources.energy.degradation"),
+    ("declare = 1 ", "declare = 1\nfoo = 2 ", "resources.energy.foo"),
+    ("max_age = 6 ", "max_age = 0 ", "resources.sample_age.max_age"),
+    ("loss_cost = 1.0 ", "loss_cost = -1.0 ", "resources.sample_age.loss_cost"),
+    ("energy = 3                # assumption: the separation", "energy = 9 # ", "instruments[1].energy"),
+    ("energy = 2                # assumption: a mass", "# ", "instruments[0].energy"),  # required
+])
+def test_bad_resource_tables_name_key_and_line(old, new, key):
+    text = M.load("orbilander-power").text
+    assert text.count(old) == 1, old
+    bad = text.replace(old, new)
+    with pytest.raises(MissionError) as ei:
+        M.loads(bad, source="power.toml")
+    e = ei.value
+    assert e.key == key and e.file == "power.toml"
+    if key != "instruments[0].energy":  # a missing key is named at its table
+        assert e.line is not None and key.split(".")[-1] in bad.splitlines()[e.line - 1]
+
+
+def test_an_energy_draw_without_an_energy_table_is_refused():
+    text = M.load().text.replace('use = 6\n', 'use = 6\nenergy = 2\n', 1)
+    with pytest.raises(MissionError, match=r"needs a \[resources.energy\] table") as ei:
+        M.loads(text)
+    assert ei.value.key == "instruments[1].energy"
+
+
+def test_the_power_mission_is_the_default_mission_plus_resources():
+    """Without its [resources] table and energy draws orbilander-power compiles to the default
+    mission's model (the fingerprint hashes no names)."""
+    import re
+
+    from lifedet.model import build_model
+
+    text = M.load("orbilander-power").text
+    text = re.sub(r"\n\[resources\.energy\].*?\n(?=\n# -{20})", "\n", text, flags=re.S)
+    text = re.sub(r"\nenergy = \d+[^\n]*", "", text)
+    assert not re.search(r"^\[resources", text, re.M) and not re.search(r"^energy =", text, re.M)
+    plain = M.loads(text)
+    assert build_model(plain).fingerprint == build_model(M.load()).fingerprint
+    power = build_model(M.load("orbilander-power"))
+    assert power.n_volumes == 101 * 9 * 7 and power.start_state == power.space.encode(0, 8, 0)
