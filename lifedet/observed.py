@@ -176,11 +176,12 @@ class ProductKernel:
         return nxt * self.rest + int(r), c
 
     def dense(self) -> np.ndarray:
-        S = self.n_volumes
-        K = np.zeros((S, S))
-        for x in range(S):
-            nxt, p = self.row(x)
-            K[x, nxt] = p
+        """The (S, S) matrix (small models and tests): the volume matrix placed, for each rest
+        r of the state, at rows r::rest and columns rest_next[r]::rest."""
+        D = self.base.dense()
+        K = np.zeros((self.n_volumes, self.n_volumes))
+        for r in range(self.rest):
+            K[r::self.rest, int(self.rest_next[r])::self.rest] = D
         return K
 
     def dot(self, x: int, v: np.ndarray) -> float:

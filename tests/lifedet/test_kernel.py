@@ -296,3 +296,41 @@ def test_capacity_ten_million_exits_2_on_this_machine(huge_mission, capsys):
     t = time.perf_counter()
     assert main(["model", "--mission", str(huge_mission)]) == 2
     assert time.perf_counter() - t < 5 and "chamber.capacity" in capsys.readouterr().err
+
+
+def test_product_kernel_operations_agree_with_its_dense_matrix(tiny_power_text):
+    """The kernel over (volume, energy, age) states (`lifedet.observed.ProductKernel`): every
+    operation equals the same operation on its dense matrix, and that matrix is the volume
+    kernel with the rest of the state moved deterministically."""
+    from lifedet import mission as M
+    from lifedet.model import build_model
+    from lifedet.observed import ProductKernel
+
+    model = build_model(M.loads(tiny_power_text("drain")), cache=False)
+    K = model.acc_kernel
+    assert isinstance(K, ProductKernel)
+    D = K.dense()
+    S, sp = K.n_volumes, model.space
+    base = K.base.dense()
+    for x in range(S):
+        for xp in range(S):
+            same_rest = xp % sp.rest == K.rest_next[x % sp.rest]
+            want = base[x // sp.rest, xp // sp.rest] if same_rest else 0.0
+            assert D[x, xp] == want and K.probability(x, xp) == want
+        nxt, p = K.row(x)
+        assert np.array_equal(nxt, np.flatnonzero(D[x])) and np.array_equal(p, D[x, nxt])
+        assert K.most_likely(x) == int(np.argmax(D[x]))
+    rng = np.random.default_rng(3)
+    v = rng.random(S)
+    assert np.allclose(K.matvec(v), D @ v, rtol=1e-15, atol=0)
+    assert all(np.isclose(K.dot(x, v), D[x] @ v, rtol=1e-15, atol=0) for x in range(S))
+    xs = np.arange(S)
+    i, xp, p = K.edges(xs)
+    E = np.zeros((S, S))
+    E[xs[i], xp] = p
+    assert np.array_equal(E, D)
+    u = rng.random(S)
+    c = np.cumsum(D, axis=1)
+    c[np.arange(S), [np.flatnonzero(D[x])[-1] for x in range(S)]] = 1.0
+    want = [int(np.flatnonzero(c[x] > u[x])[0]) for x in range(S)]
+    assert K.sample(xs, u).tolist() == want == [K.sample_one(x, float(u[x])) for x in range(S)]
