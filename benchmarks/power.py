@@ -13,7 +13,6 @@ number of observed states (1 = linear). Targets (issue 22): solve to root gap 1e
 from __future__ import annotations
 
 import argparse
-import resource
 import subprocess
 import sys
 import tempfile
@@ -32,14 +31,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SPECS = ROOT / "specs" / "orbilander-power"
 
 
+_CHILD = ("import resource, sys; from lifedet.cli import main; rc = main(sys.argv[1:]); "
+          "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
+
+
 def run(cmd: list[str]) -> tuple[float, int, int]:
-    """(seconds, exit code, peak RSS of the child in MiB) of one CLI run."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    """(seconds, exit code, peak RSS in MiB) of one CLI command in its own process."""
     t0 = time.perf_counter()
-    rc = subprocess.run([sys.executable, "-m", "lifedet", *cmd], capture_output=True).returncode
+    p = subprocess.run([sys.executable, "-c", _CHILD, *cmd], capture_output=True, text=True)
     dt = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return dt, rc, max(peak, before) // 1024
+    lines = p.stderr.strip().splitlines()
+    return dt, p.returncode, int(lines[-1]) // 1024 if lines and lines[-1].isdigit() else -1
 
 
 def solve_verify(mission_file: Path, specs: Path, out: Path) -> dict:
