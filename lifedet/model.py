@@ -78,7 +78,7 @@ class Model:
     energy_start: int = 0  # energy level an episode starts at
     powered: np.ndarray | None = field(default=None, repr=False)  # (A, X) bool, None: no energy
 
-    @property
+    @cached_property
     def space(self) -> StateSpace:
         """The observed state space (volumes only when the mission has no resources)."""
         return self.states if self.states is not None else StateSpace(capacity=self.capacity)
