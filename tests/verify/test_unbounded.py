@@ -57,11 +57,20 @@ def _infeasible_at_start(model, mission):
                     solver={"name": "hand"})
 
 
-@pytest.fixture(scope="module", params=["livelock", "infeasible-at-start"])
-def defect(request, tmp_path_factory, default_model, default_mission):
+@pytest.fixture(scope="module", params=["livelock", "infeasible-at-start", "livelock-power"])
+def defect(request, tmp_path_factory, default_model, default_mission, tiny_power_text):
+    """The policy file and specs of one defect; `livelock-power` on a mission with energy and
+    sample age (traces then carry the decoded state through every output)."""
+    from lifedet import mission as M
+    from lifedet.model import build_model
+
     d = tmp_path_factory.mktemp(request.param)
-    make = _livelock if request.param == "livelock" else _infeasible_at_start
-    make(default_model, default_mission).save(d / "p.npz")
+    if request.param == "livelock-power":
+        mission = M.loads(tiny_power_text("brief"), source="<tiny-power>")
+        _livelock(build_model(mission), mission).save(d / "p.npz")
+    else:
+        make = _livelock if request.param == "livelock" else _infeasible_at_start
+        make(default_model, default_mission).save(d / "p.npz")
     (d / "specs.toml").write_text(SPECS)
     return d
 
@@ -88,7 +97,10 @@ def test_every_output_is_written_and_says_unbounded(defect, capsys):
     assert v["status"] == "VIOLATED" and v["bounds"]["upper"] == "inf"
     lower = jsonsafe.number(v["bounds"]["lower"])
     assert 50 < lower < np.inf and jsonsafe.number(v["bounds"]["upper"]) == np.inf
-    assert {x["id"]: x for x in doc["verdicts"]}["eventually"]["status"] == "VIOLATED"
+    ev = {x["id"]: x for x in doc["verdicts"]}["eventually"]
+    assert ev["status"] == "VIOLATED"
+    if defect.name.startswith("livelock-power"):  # the trace decodes volume, energy and age
+        assert all(set(st["state"]) == {"volume", "energy", "age"} for st in ev["trace"]["steps"])
     assert not INF_WORD.search(v["reason"]) and "∞" in v["reason"]
 
     root = ET.parse(ju).getroot()
@@ -101,6 +113,8 @@ def test_every_output_is_written_and_says_unbounded(defect, capsys):
     table = html[html.index('id="property-table"'):html.index("</table>", html.index('id="property-table"'))]
     cell = next(r for r in table.split("<tr>") if "<b>mean-steps</b>" in r)
     assert "∞]" in cell and "∞: unbounded" in cell and not INF_WORD.search(cell)
+    if defect.name.startswith("livelock-power"):
+        assert "<th>energy</th><th>age</th>" in html
     assert '<div class="banner fail"' in html and "report:" in err and "(FAIL)" in err
 
 
