@@ -78,7 +78,7 @@ def main() -> None:
             return
         print(f"\n{'energy levels':>13} {'max age':>7} {'states':>7} {'solve s':>8} {'verify s':>9} {'MiB':>6}")
         rows = []
-        for cap, age in ((2, 6), (4, 6), (8, 6), (16, 6), (8, 3), (8, 12)):
+        for cap, age in ((4, 6), (8, 6), (16, 6), (32, 6), (8, 3), (8, 12)):  # reserve stays 2
             f = d / f"v{cap}-{age}.toml"
             f.write_text(variant(power.text, cap, age))
             states = 101 * (cap + 1) * (age + 1)

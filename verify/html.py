@@ -166,25 +166,24 @@ def _explain(r: Row, inp: Inputs) -> str:
             blind = {n: vols for n, vols in prior_declarations(inp.policy, m).items() if x in vols}
             if blind:
                 name = next(iter(blind))
-                return (f"From volume {x} a new sample is declared “{name}” at the prior, without any "
+                return (f"From {_at(x, m)} a new sample is declared “{name}” at the prior, without any "
                         f"measurement, so its first declaration is wrong with the prior's probability "
                         f"(bounds [{_fmt(v.lower)}, {_fmt(v.upper)}] against ε = {r.prop.params['epsilon']:g}); "
-                        f"the policy declares blind at volumes {_spans(blind[name])}.")
+                        f"the policy declares blind at {_where(blind[name], m)}.")
         return v.reason
     last = tr.steps[-1]
     at_prior = abs(last.belief - float(m.prior[1])) < 1e-12 and len(tr.steps) == 1
     if at_prior and m.kind[last.action] == ActionKind.DECLARE:
-        vols = prior_declarations(inp.policy, m).get(last.action_name, [])
-        span = _spans(vols)
-        return (f"A new sample starting at volume {last.volume} is declared “{last.action_name}” at the "
+        span = _where(prior_declarations(inp.policy, m).get(last.action_name, []), m)
+        return (f"A new sample starting at {_at(last.volume, m)} is declared “{last.action_name}” at the "
                 f"prior P(biotic) = {last.belief:g}, without any measurement; the policy does this at "
-                f"volumes {span}. With λ = {inp.policy.solver.get('lambda')}, the running cost of measuring "
+                f"{span}. With λ = {inp.policy.solver.get('lambda')}, the running cost of measuring "
                 "there exceeds the expected cost of a wrong declaration, so the optimum of the paper's "
                 "reward declares blind — a finding about the reward, to be fixed in the mission, not in "
                 "the solver.")
     p = tr.probability
     return (f"A path of {len(tr.steps)} steps from the start, of probability {p:.3g}, ends with "
-            f"“{last.action_name}” at volume {last.volume}, P(biotic) = {last.belief:.6g}. "
+            f"“{last.action_name}” at {_at(last.volume, m)}, P(biotic) = {last.belief:.6g}. "
             + (f"The probability of this event within the horizon is proved to lie in "
                f"[{_fmt(v.probability['lower'])}, {_fmt(v.probability['upper'])}]."
                if v.probability else ""))
@@ -205,14 +204,50 @@ def _spans(vols: list[int]) -> str:
 
 
 def prior_declarations(policy, model) -> dict[str, list[int]]:
-    """Volumes at which the policy declares at the prior belief (a sample's first action)."""
-    X = policy.n_volumes
-    acts = policy.regions.actions(np.arange(X), np.full(X, float(model.prior[1])))
+    """Observed states (volumes without resources) at which the policy declares at the prior
+    belief where a sample starts (age 0 with resources): a sample's first action."""
+    xs = np.flatnonzero(model.space.age == 0)
+    acts = policy.regions.actions(xs, np.full(len(xs), float(model.prior[1])))
     out: dict[str, list[int]] = {}
-    for x, a in enumerate(acts):
+    for x, a in zip(xs.tolist(), acts):
         if model.kind[a] == ActionKind.DECLARE:
             out.setdefault(model.action_names[a], []).append(int(x))
     return out
+
+
+def _at(x: int, model) -> str:
+    """`volume 37`, or `volume 37, energy 5, age 2` (a product state, `lifedet.observed`)."""
+    return "volume " + ", ".join(f"{k} {v}" if k != "volume" else str(v)
+                                 for k, v in model.space.decode(x).items())
+
+
+def _where(xs: list[int], model) -> str:
+    """Where in words: `volumes 25–100`, or per set of energies with the same volumes
+    `volumes 25–100 at energy 2–8; volumes 40–100 at energy 1` (ages named when not all 0)."""
+    sp = model.space
+    if sp.trivial:
+        return f"volumes {_spans(xs)}"
+    by_rest: dict[tuple[int, int], list[int]] = {}
+    for x in xs:
+        by_rest.setdefault((int(sp.energy[x]), int(sp.age[x])), []).append(int(sp.volume[x]))
+    groups: dict[tuple[str, int], list[int]] = {}  # (volume spans, age) -> energies
+    for (e, g), vols in sorted(by_rest.items()):
+        groups.setdefault((_spans(vols), g), []).append(e)
+    parts = []
+    for (spans, g), energies in groups.items():
+        at = [f"energy {_spans(energies)}"] if sp.has_energy else []
+        if sp.has_age and any(k[1] for k in groups):
+            at.append(f"age {g}")
+        parts.append(f"volumes {spans}" + (f" at {', '.join(at)}" if at else ""))
+    return "; ".join(parts) or "none"
+
+
+def _states_text(model) -> str:
+    sp = model.space
+    if sp.trivial:
+        return f"{model.n_volumes} volume levels"
+    comps = " × ".join(f"{n} {c} levels" for c, n in (("energy", sp.n_energy), ("age", sp.n_age)) if n > 1)
+    return f"{model.n_volumes} observed states ({sp.n_volume} volume levels × {comps})"
 
 
 def failures(inp: Inputs, figures) -> list[dict]:
@@ -225,8 +260,8 @@ def failures(inp: Inputs, figures) -> list[dict]:
             {"i": i, "volume": s.volume, "state": dict(s.state), "belief": f"{s.belief:.6g}", "exact": s.belief_exact,
              "action": s.action_name, "outcome": s.outcome_label, "p": _fmt(s.probability)}
             for i, s in enumerate(v.trace.steps)]
-        fig = ""
-        if v.trace is not None and inp.model.n_hidden == 2:
+        fig = ""  # a product state's path crosses the map's panels: its table says it all
+        if v.trace is not None and inp.model.n_hidden == 2 and inp.model.space.trivial:
             fig = figures.action_map_svg(inp.policy, inp.model,
                                          traces=[(r.prop.id, [(s.volume, s.belief) for s in v.trace.steps])],
                                          title=f"counterexample of {r.prop.id} on the action map")
@@ -244,8 +279,8 @@ def findings(inp: Inputs) -> list[str]:
     out = []
     decl = prior_declarations(inp.policy, inp.model)
     for name, vols in decl.items():
-        out.append(f"At the prior belief (a fresh sample) the policy declares “{name}” at volumes "
-                   f"{_spans(vols)}.")
+        out.append(f"At the prior belief (a fresh sample) the policy declares “{name}” at "
+                   f"{_where(vols, inp.model)}.")
     for r in inp.report.rows:
         v = r.verdict
         if "max_probability" in r.prop.params and v.status == Status.PROVED:
@@ -440,11 +475,14 @@ def simulation_section(inp: Inputs) -> dict | None:
                 "dpe": f"{m['declarations_per_episode']:.2f}",
                 "spd": "–" if m["steps_per_declaration"] is None else f"{m['steps_per_declaration']:.2f}",
                 "vpd": "–" if m["volume_per_declaration"] is None else f"{m['volume_per_declaration']:.2f}",
-                "zero": m["zero_likelihood"]}
+                "zero": m["zero_likelihood"],
+                "lost": "–" if m.get("samples_lost") is None else m["samples_lost"],
+                "starved": "–" if m.get("starved_steps") is None else m["starved_steps"]}
 
-    return {"settings": s.get("settings", {}),
-            "rows": [row(s.get("policy_label", "this policy"), s["policy"])]
-            + ([row(s.get("conops_label", "ConOps"), s["conops"])] if s.get("conops") else [])}
+    rows = [row(s.get("policy_label", "this policy"), s["policy"])] \
+        + ([row(s.get("conops_label", "ConOps"), s["conops"])] if s.get("conops") else [])
+    return {"settings": s.get("settings", {}), "rows": rows,
+            "resources": any(r["lost"] != "–" or r["starved"] != "–" for r in rows)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -472,17 +510,25 @@ def build(inp: Inputs) -> dict:
     from lifedet import figures
 
     m, pol = inp.model, inp.policy
+    sp = m.space
     two = m.n_hidden == 2
-    alpha_x = inp.alpha_volume if inp.alpha_volume is not None else int(round(0.6 * (pol.n_volumes - 1)))
+    if inp.alpha_volume is not None:
+        alpha_x = inp.alpha_volume
+    else:  # 60 % of the chamber, a new sample at the initial energy
+        alpha_x = int(sp.encode(int(round(0.6 * m.capacity)), m.energy_start, 0))
+    cells = list(inp.report.meta.get("cells_per_volume", []))
+    if cells and not sp.trivial:  # one bar per volume level: the states of a volume summed
+        cells = np.bincount(sp.volume, weights=np.asarray(cells, dtype=float)).astype(int).tolist()
     figs = {
         "action_map": figures.action_map_svg(pol, m, title="the policy's action at every volume and belief")
         if two else "",
-        "alpha": figures.alpha_vectors_svg(pol, alpha_x, title=f"alpha vectors at volume {alpha_x}") if two else "",
+        "alpha": figures.alpha_vectors_svg(pol, alpha_x, title=f"alpha vectors at {_at(alpha_x, m)}")
+        if two else "",
         "network": figures.network_svg(inp.mission) if inp.mission.kind == "bayesnet" else "",
         "llr": figures.likelihood_ratio_svg(m) if two else "",
-        "cells": figures.abstraction_svg(list(inp.report.meta.get("cells_per_volume", [])),
-                                         title="abstraction cells per volume level")
-        if inp.report.meta.get("cells_per_volume") else "",
+        "cells": figures.abstraction_svg(cells, title="abstraction cells per volume level"
+                                         + ("" if sp.trivial else " (its energy and age states summed)"))
+        if cells else "",
     }
     stats = []
     for r in inp.report.rows:
@@ -501,13 +547,14 @@ def build(inp: Inputs) -> dict:
     return {"second_opinion": second_opinion_section(meta.get("second_opinion")),
             "title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
             "banner": banner(inp), "properties": property_rows(inp), "failures": failures(inp, figures),
-            "findings": findings(inp), "figures": figs, "alpha_volume": alpha_x, "stats": stats,
+            "findings": findings(inp), "figures": figs, "alpha_volume": _at(alpha_x, m), "stats": stats,
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
             "selfcheck": sc, "baseline": baseline_section(inp, figures),
             "rules_cost": rules_cost_section(inp, figures), "provenance": provenance(inp),
             "study": study_section(inp), "interrupted": interrupted_note(pol.solver),
             "executor": inp.executor, "lam": inp.case.lam,
-            "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "actions": list(m.action_names),
+            "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "states": _states_text(m),
+                                                   "actions": list(m.action_names),
                                                    "hidden": list(m.hidden_states), "discount": m.discount}}
 
 

@@ -249,7 +249,8 @@ def run(case) -> SelfCheck:
                                     "beside the declarations")
         bad, x = made
         v = _check(model, bad, mission, _prop("threshold_structure", "all"))
-        return f"{v.status.name} (island at volume {x}{where})", v.status == Status.VIOLATED, v.reason
+        at = f"volume {x}" if model.space.trivial else model.space.label(x)
+        return f"{v.status.name} (island at {at}{where})", v.status == Status.VIOLATED, v.reason
 
     def known_probability():
         if acc < 0:

@@ -31,12 +31,15 @@ BELIEF_GRID = 1001  # beliefs per volume in the diff, besides every breakpoint
 # the report's action map
 
 
-def _map_rectangles(policy: "AlphaVectorPolicy") -> list[tuple[float, float, float, float, int]]:
+def _map_rectangles(policy: "AlphaVectorPolicy", states: Sequence[int] | None = None
+                    ) -> list[tuple[float, float, float, float, int]]:
     """(x0, x1, lo, hi, action) rectangles of the exact regions: per volume the open intervals
     with their action, adjacent intervals of one action merged, then identical (lo, hi, action)
-    runs over consecutive volumes merged. Point regions (ties) have no area and are not drawn."""
+    runs over consecutive volumes merged. Point regions (ties) have no area and are not drawn.
+    `states`: the observed states of the columns, in order (default every x; a panel of a
+    product state space passes the states of one energy level, column = volume)."""
     cols: list[list[tuple[float, float, int]]] = []
-    for x in range(policy.n_volumes):
+    for x in (range(policy.n_volumes) if states is None else states):
         merged: list[tuple[float, float, int]] = []
         for lo, hi, row, _ in policy.regions.volume(x):
             a = int(policy.action[row])
@@ -93,6 +96,69 @@ def volume_axis(ax, n_volumes: int) -> None:
     ax.set_xlabel("volume level x (sample volume in units)")
 
 
+MAX_PANELS = 12  # energy levels drawn as small multiples (evenly spaced beyond)
+
+
+def panel_levels(model: "Model") -> tuple[str, list[int]]:
+    """The component the small multiples run over (`energy`, else `age`) and its levels drawn:
+    every level up to `MAX_PANELS`, else evenly spaced ones with both ends and the reserve."""
+    sp = model.space
+    comp, n = ("energy", sp.n_energy) if sp.has_energy else ("age", sp.n_age)
+    if n <= MAX_PANELS:
+        return comp, list(range(n))
+    keep = set(np.linspace(0, n - 1, MAX_PANELS - 1).round().astype(int).tolist())
+    if comp == "energy":
+        keep.add(sp.reserve)
+    return comp, sorted(keep)
+
+
+def _panel_states(model: "Model", comp: str, level: int) -> np.ndarray:
+    """The states of one panel, by volume: that energy (or age) level, a new sample (age 0)."""
+    sp, v = model.space, np.arange(model.capacity + 1)
+    return sp.encode(v, level, 0) if comp == "energy" else sp.encode(v, 0, level)
+
+
+def _product_map_figure(policy: "AlphaVectorPolicy", model: "Model", title: str) -> "Figure":
+    """Small multiples for a product state space (`lifedet.observed`): one volume × belief
+    panel per energy level (at age 0, where a sample starts), or per age without energy."""
+    from matplotlib.patches import Patch
+
+    colours = model_colours(model)
+    comp, levels = panel_levels(model)
+    ncol = min(3, len(levels))
+    nrow = -(-len(levels) // ncol)
+    fig = new_figure(WIDTH, 1.9 * nrow + 1.4)
+    axes = fig.subplots(nrow, ncol, sharex=True, sharey=True, squeeze=False)
+    area = np.zeros(model.n_actions)
+    for k, ax in enumerate(axes.ravel()):
+        if k >= len(levels):
+            ax.set_visible(False)
+            continue
+        rects = _map_rectangles(policy, _panel_states(model, comp, levels[k]).tolist())
+        for x0, x1, lo, hi, a in rects:
+            area[a] += (x1 - x0) * (hi - lo)
+        _add_rectangles(ax, rects, colours)
+        ax.set_xlim(-0.5, model.capacity + 0.5)
+        ax.set_ylim(0.0, 1.0)
+        floor = " (reserve)" if comp == "energy" and levels[k] == model.space.reserve else ""
+        ax.set_title(plain(f"{comp} {levels[k]}{floor}"), fontsize=8, pad=2)
+        ax.grid(False)
+        ax.tick_params(labelsize=7)
+        if k % ncol == 0:
+            ax.set_ylabel(plain(f"P({model.hidden_states[-1]})"), fontsize=8)
+        if k // ncol == nrow - 1 or k + ncol >= len(levels):
+            ax.set_xlabel("volume", fontsize=8)
+    area /= area.sum() if area.sum() > 0 else 1.0
+    at = "at age 0 (a new sample)" if comp == "energy" and model.space.has_age else ""
+    fig.suptitle(plain(f"{title or 'Action map — ' + model.name} — one panel per {comp} level {at}".strip()),
+                 fontsize=10)
+    handles = [Patch(facecolor=colours[a], edgecolor="0.3", linewidth=0.4,
+                     label=plain(f"{model.action_names[a]} ({pct(area[a])})"))
+               for a in range(model.n_actions) if area[a] > 0]
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 4), frameon=False)
+    return fig
+
+
 def _action_map_figure(policy: "AlphaVectorPolicy", model: "Model", traces, title: str) -> "Figure":
     from matplotlib import patheffects
     from matplotlib.lines import Line2D
@@ -101,6 +167,8 @@ def _action_map_figure(policy: "AlphaVectorPolicy", model: "Model", traces, titl
     if policy.n_volumes != model.n_volumes or len(policy.action_names) != model.n_actions:
         raise InputError(f"the policy ({policy.n_volumes} volume levels, {len(policy.action_names)} actions) "
                          f"does not fit the model ({model.n_volumes} levels, {model.n_actions} actions)")
+    if not model.space.trivial:
+        return _product_map_figure(policy, model, title)
     traces = list(traces)
     colours = model_colours(model)
     rects = _map_rectangles(policy)
@@ -154,7 +222,9 @@ def action_map_svg(policy: "AlphaVectorPolicy", model: "Model", traces: Sequence
                    title: str = "") -> str:
     """The policy's action over volume × P(biotic) (the paper's figure), drawn from the exact
     regions as rectangles, with counterexample traces (label, [(volume, belief), ...]) on top.
-    The legend lists the actions present with the share of the map's area each covers."""
+    The legend lists the actions present with the share of the map's area each covers. With
+    energy or sample age in the observed state: small multiples, one panel per energy level
+    (traces are then left to the trace table: a path crosses panels)."""
     with figure_style():
         return svg_text(_action_map_figure(policy, model, traces, title))
 

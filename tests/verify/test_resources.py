@@ -541,3 +541,28 @@ def test_energy_floor_in_scope_all_is_not_decided_by_start_points_below_the_rese
         e = dict(last.state)["energy"]
         assert dyn.energy_after(last.action_name, e) < dyn.reserve, \
             (v.reason, [st.state_label for st in v.trace.steps])
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. the report of a policy over (volume, energy, age)
+
+
+def test_the_report_draws_one_panel_per_energy_level_and_names_states(solved, tmp_path, capsys):
+    """`lifedet report --simulate` of a product policy: small multiples (one per energy level,
+    the reserve marked), states described by volume and energy rather than index, and the
+    simulation table's resource columns; the banner follows the verdicts (exit 0 or 1, never 3)."""
+    mission, model, policy = solved("cheap-loss")
+    policy.save(tmp_path / "p.npz")
+    (tmp_path / "s.toml").write_text(prop("loss", "sample_loss", "reachable") + 'severity = "major"\n\n'
+                                     + prop("floor", "energy_floor", "reachable") + 'severity = "critical"\n')
+    page = tmp_path / "r.html"
+    code = main(["report", str(tmp_path / "p.npz"), str(tmp_path / "s.toml"), "--simulate", "-o", str(page)])
+    err = capsys.readouterr().err
+    assert code == 1 and err.startswith("FAIL:"), err  # the loss is a major violation
+    html = page.read_text()
+    sp = model.space
+    assert all(f"energy {e}" in html for e in range(sp.n_energy)) and "(reserve)" in html
+    assert f"{model.n_volumes} observed states ({sp.n_volume} volume levels × {sp.n_energy} energy levels" in html
+    assert "<th>samples lost to age</th><th>steps short of energy</th>" in html
+    assert "<th>energy</th><th>age</th>" in html  # the loss trace's table
+    assert "Every defect was caught" in html
