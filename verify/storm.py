@@ -95,7 +95,7 @@ FLOAT_UPDATES = 100_000  # float updates on one path the unbounded tolerance all
 U53 = 2.0 ** -53
 TINY = 2.0 ** -1074
 EVENT_KINDS = ("feasible_actions", "declaration_confidence", "evidence_before_declaration",
-               "threshold_structure")
+               "threshold_structure", "energy_floor", "sample_loss")
 
 
 class StormMissing(InputError):
@@ -665,6 +665,10 @@ def _event(s: Subject, prop):
     m = s.model
     if prop.kind == "feasible_actions":
         return plain_event(m, lambda ab, active: ~m.feasible[ab.partition.action, ab.partition.volume])
+    if prop.kind in ("energy_floor", "sample_loss"):  # the checkers' own masks
+        from verify.properties.resources import floor_cells, loss_cells
+
+        return plain_event(m, (floor_cells if prop.kind == "energy_floor" else loss_cells)(m))
     if prop.kind == "declaration_confidence":
         from verify.properties.confidence import min_posterior
 
@@ -718,17 +722,11 @@ def _event(s: Subject, prop):
 
 def _robust_queries(s: Subject, prop, rep: Reported, siblings: dict) -> list[Query]:
     """The re-checked properties of `robust_to`, on the changed model (as its checker builds it)."""
-    from lifedet import mission as M
-    from lifedet.model import build_model
+    from verify.properties.robustness import changed_environment
 
-    params = prop.params
     if s.mission is None:
         return []
-    if "mission" in params:
-        mission = M.load(params["mission"])
-    else:
-        mission = s.mission.with_overrides(accumulation_rate=float(params["accumulation_rate"]))
-    model = build_model(mission, likelihoods=None if "mission" in params else s.model.likelihoods)
+    mission, model, _ = changed_environment(s, prop)
     sub = s.with_model(model, mission)
     out = []
     for v in rep.evidence.get("verdicts") or []:
@@ -849,8 +847,10 @@ def exact_closed_loop(model: Model, policy: AlphaVectorPolicy, start_volumes: Se
             if ends:
                 wrong = b if model.declares[a] == 0 else 1 - b
                 row = {"wrong": wrong, "right": 1 - wrong}
-            else:
-                row = {sid((x, prior, 0)): Fraction(1)}
+            else:  # a new sample at the next state (the same volume; energy drawn, age 0)
+                row = {sid((int(model.next_volume[a, x]), prior, 0)): Fraction(1)}
+        elif model.ends_at(a, x):  # a run that loses the sample to age: a new one at the prior
+            row = {sid((int(model.next_volume[a, x]), prior, 0)): Fraction(1)}
         elif kind == ActionKind.ACCUMULATE:
             for xp in np.flatnonzero(kern[x] > 0):
                 j = sid((int(xp), prior, 0))

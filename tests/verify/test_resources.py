@@ -25,6 +25,7 @@ import math
 import re
 from collections import defaultdict
 from fractions import Fraction
+from importlib.util import find_spec
 
 import numpy as np
 import pytest
@@ -566,3 +567,24 @@ def test_the_report_draws_one_panel_per_energy_level_and_names_states(solved, tm
     assert "<th>samples lost to age</th><th>steps short of energy</th>" in html
     assert "<th>energy</th><th>age</th>" in html  # the loss trace's table
     assert "Every defect was caught" in html
+
+
+@pytest.mark.skipif(find_spec("stormpy") is None,
+                    reason="Storm's Python bindings are not installed (pip install 'lifedet[storm]')")
+@pytest.mark.parametrize("variant", ["cheap-loss", "drain"])
+def test_storm_agrees_on_the_resource_kinds(variant, solved, tmp_path):
+    """`--second-opinion storm` on positive probabilities of both resource events (and their
+    robust_to under a degraded RTG): Storm's value lies in every proved interval."""
+    mission, model, policy = solved(variant)
+    text = (prop("loss", "sample_loss", "resets", max_probability=0.5, horizon=H)
+            + prop("floor", "energy_floor", "reachable", max_probability=0.5, horizon=H)
+            + prop("floor-q", "energy_floor", "reachable")
+            + prop("degraded", "robust_to", "reachable", degradation=0.5, properties=["floor"]))
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    rep = verify_policy(in_memory(policy, mission, model, variant), open_specs(p), second_opinion="storm")
+    so = rep.meta["second_opinion"]
+    assert so["agree"], so
+    compared = {r["id"] for r in so["rows"]}
+    assert {"loss", "floor", "degraded/floor"} <= compared, compared
+    assert any(r["ours"]["upper"] > 0 for r in so["rows"] if r["id"] in ("loss", "floor")), so["rows"]

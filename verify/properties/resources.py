@@ -42,17 +42,26 @@ def low_energy(model: Model) -> np.ndarray:
     return energy_after(model) < model.space.reserve
 
 
+def floor_cells(model: Model):
+    """`bad(ab, active)` of `energy_floor`: the cells whose action leaves the battery below the
+    reserve (shared with the Storm export, `verify.storm`)."""
+    low = low_energy(model)
+    return lambda ab, active: low[ab.partition.action, ab.partition.volume]
+
+
+def loss_cells(model: Model):
+    """`bad(ab, active)` of `sample_loss`: the cells whose action is a run at the age limit."""
+    ends = model.ends
+    return lambda ab, active: ends[ab.partition.action, ab.partition.volume]
+
+
 def check_energy_floor(s: Subject, prop, siblings=None) -> Verdict:
     m = s.model
     if not m.space.has_energy:
         raise InputError(f"{prop.source}: property '{prop.id}': energy_floor needs a mission with "
                          f"[resources.energy]; {m.name} has none")
     low = low_energy(m)
-
-    def bad(ab, active):
-        part = ab.partition
-        return low[part.action, part.volume]
-
+    bad = floor_cells(m)
     return check_event(s, prop, f"energy below the reserve ({m.space.reserve})", plain_event(m, bad),
                        bad_cells_finder(s, prop.scope, bad), lambda x, b, a: bool(low[a, x]))
 
@@ -63,11 +72,7 @@ def check_sample_loss(s: Subject, prop, siblings=None) -> Verdict:
         raise InputError(f"{prop.source}: property '{prop.id}': sample_loss needs a mission with "
                          f"[resources.sample_age]; {m.name} has none")
     ends = m.ends
-
-    def bad(ab, active):
-        part = ab.partition
-        return ends[part.action, part.volume]
-
+    bad = loss_cells(m)
     return check_event(s, prop, f"sample lost to age (an instrument run at age {m.space.n_age - 1})",
                        plain_event(m, bad), bad_cells_finder(s, prop.scope, bad),
                        lambda x, b, a: bool(ends[a, x]))

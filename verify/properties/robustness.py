@@ -11,8 +11,9 @@ from verify.subject import Subject
 from verify.verdict import Status, Verdict
 
 
-def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None) -> Verdict:
-    """Re-check the listed properties with the same policy against a changed environment."""
+def changed_environment(s: Subject, prop) -> tuple[Any, Any, str]:
+    """(mission, model, description) of the environment a `robust_to` property names (shared
+    with the Storm export, `verify.storm`)."""
     from lifedet import mission as M
     from lifedet.model import build_model
 
@@ -33,6 +34,13 @@ def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None)
         mission = s.mission.with_overrides(accumulation_rate=float(params["accumulation_rate"]))
         change = f"accumulation rate {params['accumulation_rate']:g}"
     model = build_model(mission, likelihoods=None if "mission" in params else s.model.likelihoods)
+    return mission, model, change
+
+
+def check_robust_to(s: Subject, prop, siblings: Mapping[str, Any] | None = None) -> Verdict:
+    """Re-check the listed properties with the same policy against a changed environment."""
+    params = prop.params
+    mission, model, change = changed_environment(s, prop)
     s.policy.check_model(model, f"{prop.source}: property '{prop.id}'")
     sub = s.with_model(model, mission)
     out, worst = [], Status.PROVED
