@@ -176,6 +176,10 @@ class Tables:
     group_start: np.ndarray  # (A+1,) groups of action a
     zero_likelihood: str
     action_names: tuple[str, ...]
+    # `[resources]` only (None without): the product's sizes (volumes, energies, ages) and
+    # where an instrument run loses the sample (the update then resets, as a declaration)
+    space: tuple[int, int, int] | None = None
+    lost: np.ndarray | None = None  # (A, X) bool
 
     @property
     def n_volumes(self) -> int:
@@ -345,7 +349,10 @@ def build_tables(policy: AlphaVectorPolicy, model: Model, source: str = "<policy
                   outcome_group=np.concatenate(groups) if groups else np.zeros(0, dtype=np.int64),
                   group_llr=np.concatenate(llrs) if llrs else np.zeros(0),
                   group_start=np.array(g_start, dtype=np.int64), zero_likelihood=model.zero_likelihood,
-                  action_names=tuple(model.action_names))
+                  action_names=tuple(model.action_names),
+                  space=None if model.states is None else
+                  (model.states.n_volume, model.states.n_energy, model.states.n_age),
+                  lost=None if model.ends is None else model.ends & (model.kind == ActionKind.INSTRUMENT)[:, None])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -557,6 +564,7 @@ def _view(t: Tables, prov: Provenance, model: Model, prefix: str) -> dict:
         s, e = int(t.outcome_start[i]), int(t.outcome_start[i + 1])
         gs, ge = int(t.group_start[i]), int(t.group_start[i + 1])
         actions.append({"index": i, "name": name, "macro": macro, "informative": t.informative[i].astype(int).tolist(),
+                        "lost": None if t.lost is None else t.lost[i].astype(int).tolist(),
                         "groups": [impossible if v < 0 else int(v) for v in t.outcome_group[s:e]],
                         "group_first": gs, "llr": t.group_llr[gs:ge].tolist()})
     return {
@@ -572,6 +580,8 @@ def _view(t: Tables, prov: Provenance, model: Model, prefix: str) -> dict:
         "prior_logodds": t.prior_logodds, "prior_logodds_repr": repr(t.prior_logodds),
         "action_kind": [int(k) for k in t.kind], "region_start": t.region_start.tolist(),
         "outcome_start": t.outcome_start.tolist(), "volumes": volumes, "actions": actions,
+        "space": None if t.space is None else dict(zip(("volumes", "energies", "ages"), t.space)),
+        "lost": t.lost is not None,
     }
 
 

@@ -644,12 +644,13 @@ class _Dump:
     kind: list[int]
     informative: list[str]
     shift: list[np.ndarray]  # per action: per outcome LLR, NaN = impossible
+    lost: list[str]  # per action: '1' where a run loses the sample ('' without resources)
 
 
 def _parse_tables(text: str) -> _Dump:
     it = iter(text.splitlines())
     prior = float.fromhex(next(it).split()[1])
-    vols, kind, inf, shift = [], [], [], []
+    vols, kind, inf, shift, lost = [], [], [], [], []
     for ln in it:
         f = ln.split()
         if f[0] == "volume":
@@ -661,9 +662,10 @@ def _parse_tables(text: str) -> _Dump:
             kind.append(int(f[2]))
             n = int(f[3])
             inf.append(f[4] if len(f) > 4 else "")
+            lost.append(f[5] if len(f) > 5 else "")
             shift.append(np.array([math.nan if v == "impossible" else float.fromhex(v)
                                    for v in (next(it).strip() for _ in range(n))]))
-    return _Dump(prior, vols, kind, inf, shift)
+    return _Dump(prior, vols, kind, inf, shift, lost)
 
 
 def _check_tables(d: _Dump, model: Model, found: _Found) -> None:
@@ -692,6 +694,12 @@ def _check_tables(d: _Dump, model: Model, found: _Found) -> None:
             x = next((i for i, (u, v) in enumerate(zip(d.informative[a], want)) if u != v), None)
             found.add(Difference("table", f"action {a} {names[a]}: informative at volume {x} is "
                                  f"{d.informative[a][x:x + 1] or '?'} in C, {want[x:x + 1]} in the model", volume=x))
+        if model.states is not None:  # where a run loses the sample (age): the update resets
+            want = "".join("1" if inst and model.ends_at(a, x) else "0" for x in range(model.n_volumes))
+            if d.lost[a] != want:
+                x = next((i for i, (u, v) in enumerate(zip(d.lost[a], want)) if u != v), len(want))
+                found.add(Difference("table", f"action {a} {names[a]}: sample lost at volume {x} is "
+                                     f"{d.lost[a][x:x + 1] or '?'} in C, {want[x:x + 1]} in the model", volume=x))
         ref = B.log_likelihood_ratio(model.obs[a]) if inst else np.zeros(0)
         got = d.shift[a]
         if len(got) != len(ref):
@@ -797,12 +805,29 @@ def _check_actions(build: _Build, lines: list[_Line], er: ExactRegions, d: _Dump
     return len(L), n_bnd
 
 
+def _check_states(build: "_Build", model: Model, found: _Found) -> None:
+    """`state(v, e, g)` on every (volume, energy, age) and one step beyond each end: the
+    model's index inside, BAD_INPUT outside."""
+    sp = model.space
+    got = [int(v) for v in build.run("states").split()]
+    want = []
+    for v in range(-1, sp.n_volume + 1):
+        for e in range(-1, sp.n_energy + 1):
+            for g in range(-1, sp.n_age + 1):
+                inside = 0 <= v < sp.n_volume and 0 <= e < sp.n_energy and 0 <= g < sp.n_age
+                want.append(int(sp.encode(v, e, g)) if inside else E.BAD_INPUT)
+    if got != want:
+        i = next((i for i, (u, w) in enumerate(zip(got, want)) if u != w), min(len(got), len(want)))
+        found.add(Difference("table", f"state(): query {i} gives {got[i:i + 1] or '?'}, the model's "
+                             f"index is {want[i:i + 1] or '?'} ({len(got)} answers to {len(want)} queries)"))
+
+
 def _reference_update(model: Model, a: int, x: int, k: int, l: float, llr) -> tuple[int, float]:
     """What lifedet.belief says `update(a, x, k, &l)` must return: (status, l')."""
     prior_l, prior_b = B.prior_logodds(model.prior), float(model.prior[1])
     if math.isnan(l) or not (0 <= a < model.n_actions and 0 <= x < model.n_volumes):
         return E.BAD_INPUT, l
-    if model.kind[a] != ActionKind.INSTRUMENT:
+    if model.kind[a] != ActionKind.INSTRUMENT or model.ends_at(a, x):  # a new sample
         return E.RESET, prior_l
     if not model.informative[a, x]:
         return E.UNINFORMATIVE, l
@@ -908,7 +933,10 @@ def _check_bulk_updates(build: _Build, model: Model, llr, jobs: list[tuple[int, 
                     got_l = np.ascontiguousarray(buf[:, :8 * K]).view(np.float64)
                     got_s = buf[:, 8 * K:].view(np.int8).astype(np.int64)
                     L = np.ascontiguousarray(np.broadcast_to(l[:, None], (len(l), K)))
-                    if model.informative[a, x]:
+                    if model.ends_at(a, x):  # the sample is lost: every outcome resets
+                        exp_l = np.full(L.shape, prior_l)
+                        exp_s = np.full(L.shape, E.RESET)
+                    elif model.informative[a, x]:
                         with np.errstate(invalid="ignore"):
                             exp_l, _, zero = B.update(L, L, llr[a][None, :], model.zero_likelihood,
                                                       prior_l, prior_b)
@@ -1035,6 +1063,8 @@ def check_executor(directory: str | Path, case, *, thresholds: tuple[float, ...]
                 ident = _check_identity(build, policy_sha, model, found)
                 dump = _parse_tables(build.run("tables"))
                 _check_tables(dump, model, found)
+                if model.states is not None:
+                    _check_states(build, model, found)
                 n_act, n_bnd = _check_actions(build, lines, er, dump, part, model, found, notes)
                 n_upd = _check_point_updates(build, model, llr, found)
                 n_upd += _check_bulk_updates(build, model, llr, _bulk_jobs(model, llr, _update_beliefs(lines, model)),

@@ -464,6 +464,9 @@ def test_unusable_input_exits_2(exported_072, tmp_path, capsys):
 
 
 def test_the_harness_is_byte_identical_to_the_pre_template_one():
+    """Pinned since the harness became a template; re-pinned when the harness gained the
+    `states` mode and the lost-run column for product modules (#ifdef'd: a volume-only
+    module's harness output is unchanged)."""
     want = json.loads((Path(__file__).resolve().parents[1] / "data" / "executor-golden.json").read_text())["harness"]
     assert {p: hashlib.sha256(V._harness(p).encode()).hexdigest() for p in want} == want
 
@@ -504,3 +507,48 @@ def test_the_report_says_what_is_proved_and_what_is_assumed(exported_072, tmp_pa
     mut = _mutated(out, tmp_path / "m", lambda s: s.replace("    double l, s;\n", "    double l, s; /* x */\n", 1))
     rows = check_executor(mut, open_policy(path)).report_rows()
     assert rows["equal"] == "NO" and "not compiled" in rows["checker"] and rows["proved"].startswith("nothing")
+
+
+# ---------------------------------------------------------------------------------------------
+# a policy over (volume, energy, age): `[resources]`
+
+
+@needs_cc
+@pytest.mark.parametrize("bug", [None, "a lost run that updates", "state() off by one"])
+def test_a_policy_over_volume_energy_and_age(tiny_power_text, tmp_path, monkeypatch, bug):
+    """The module of a product policy keys its tables by state(volume, energy, age) and resets
+    the belief on a run that loses the sample; check-executor proves both (a generator that
+    forgets the lost runs, or computes the index one off, is caught)."""
+    import numpy as np
+
+    from lifedet import mission as M
+    from lifedet import solvers
+    from lifedet.model import build_model
+
+    mission = M.loads(tiny_power_text("cheap-loss"), source="<tiny-power>")
+    model = build_model(mission)
+    sol = solvers.run(model, "sarsop", precision=1e-4, timeout=60)
+    path = tmp_path / "p.npz"
+    sol.to_policy(model, mission).save(path)
+    assert model.ends is not None and model.ends[model.instruments].any()
+    if bug == "a lost run that updates":
+        _buggy_generator(monkeypatch, tables=lambda t: E.Tables(**{**t.__dict__, "lost": np.zeros_like(t.lost)}))
+    elif bug == "state() off by one":
+        _buggy_generator(monkeypatch, text=lambda s: s.replace("* LIFEDET_N_AGE_LEVELS + age;",
+                                                               "* LIFEDET_N_AGE_LEVELS + age + 1;", 1))
+    out, _ = _export_same(path, tmp_path)
+    res = check_executor(out, open_policy(path))
+    assert res.code_equal
+    if bug is None:
+        assert res.ok, res.differences
+        header = (out / "lifedet_executor.h").read_text()
+        assert "#define LIFEDET_N_ENERGY_LEVELS 5" in header and "int lifedet_state(" in header
+        return
+    assert not res.ok
+    whats = {d.what for d in res.differences}
+    if bug == "a lost run that updates":
+        assert whats == {"table", "update"}
+        assert any("sample lost at volume" in d.message for d in res.differences)
+        assert any("expected RESET" in d.message for d in res.differences if d.what == "update")
+    else:
+        assert any(d.message.startswith("state(): ") for d in res.differences), res.differences
