@@ -177,7 +177,7 @@ def _explain(r: Row, inp: Inputs) -> str:
         span = _where(prior_declarations(inp.policy, m).get(last.action_name, []), m)
         return (f"A new sample starting at {_at(last.volume, m)} is declared “{last.action_name}” at the "
                 f"prior P(biotic) = {last.belief:g}, without any measurement; the policy does this at "
-                f"{span}. With λ = {inp.policy.solver.get('lambda')}, the running cost of measuring "
+                f"{span}. With λ = {inp.case.lam}, the running cost of measuring "
                 "there exceeds the expected cost of a wrong declaration, so the optimum of the paper's "
                 "reward declares blind — a finding about the reward, to be fixed in the mission, not in "
                 "the solver.")
