@@ -31,6 +31,7 @@ TOOL CHECK FAILED and the command exits 3.
 """
 from __future__ import annotations
 
+import dataclasses
 import io
 import time
 import zipfile
@@ -42,6 +43,7 @@ import numpy as np
 from lifedet.errors import InputError
 from lifedet.model import ActionKind, Model
 from lifedet.policy import AlphaVectorPolicy, assemble
+from verify.regions.exact import ExactRegions, certify
 from verify.specs import Property, Severity
 from verify.subject import Budget, Scope, Subject
 from verify.verdict import Status, Verdict
@@ -91,12 +93,25 @@ def _prop(kind: str, scope: str, **params) -> Property:
     return Property(f"selfcheck-{kind}", kind, Scope(scope), Severity.CRITICAL, "", params)
 
 
-def _check(model: Model, policy: AlphaVectorPolicy, mission, prop: Property) -> Verdict:
-    from verify.properties import KINDS
-
+def _subject(model: Model, policy: AlphaVectorPolicy, mission, same_rows: ExactRegions | None = None) -> Subject:
+    """The run a seeded case is checked in. `same_rows`: the exact regions of a policy with the
+    same vectors (only actions seeded): the envelope depends on the vectors alone, so they are
+    reused with the new actions instead of being recomputed state by state."""
     s = Subject(model, policy, mission, budget=Budget(smt=False, refinements=1),
                 thresholds=(0.95, 0.05))
-    return KINDS[prop.kind].check(s, prop, {})
+    if same_rows is not None:
+        s.__dict__["regions"] = dataclasses.replace(same_rows, action_of_row=np.asarray(policy.action))
+    return s
+
+
+def _check(model: Model, policy: AlphaVectorPolicy, mission, prop: Property,
+           s: Subject | None = None) -> Verdict:
+    from verify.properties import KINDS
+
+    s = _subject(model, policy, mission) if s is None else s
+    v = KINDS[prop.kind].check(s, prop, {})
+    s.drop_refined()
+    return v
 
 
 def _with_actions(policy: AlphaVectorPolicy, model: Model, action_of_volume: dict[int, int]) -> AlphaVectorPolicy:
@@ -151,6 +166,15 @@ def run(case) -> SelfCheck:
     with the reason."""
     model, policy, mission = case.model, case.policy, case.mission
     cases: list[Case] = []
+    base: dict[str, ExactRegions] = {}
+
+    def seeded(actions: dict[int, int]) -> tuple[AlphaVectorPolicy, Subject]:
+        """The policy with `actions` forced at their states, and its run (the base's regions)."""
+        if "regions" not in base:
+            base["regions"] = certify(policy)
+        bad = _with_actions(policy, model, actions)
+        same = np.array_equal(bad.alpha, policy.alpha) and np.array_equal(bad.start, policy.start)
+        return bad, _subject(model, bad, mission, base["regions"] if same else None)
 
     def case_(name: str, expected: str, fn) -> None:
         t = time.perf_counter()
@@ -203,7 +227,8 @@ def run(case) -> SelfCheck:
                                 "(none consumes more sample than the start holds), so no "
                                 "infeasible command can be seeded")
         a = int(bad[np.argmax(model.use[bad])])
-        v = _check(model, _with_actions(policy, model, {s0: a}), mission, _prop("feasible_actions", "reachable"))
+        bad, sub = seeded({s0: a})
+        v = _check(model, bad, mission, _prop("feasible_actions", "reachable"), sub)
         return v.status.name, v.status == Status.VIOLATED, v.reason
 
     # the livelock repeats accumulate where the model has it, else an action that never declares
@@ -214,8 +239,8 @@ def run(case) -> SelfCheck:
     def livelock():
         if loop_action is None:
             raise NotApplicable("no action other than a declaration can run at every volume")
-        bad = _with_actions(policy, model, {x: loop_action for x in range(policy.n_volumes)})
-        v = _check(model, bad, mission, _prop("declares_eventually", "reachable"))
+        bad, sub = seeded({x: loop_action for x in range(policy.n_volumes)})
+        v = _check(model, bad, mission, _prop("declares_eventually", "reachable"), sub)
         lasso = v.trace is not None and v.trace.loop_start is not None
         # a full chamber is a fixed point: the witness is a lasso; a belief random walk (Tiger's
         # listening) has none in general: the witness is a trace into a closed non-declaring set
@@ -227,10 +252,10 @@ def run(case) -> SelfCheck:
         if cls is None:
             raise NotApplicable("no declared class has a prior below 0.95, so a declaration at the "
                                 "prior can meet a 95 % confidence threshold")
-        bad = _with_actions(policy, model, {s0: decl[cls]})
+        bad, sub = seeded({s0: decl[cls]})
         v1 = _check(model, bad, mission, _prop("declaration_confidence", "reachable",
-                                              min_posterior={cls_name: 0.95}))
-        v2 = _check(model, bad, mission, _prop("evidence_before_declaration", "reachable", min_outcomes=1))
+                                              min_posterior={cls_name: 0.95}), sub)
+        v2 = _check(model, bad, mission, _prop("evidence_before_declaration", "reachable", min_outcomes=1), sub)
         ok = v1.status == Status.VIOLATED and v2.status == Status.VIOLATED
         return f"confidence {v1.status.name}, evidence {v2.status.name}", ok, v1.reason
 
