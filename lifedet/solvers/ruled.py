@@ -408,7 +408,7 @@ class RuledSarsop:
                         continue
                     R = m.reward[a, x]
                     kind = m.kind[a]
-                    if kind == ActionKind.INSTRUMENT:
+                    if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                         sp = self._child(a, s)
                         q = R + gamma * (self._image_bound(sp, a) if m.informative[a, x]
                                          else self._lines(sp)[2:2 + N])
@@ -474,7 +474,7 @@ class RuledSarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             lo, hi = np.full(n, lo0), np.full(n, hi0)
-            if kind == ActionKind.INSTRUMENT:
+            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 env = self.low[sp]
                 if m.informative[a, x]:
@@ -582,7 +582,7 @@ class RuledSarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             lo, hi = float(self.al.lo[a, j]), float(self.al.hi[a, j])
-            if kind == ActionKind.INSTRUMENT:
+            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     g = self.groups[a]
@@ -624,7 +624,7 @@ class RuledSarsop:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            if kind == ActionKind.INSTRUMENT:
+            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     g = self.groups[a]
@@ -663,7 +663,7 @@ class RuledSarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             base = R[0] * (1 - ends) + R[1] * ends
-            if kind == ActionKind.INSTRUMENT:
+            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     cont = self._outcome_bound(sp, self.groups[a], ends, llo, lhi)
@@ -879,10 +879,13 @@ def planning_allowed(model: Model) -> Allowed:
     InputError says so (the verifier proves the property either way)."""
     from lifedet.rules import Allowed
 
-    if model.states is not None:  # not yet: its backups know neither energy nor sample age
-        raise InputError(f"{model.name}: planning inside flight rules is not built yet for a "
-                         "mission with [resources] (energy, sample age); solve without the rules "
-                         "and prove them with the verifier")
+    if model.states is not None and model.declaration != "terminal":
+        # terminal: a sample lost to age ends the episode like a terminal declaration, and the
+        # successors of every run are the model's own; a reset would need the next state's
+        # prior, which these backups take at the same x
+        raise InputError(f"{model.name}: planning inside flight rules with [resources] needs "
+                         "declaration = \"terminal\"; solve without the rules and prove them "
+                         "with the verifier")
     al = model.allowed
     k = model.rules.min_outcomes
     if k == 0:

@@ -130,10 +130,12 @@ class Reference:
                 out.append((p, b * l1 / p))
         return out
 
-    def solve(self, tol: float = 1e-13) -> np.ndarray:
+    def solve(self, tol: float = 1e-13, min_posterior: float | None = None) -> np.ndarray:
         """V*(x, prior) for every observed state x: value iteration over the belief graph
         reachable from the prior at every x (keys: the state and the belief to 12 digits).
-        Infeasible actions are not available. Vectorised: one sparse matrix of the Q rows."""
+        Infeasible actions are not available; with `min_posterior` T a declaration only where
+        the declared class has posterior ≥ T (the flight rule). Vectorised: one sparse matrix
+        of the Q rows."""
         key = lambda x, b: (x, round(b, 12))  # noqa: E731
         nodes: dict[tuple[int, float], int] = {}
         beliefs: list[float] = []
@@ -158,6 +160,9 @@ class Reference:
                 s = self.step(a, v, e, g)
                 if not s.feasible:
                     continue
+                if min_posterior is not None and kind == "declare":
+                    if (b if int(self.actions[a][4]) == 1 else 1.0 - b) < min_posterior:
+                        continue
                 r = (1.0 - b) * s.reward[0] + b * s.reward[1]
                 succ: list[tuple[float, tuple[int, float]]] = []
                 if kind == "accumulate":
@@ -315,3 +320,18 @@ def test_the_default_mission_without_resources_is_unchanged():
     assert model.n_volumes == 101
     assert model.states is None and model.ends is None
     assert model.fingerprint == DEFAULT_FINGERPRINT
+
+
+def test_planning_inside_a_confidence_rule_brackets_the_constrained_optimum(power_mission, reference):
+    """Flight rules and resources compose: the rule-constrained SARSOP on the power mission
+    with `min_posterior = 0.99` for both declarations brackets the brute-force optimum over
+    the constrained belief MDP (declarations only at posterior ≥ 0.99) at every root, and the
+    rule changes the optimum (so the comparison can fail)."""
+    text = power_mission.text.rstrip() + (
+        "\n\n[rules.declare-abiotic]\nmin_posterior = 0.99\n\n[rules.declare-biotic]\nmin_posterior = 0.99\n")
+    ruled = M.loads(text, source="<tiny-power with rules>")
+    model = build_model(ruled, cache=False)
+    sol = solvers.run(model, precision=1e-6, timeout=60)
+    want = reference.solve(min_posterior=0.99)
+    assert np.max(np.abs(want - reference.solve())) > 1e-3  # the rule binds
+    _bracket(model, sol, want, reference, 1e-6)
