@@ -176,9 +176,10 @@ class Tables:
     group_start: np.ndarray  # (A+1,) groups of action a
     zero_likelihood: str
     action_names: tuple[str, ...]
-    # `[resources]` only (None without): the product's sizes (volumes, energies, ages) and
-    # where an instrument run loses the sample (the update then resets, as a declaration)
-    space: tuple[int, int, int] | None = None
+    # a product state only (None without; `lifedet.observed`): its sizes (volumes, energies,
+    # ages, outcome-counter levels) and where an instrument run loses the sample (the update
+    # then resets, as a declaration)
+    space: tuple[int, int, int, int] | None = None
     lost: np.ndarray | None = None  # (A, X) bool
 
     @property
@@ -351,7 +352,7 @@ def build_tables(policy: AlphaVectorPolicy, model: Model, source: str = "<policy
                   group_start=np.array(g_start, dtype=np.int64), zero_likelihood=model.zero_likelihood,
                   action_names=tuple(model.action_names),
                   space=None if model.states is None else
-                  (model.states.n_volume, model.states.n_energy, model.states.n_age),
+                  (model.states.n_volume, model.states.n_energy, model.states.n_age, model.states.n_count),
                   lost=None if model.ends is None else model.ends & (model.kind == ActionKind.INSTRUMENT)[:, None])
 
 
@@ -580,7 +581,7 @@ def _view(t: Tables, prov: Provenance, model: Model, prefix: str) -> dict:
         "prior_logodds": t.prior_logodds, "prior_logodds_repr": repr(t.prior_logodds),
         "action_kind": [int(k) for k in t.kind], "region_start": t.region_start.tolist(),
         "outcome_start": t.outcome_start.tolist(), "volumes": volumes, "actions": actions,
-        "space": None if t.space is None else dict(zip(("volumes", "energies", "ages"), t.space)),
+        "space": None if t.space is None else dict(zip(("volumes", "energies", "ages", "counts"), t.space)),
         "lost": t.lost is not None,
     }
 

@@ -141,10 +141,22 @@ class Mission:
         return self.capacity + 1
 
     @property
+    def counter_levels(self) -> int:
+        """Levels of the outcome counter in the observed state (`lifedet.rules.counter_in_state`;
+        1: none)."""
+        from lifedet.rules import counter_in_state
+
+        if self.kind != "bayesnet" or not self.rules.min_outcomes:
+            return 1
+        return counter_in_state(self.rules, tuple(d.name for d in self.declarations),
+                                np.array([d.declares for d in self.declarations]), float(self.prior[1]))
+
+    @property
     def n_states(self) -> int:
-        """Observed states: volume levels × energy levels × ages (`lifedet.observed`)."""
+        """Observed states: volume levels × energy levels × ages × counter levels
+        (`lifedet.observed`)."""
         e, g = self.resources.energy, self.resources.sample_age
-        return self.n_volumes * (e.levels if e else 1) * (g.levels if g else 1)
+        return self.n_volumes * (e.levels if e else 1) * (g.levels if g else 1) * self.counter_levels
 
     def with_overrides(self, *, lam: float | None = None, accumulation_rate: float | None = None,
                        tau: float | None = None, degradation: float | None = None) -> "Mission":

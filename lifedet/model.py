@@ -187,7 +187,7 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
     res = m.resources
     space = StateSpace(capacity=V, n_energy=res.energy.levels if res.energy else 1,
                        n_age=res.sample_age.levels if res.sample_age else 1,
-                       reserve=res.energy.reserve if res.energy else 0)
+                       reserve=res.energy.reserve if res.energy else 0, n_count=m.counter_levels)
     X = space.size
     x = space.volume  # the volume of every observed state (x itself without resources)
 
@@ -240,8 +240,9 @@ def _build_bayesnet(m: Mission, liks: tuple[np.ndarray, ...]) -> Model:
 
 def _resource_dynamics(m: Mission, space: StateSpace, vkernel: AccumulationKernel,
                        feasible: np.ndarray, informative: np.ndarray, next_volume: np.ndarray):
-    """Energy and age over the product states (`lifedet.resources` states the rules): the
-    chamber's masks and successors, with energy drawn, ages advanced and the sample-loss mask."""
+    """Energy, age and the outcome counter over the product states (`lifedet.resources` states
+    the rules): the chamber's masks and successors, with energy drawn, ages advanced, outcomes
+    counted and the sample-loss mask."""
     res = m.resources
     ni = len(m.instruments)
     A, X = feasible.shape
@@ -267,9 +268,15 @@ def _resource_dynamics(m: Mission, space: StateSpace, vkernel: AccumulationKerne
         ends = np.zeros((A, X), dtype=bool)
         ends[:ni] = g[None, :] >= res.sample_age.max_age
         g_next[ends] = 0
+    # the outcome counter: up (capped) after an informative run, kept after an uninformative
+    # one, 0 for a new sample (accumulation, declaration, a lost run) — `rules.counter_next`
+    c_next = np.zeros((A, X), dtype=np.int64)
+    c_next[:ni] = np.where(informative[:ni], np.minimum(space.count + 1, space.n_count - 1), space.count)
+    if ends is not None:
+        c_next[ends] = 0
     vol = np.where(next_volume >= 0, next_volume, 0)
     vol = np.where(np.arange(A)[:, None] < ni, vol, space.volume[None, :])
-    next_volume = space.encode(vol, e_next, g_next).astype(np.int64)
+    next_volume = space.encode(vol, e_next, g_next, c_next).astype(np.int64)
     next_volume[ni] = -1
     # accumulation: volume from the kernel, energy recharged and drawn, a new sample (age 0)
     r = np.arange(space.rest)
@@ -472,7 +479,8 @@ def fingerprint(model: Model) -> str:
         h.update(f"rules={model.rules.to_json()};".encode())
     if model.states is not None:  # nor are absent resources
         sp = model.states
-        h.update(f"states={sp.n_volume}x{sp.n_energy}x{sp.n_age};reserve={sp.reserve};"
+        count = f"x{sp.n_count}" if sp.has_count else ""  # absent: fingerprints of resource models stay
+        h.update(f"states={sp.n_volume}x{sp.n_energy}x{sp.n_age}{count};reserve={sp.reserve};"
                  f"start={model.energy_start};".encode())
         if model.ends is not None:
             h.update(_canon(model.ends.astype(np.int64)))

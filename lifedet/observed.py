@@ -1,10 +1,11 @@
-"""The observed part of the state: volume, and with `[resources]` energy and sample age.
+"""The observed part of the state: volume, with `[resources]` energy and sample age, and with
+an outcome rule the outcome counter (`lifedet.rules.counter_in_state`).
 
 Every per-state array of the model (`informative[a, x]`, `next_volume[a, x]`, rewards, policy
-rows, verifier cells) is indexed by one integer x. Without resource tables x *is* the volume.
-With them x enumerates the product volume × energy × age, volume-major:
+rows, verifier cells) is indexed by one integer x. Without resource tables and counter x *is*
+the volume. With them x enumerates the product volume × energy × age × counter, volume-major:
 
-    x = (v · n_energy + e) · n_age + g
+    x = ((v · n_energy + e) · n_age + g) · n_count + c
 
 so the index of a state is linear in each component and the volume of x is `x // rest`.
 Nothing downstream needs the decoding to be correct for its arithmetic: the model's arrays give
@@ -12,10 +13,10 @@ every successor (`next_volume`) and the accumulation kernel's rows are over the 
 (`ProductKernel`); the decoding is for people (labels, report columns) and for the properties
 that speak about a component (`energy_floor`, `sample_loss`).
 
-The accumulation kernel over the product is the volume kernel with the rest of the state moved
-deterministically (a new sample: age 0; energy recharged and drawn): row x of it is row v of
-the volume kernel, each next volume v′ placed at index v′ · rest + r′(x). Memory stays linear
-in the number of states.
+The accumulation kernel over the product is the volume kernel with the rest of the state
+moved deterministically (a new sample: age 0, counter 0; energy recharged and drawn): row x of
+it is row v of the volume kernel, each next volume v′ placed at index v′ · rest + r′(x).
+Memory stays linear in the number of states.
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ class StateSpace:
     n_energy: int = 1  # energy levels 0..n_energy−1 (1: no energy component)
     n_age: int = 1  # ages 0..n_age−1 (1: no age component)
     reserve: int = 0  # energy floor (0 without energy)
+    n_count: int = 1  # outcome counter levels 0..n_count−1, capped (1: no counter)
 
     @property
     def n_volume(self) -> int:
@@ -43,7 +45,7 @@ class StateSpace:
     @property
     def rest(self) -> int:
         """States per volume level."""
-        return self.n_energy * self.n_age
+        return self.n_energy * self.n_age * self.n_count
 
     @property
     def size(self) -> int:
@@ -62,8 +64,13 @@ class StateSpace:
     def has_age(self) -> bool:
         return self.n_age > 1
 
-    def encode(self, volume, energy=0, age=0):
-        return (np.asarray(volume) * self.n_energy + np.asarray(energy)) * self.n_age + np.asarray(age)
+    @property
+    def has_count(self) -> bool:
+        return self.n_count > 1
+
+    def encode(self, volume, energy=0, age=0, count=0):
+        return (((np.asarray(volume) * self.n_energy + np.asarray(energy)) * self.n_age + np.asarray(age))
+                * self.n_count + np.asarray(count))
 
     @cached_property
     def volume(self) -> np.ndarray:
@@ -71,14 +78,20 @@ class StateSpace:
 
     @cached_property
     def energy(self) -> np.ndarray:
-        return (np.arange(self.size) // self.n_age) % self.n_energy
+        return (np.arange(self.size) // (self.n_age * self.n_count)) % self.n_energy
 
     @cached_property
     def age(self) -> np.ndarray:
-        return np.arange(self.size) % self.n_age
+        return (np.arange(self.size) // self.n_count) % self.n_age
+
+    @cached_property
+    def count(self) -> np.ndarray:
+        """Instrument outcomes since the sample started, capped at n_count − 1."""
+        return np.arange(self.size) % self.n_count
 
     def label(self, x: int) -> str:
-        """`37`, or `v=37 e=12 age=2` with resources (what a person reads in a trace)."""
+        """`37`, or `v=37 e=12 age=2 outcomes=1` with resources or a counter (what a person
+        reads in a trace)."""
         x = int(x)
         if self.trivial:
             return str(x)
@@ -87,11 +100,14 @@ class StateSpace:
             parts.append(f"e={int(self.energy[x])}")
         if self.has_age:
             parts.append(f"age={int(self.age[x])}")
+        if self.has_count:
+            parts.append(f"outcomes={int(self.count[x])}")
         return " ".join(parts)
 
     def columns(self) -> tuple[str, ...]:
         """Names of the components beyond the volume, in index order."""
-        return (("energy",) if self.has_energy else ()) + (("age",) if self.has_age else ())
+        return ((("energy",) if self.has_energy else ()) + (("age",) if self.has_age else ())
+                + (("outcomes",) if self.has_count else ()))
 
     def decode(self, x: int) -> dict[str, int]:
         x = int(x)
@@ -100,6 +116,8 @@ class StateSpace:
             out["energy"] = int(self.energy[x])
         if self.has_age:
             out["age"] = int(self.age[x])
+        if self.has_count:
+            out["outcomes"] = int(self.count[x])
         return out
 
 

@@ -24,11 +24,14 @@ solvers, the policy file and the verifier read `Allowed` only.
 **The outcome counter.** `min_outcomes_before_declaration = k` (k ≥ 1) needs to know how many
 informative instrument outcomes the current sample has seen, capped at k: an observed counter
 j ∈ 0..k, updated deterministically (an informative outcome counts up, an uninformative use
-keeps it, accumulation and declarations — new samples — reset it to 0). It becomes part of
-the observed state of the *policy and its bounds* (vectors per (volume, counter)), so their
-size grows by a factor k + 1; the model's arrays do not change (its build is untouched, so
-linear in k trivially), and the counter is exactly the one the verifier's
-`evidence_before_declaration` property tracks (`verify.abstraction.counter.CounterProduct`).
+keeps it, accumulation, declarations and lost samples — new samples — reset it to 0). It is
+a component of the model's observed state (`lifedet.observed.StateSpace.n_count`), so the
+model, its policies, the simulator and the C executor all carry it, and every per-state array
+grows by the factor k + 1 (the build is the same vectorised code over k + 1 times the states:
+linear in k). Where the confidence rules imply the rule (k = 1, no declaration allowed at the
+prior) the state carries no counter (`counter_in_state`). It is the counter the verifier's
+`evidence_before_declaration` tracks on its own (`verify.abstraction.counter.CounterProduct`):
+the proof does not read the model's.
 """
 from __future__ import annotations
 
@@ -217,6 +220,25 @@ def allowed(rules: Rules, action_names: tuple[str, ...], declares: np.ndarray) -
         dec = np.flatnonzero(np.asarray(declares) >= 0)
         lo[dec, :rules.min_outcomes], hi[dec, :rules.min_outcomes] = 1.0, 0.0
     return Allowed(lo=lo, hi=hi, rules=rules)
+
+
+def counter_in_state(rules: Rules, action_names: tuple[str, ...], declares: np.ndarray,
+                     prior_class1: float) -> int:
+    """Levels of the outcome counter the model's observed state carries (`lifedet.observed`):
+    1 (none) without an outcome rule, or when the confidence rules already imply it (k = 1 and
+    no declaration allowed at the prior: a new sample starts at the prior and only an
+    informative outcome moves the belief, so every allowed declaration follows an outcome);
+    else k + 1. Decided from the mission alone, so a mission, its model and its policies agree.
+    `action_names` and `declares` may list the declarations only."""
+    k = rules.min_outcomes
+    if k == 0:
+        return 1
+    if k == 1:
+        al = allowed(Rules(min_posterior=rules.min_posterior), action_names, declares)
+        dec = np.flatnonzero(np.asarray(declares) >= 0)
+        if not any(al.lo[a, 0] <= prior_class1 <= al.hi[a, 0] for a in dec):
+            return 1
+    return k + 1
 
 
 def counter_next(levels: int, j: int, informative: bool, resets: bool) -> int:

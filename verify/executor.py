@@ -806,20 +806,68 @@ def _check_actions(build: _Build, lines: list[_Line], er: ExactRegions, d: _Dump
 
 
 def _check_states(build: "_Build", model: Model, found: _Found) -> None:
-    """`state(v, e, g)` on every (volume, energy, age) and one step beyond each end: the
-    model's index inside, BAD_INPUT outside."""
+    """`state(v, e, g[, c])` on every (volume, energy, age[, counter]) and one step beyond each
+    end: the model's index inside, BAD_INPUT outside. With a counter also `outcomes_after` on
+    every status and counter level (`_check_counts`)."""
     sp = model.space
     got = [int(v) for v in build.run("states").split()]
     want = []
+    counts = range(-1, sp.n_count + 1) if sp.has_count else (None,)
     for v in range(-1, sp.n_volume + 1):
         for e in range(-1, sp.n_energy + 1):
             for g in range(-1, sp.n_age + 1):
-                inside = 0 <= v < sp.n_volume and 0 <= e < sp.n_energy and 0 <= g < sp.n_age
-                want.append(int(sp.encode(v, e, g)) if inside else E.BAD_INPUT)
+                for c in counts:
+                    inside = (0 <= v < sp.n_volume and 0 <= e < sp.n_energy and 0 <= g < sp.n_age
+                              and (c is None or 0 <= c < sp.n_count))
+                    want.append(int(sp.encode(v, e, g, c or 0)) if inside else E.BAD_INPUT)
     if got != want:
         i = next((i for i, (u, w) in enumerate(zip(got, want)) if u != w), min(len(got), len(want)))
         found.add(Difference("table", f"state(): query {i} gives {got[i:i + 1] or '?'}, the model's "
                              f"index is {want[i:i + 1] or '?'} ({len(got)} answers to {len(want)} queries)"))
+    if sp.has_count:
+        _check_counts(build, model, found)
+
+
+def _check_counts(build: "_Build", model: Model, found: _Found) -> None:
+    """`outcomes_after(status, c)` on statuses −2..5 and counters −1..levels: the rule of
+    `lifedet.rules.counter_next`; and that rule, fed the status the update returns for each
+    instrument run (`_reference_update`'s cases), gives the counter of the model's successor
+    state, at every state: the caller that follows the header's instructions carries the
+    model's counter."""
+    sp = model.space
+    got = [int(v) for v in build.run("counts").split()]
+    n = sp.n_count
+    table: dict[tuple[int, int], int] = {}
+    want = []
+    for st in range(-2, 6):
+        for c in range(-1, n + 1):
+            if not 0 <= c < n:
+                w = E.BAD_INPUT
+            elif st == E.RESET:
+                w = 0
+            elif st == E.UNINFORMATIVE:
+                w = c
+            elif st in (E.UPDATED, E.ZERO_LIKELIHOOD):
+                w = min(c + 1, n - 1)
+            else:
+                w = E.BAD_INPUT
+            want.append(w)
+            table[(st, c)] = got[len(want) - 1] if len(got) >= len(want) else E.BAD_INPUT
+    if got != want:
+        i = next((i for i, (u, w) in enumerate(zip(got, want)) if u != w), min(len(got), len(want)))
+        found.add(Difference("table", f"outcomes_after(): query {i} gives {got[i:i + 1] or '?'}, the "
+                             f"counter rule gives {want[i:i + 1] or '?'}"))
+        return
+    for a in model.instruments:
+        for x in range(model.n_volumes):
+            st = (E.RESET if model.ends_at(a, x) else E.UPDATED if model.informative[a, x]
+                  else E.UNINFORMATIVE)
+            c_next = int(sp.count[int(model.next_volume[a, x])])
+            if table[(st, int(sp.count[x]))] != c_next:
+                found.add(Difference("table", f"{model.action_names[a]} at {sp.label(x)}: the counter "
+                                     f"after the update is {table[(st, int(sp.count[x]))]}, the model's "
+                                     f"successor has {c_next}"))
+                return
 
 
 def _reference_update(model: Model, a: int, x: int, k: int, l: float, llr) -> tuple[int, float]:

@@ -205,8 +205,9 @@ def _spans(vols: list[int]) -> str:
 
 def prior_declarations(policy, model) -> dict[str, list[int]]:
     """Observed states (volumes without resources) at which the policy declares at the prior
-    belief where a sample starts (age 0 with resources): a sample's first action."""
-    xs = np.flatnonzero(model.space.age == 0)
+    belief where a sample starts (age 0 with resources, no outcome yet with a counter): a
+    sample's first action."""
+    xs = np.flatnonzero((model.space.age == 0) & (model.space.count == 0))
     acts = policy.regions.actions(xs, np.full(len(xs), float(model.prior[1])))
     out: dict[str, list[int]] = {}
     for x, a in zip(xs.tolist(), acts):
@@ -246,7 +247,8 @@ def _states_text(model) -> str:
     sp = model.space
     if sp.trivial:
         return f"{model.n_volumes} volume levels"
-    comps = " × ".join(f"{n} {c} levels" for c, n in (("energy", sp.n_energy), ("age", sp.n_age)) if n > 1)
+    comps = " × ".join(f"{n} {c} levels" for c, n in (("energy", sp.n_energy), ("age", sp.n_age),
+                                                      ("outcome counter", sp.n_count)) if n > 1)
     return f"{model.n_volumes} observed states ({sp.n_volume} volume levels × {comps})"
 
 

@@ -103,20 +103,32 @@ class Subject:
     def reset_states(self) -> np.ndarray:
         """Observed states where a new sample can start: every volume level; with resources
         age 0 at every energy level the reserve allows (below it only a breach of the floor
-        leads, which `energy_floor` reports; `lifedet.observed`)."""
+        leads, which `energy_floor` reports; `lifedet.observed`); with a counter, no outcome
+        yet."""
         sp = self.model.space
-        return np.flatnonzero((sp.age == 0) & (sp.energy >= sp.reserve))
+        return np.flatnonzero((sp.age == 0) & (sp.energy >= sp.reserve) & (sp.count == 0))
+
+    @cached_property
+    def loop_states(self) -> np.ndarray:
+        """Observed states where the loop scopes start: the start state and every reset state.
+        Without resources that is every volume; with them a small share of the product (age 0,
+        energy at or above the reserve), so the abstraction of the loop scopes is expanded from
+        these priors only and not from every observed state's."""
+        return np.union1d([self.model.start_state], self.reset_states)
 
     def abstraction(self, part: Partition, scope: Scope) -> Abstraction:
-        """The abstraction of `part` expanded from the priors (serves `reachable` and `resets`)
-        or from every cell (`all`)."""
+        """The abstraction of `part` expanded from the loop scopes' prior cells (serves
+        `reachable` and `resets`) or from every cell (`all`)."""
         everything = scope == Scope.ALL
         key = (id(part), everything)
         if key not in self._abstractions:
-            starts = np.arange(part.n_cells) if everything else part.prior_cell
+            starts = np.arange(part.n_cells) if everything else part.prior_cell[self.loop_states]
             t = time.perf_counter()
             base = self._kernel_of
-            if base is not None and key in base._abstractions:
+            # `with_kernel` needs every prior cell among the starts: accumulation may lead to
+            # any of them under another kernel
+            if (base is not None and key in base._abstractions
+                    and (everything or len(self.loop_states) == len(part.prior_cell))):
                 # another plume rate: the parent's abstraction with its accumulation replaced
                 self._abstractions[key] = with_kernel(base._abstractions[key], self.model)
             else:

@@ -21,6 +21,8 @@ def register(sub) -> None:
                    help="only this battery level (missions with [resources.energy])")
     p.add_argument("--age", type=nonnegative_int, default=None,
                    help="only this sample age (missions with [resources.sample_age])")
+    p.add_argument("--outcomes", type=nonnegative_int, default=None,
+                   help="only this level of the outcome counter (missions whose [rules] need one)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -36,11 +38,12 @@ def run(args: argparse.Namespace) -> int:
     keep = np.ones(policy.n_volumes, dtype=bool)
     for flag, value, levels, comp in (("--volume", args.volume, sp.n_volume, sp.volume),
                                       ("--energy", args.energy, sp.n_energy if sp.has_energy else 0, sp.energy),
-                                      ("--age", args.age, sp.n_age if sp.has_age else 0, sp.age)):
+                                      ("--age", args.age, sp.n_age if sp.has_age else 0, sp.age),
+                                      ("--outcomes", args.outcomes, sp.n_count if sp.has_count else 0, sp.count)):
         if value is None:
             continue
         if levels == 0:
-            raise InputError(f"{flag}: the mission of {args.policy} has no such resource")
+            raise InputError(f"{flag}: the mission of {args.policy} has no such component of its state")
         if not 0 <= value < levels:
             raise InputError(f"{flag}: expected 0..{levels - 1}, got {value}")
         keep &= comp == value

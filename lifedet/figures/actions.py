@@ -100,10 +100,12 @@ MAX_PANELS = 12  # energy levels drawn as small multiples (evenly spaced beyond)
 
 
 def panel_levels(model: "Model") -> tuple[str, list[int]]:
-    """The component the small multiples run over (`energy`, else `age`) and its levels drawn:
-    every level up to `MAX_PANELS`, else evenly spaced ones with both ends and the reserve."""
+    """The component the small multiples run over (`energy`, else `age`, else the outcome
+    counter `outcomes`) and its levels drawn: every level up to `MAX_PANELS`, else evenly
+    spaced ones with both ends and the reserve."""
     sp = model.space
-    comp, n = ("energy", sp.n_energy) if sp.has_energy else ("age", sp.n_age)
+    comp, n = (("energy", sp.n_energy) if sp.has_energy else ("age", sp.n_age) if sp.has_age
+               else ("outcomes", sp.n_count))
     if n <= MAX_PANELS:
         return comp, list(range(n))
     keep = set(np.linspace(0, n - 1, MAX_PANELS - 1).round().astype(int).tolist())
@@ -113,14 +115,18 @@ def panel_levels(model: "Model") -> tuple[str, list[int]]:
 
 
 def _panel_states(model: "Model", comp: str, level: int) -> np.ndarray:
-    """The states of one panel, by volume: that energy (or age) level, a new sample (age 0)."""
+    """The states of one panel, by volume: that energy (age, counter) level, the other
+    components where a new sample starts (age 0, no outcome yet)."""
     sp, v = model.space, np.arange(model.capacity + 1)
-    return sp.encode(v, level, 0) if comp == "energy" else sp.encode(v, 0, level)
+    if comp == "energy":
+        return sp.encode(v, level, 0, 0)
+    return sp.encode(v, 0, level, 0) if comp == "age" else sp.encode(v, 0, 0, level)
 
 
 def _product_map_figure(policy: "AlphaVectorPolicy", model: "Model", title: str) -> "Figure":
     """Small multiples for a product state space (`lifedet.observed`): one volume × belief
-    panel per energy level (at age 0, where a sample starts), or per age without energy."""
+    panel per energy level (at age 0, where a sample starts), or per age without energy, or
+    per level of the outcome counter without either."""
     from matplotlib.patches import Patch
 
     colours = model_colours(model)

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -219,6 +220,18 @@ class CellGrid:
         return lo, hi
 
 
+def _envelope_at(corners: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """max over a of corners[a, x, 0]·(1 − b) + corners[a, x, 1]·b at every (x, belief b):
+    one action at a time into one (X, len(b)) array (no (A, X, n) temporary)."""
+    out = np.full((corners.shape[1], len(b)), -np.inf)
+    tmp = np.empty_like(out)
+    for a in range(corners.shape[0]):
+        np.multiply(corners[a, :, 0, None], 1.0 - b, out=tmp)
+        tmp += corners[a, :, 1, None] * b
+        np.maximum(out, tmp, out=out)
+    return out
+
+
 def _line_at(vlo: np.ndarray, vhi: np.ndarray, blo: np.ndarray, bhi: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The line through (blo, vlo) and (bhi, vhi) at b (extended beyond the cell); a point cell
     (blo = bhi) is its value."""
@@ -250,8 +263,9 @@ def _preimage(lo: np.ndarray, hi: np.ndarray, llr: np.ndarray) -> tuple[float, f
 
 
 class RuledSarsop:
-    """Solver state: per observed state s = x·J + j (volume x, counter level j) a `ValidLower`
-    and the lines of every cell, the prior point's upper value, counters."""
+    """Solver state: per solver state s = x·J + j (observed state x, counter level j; J = 1
+    when x carries the counter) a `ValidLower` and the lines of every cell, the prior point's
+    upper value, counters."""
 
     def __init__(self, model: Model, allowed: Allowed, seed: int = 0, cell_width: float = CELL_WIDTH):
         if model.n_hidden != 2:
@@ -260,8 +274,13 @@ class RuledSarsop:
         self.m, self.al = model, allowed
         self.rng = np.random.default_rng(seed)
         self.gamma = model.discount
-        self.X, self.J = model.n_volumes, allowed.levels
+        # the outcome counter: in the model's observed state (x carries it, `lifedet.observed`)
+        # or, where the rules imply it, not at all (one level); `level[s]` is the counter level
+        # whose allowed intervals apply at solver state s
+        counted = model.space.has_count
+        self.X, self.J = model.n_volumes, 1 if counted else allowed.levels
         self.S = self.X * self.J
+        self.level = model.space.count.copy() if counted else np.tile(np.arange(self.J), self.X)
         self.prior_b = float(model.prior[1])
         self.scale = float(np.max(np.abs(model.reward[model.feasible])))
         self.groups: dict[int, _Groups] = {}
@@ -288,8 +307,8 @@ class RuledSarsop:
         return x * self.J + j
 
     def allowed_at(self, a: int, s: int, b: float) -> bool:
-        x, j = divmod(s, self.J)
-        return bool(self.m.feasible[a, x]) and bool(self.al.lo[a, j] <= b <= self.al.hi[a, j])
+        lv = self.level[s]
+        return bool(self.m.feasible[a, s // self.J]) and bool(self.al.lo[a, lv] <= b <= self.al.hi[a, lv])
 
     def _child(self, a: int, s: int) -> int:
         """The successor state of an instrument use (deterministic volume and counter)."""
@@ -308,15 +327,15 @@ class RuledSarsop:
         for s in range(self.S):
             x, j = divmod(s, self.J)
             for a in np.flatnonzero(m.feasible[:, x]):
-                lo, hi = self._blind_validity(int(a), j)
+                lo, hi = self._blind_validity(int(a), int(self.level[s]))
                 if lo <= hi:
                     self.low[s].add(blind[a, x], int(a), lo, hi, lo, self.scale)
                     # add() keeps a vector only if it beats the bound at one point: blind
                     # vectors are kept if they win anywhere, so try the other end too
                     self.low[s].add(blind[a, x], int(a), lo, hi, hi, self.scale)
         # upper: chords of the FIB (convex) over every cell, the same at every counter level
-        v_lo = np.max(fib[:, :, None, 0] * (1 - G.blo) + fib[:, :, None, 1] * G.blo, axis=0)  # (X, n)
-        v_hi = np.max(fib[:, :, None, 0] * (1 - G.bhi) + fib[:, :, None, 1] * G.bhi, axis=0)
+        v_lo = _envelope_at(fib, G.blo)  # (X, n)
+        v_hi = _envelope_at(fib, G.bhi)
         self.ulo = np.repeat(v_lo, self.J, axis=0)
         self.uhi = np.repeat(v_hi, self.J, axis=0)
         self.uprior = np.max(fib @ m.prior, axis=0).repeat(self.J)  # the prior point per state
@@ -388,22 +407,26 @@ class RuledSarsop:
         K = K + plus[None, :] * v1 + minus[None, :] * v0
         return K
 
-    def sweep_upper(self) -> float:
+    def sweep_upper(self, halt: Callable[[], bool] = lambda: False) -> float:
         """One Gauss–Seidel pass over the volumes (ascending: instruments lead to lower volumes,
         already updated) backing up every uniform cell at once; outer cells, certainty points and
-        the prior point one by one. Returns the largest decrease of a root's upper bound."""
+        the prior point one by one. Returns the largest decrease of a root's upper bound, or
+        inf when `halt()` (the timeout, Ctrl-C) cut the pass short: every backup done is sound,
+        so a partial pass keeps the bound, but it says nothing about convergence."""
         m, G, gamma = self.m, self.grid, self.gamma
         N = 2 * G.K
         blo, bhi = G.blo[2:2 + N], G.bhi[2:2 + N]
         before = self.cU.copy()
         for x in range(self.X):
+            if halt():
+                return math.inf
             for j in range(self.J):
                 s = self.state(x, j)
                 best_lo, best_hi = np.full(N, -np.inf), np.full(N, -np.inf)
                 for a in range(m.n_actions):
                     if not m.feasible[a, x]:
                         continue
-                    ok = (self.al.lo[a, j] <= bhi) & (blo <= self.al.hi[a, j])
+                    ok = (self.al.lo[a, self.level[s]] <= bhi) & (blo <= self.al.hi[a, self.level[s]])
                     if not ok.any():
                         continue
                     R = m.reward[a, x]
@@ -467,7 +490,7 @@ class RuledSarsop:
         for a in range(m.n_actions):
             if not m.feasible[a, x]:
                 continue
-            lo0, hi0 = float(self.al.lo[a, j]), float(self.al.hi[a, j])
+            lo0, hi0 = float(self.al.lo[a, self.level[s]]), float(self.al.hi[a, self.level[s]])
             ok = (lo0 <= b) & (b <= hi0)
             if not ok.any():
                 continue
@@ -507,15 +530,18 @@ class RuledSarsop:
             best_lo, best_hi = np.where(win, lo, best_lo), np.where(win, hi, best_hi)
         return best_v, best_a, best_act, np.stack([best_lo, best_hi], axis=1)
 
-    def sweep_lower(self) -> float:
+    def sweep_lower(self, halt: Callable[[], bool] = lambda: False) -> float:
         """One Gauss–Seidel pass over the states (ascending volume, as `sweep_upper`) backing up
         the lower bound at every belief of a fixed log-odds grid at once, so that every belief,
         not only the ones trials visit, has a plan. New vectors that beat the bound at their
         belief are added and the state is pruned to the vectors that act somewhere. Returns the
-        largest increase of a root's lower bound."""
+        largest increase of a root's lower bound (inf when `halt()` cut the pass short, as in
+        `sweep_upper`)."""
         b = self.lower_grid
         before = self.cL.copy()
         for x in range(self.X):
+            if halt():
+                return math.inf
             for j in range(self.J):
                 s = self.state(x, j)
                 v, alpha, act, iv = self._dense_backup(s, b)
@@ -581,7 +607,7 @@ class RuledSarsop:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            lo, hi = float(self.al.lo[a, j]), float(self.al.hi[a, j])
+            lo, hi = float(self.al.lo[a, self.level[s]]), float(self.al.hi[a, self.level[s]])
             if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
@@ -658,7 +684,8 @@ class RuledSarsop:
         llo, lhi = float(self.cell_llo[c]), float(self.cell_lhi[c])
         best = np.full(len(ends), -np.inf)
         for a in range(m.n_actions):
-            if not m.feasible[a, x] or self.al.lo[a, j] > bhi or blo > self.al.hi[a, j]:
+            lv = self.level[s]
+            if not m.feasible[a, x] or self.al.lo[a, lv] > bhi or blo > self.al.hi[a, lv]:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
@@ -814,18 +841,21 @@ class RuledSarsop:
         reason = StopReason.MAX_ITERATIONS
         self.slack = ROBUST_SLACK * precision
         with stop_on_sigint() as stop:
+            def halt() -> bool:
+                return stop.requested or time.perf_counter() - t0 > timeout
+
             for _ in range(max_sweeps):
-                if stop.requested or time.perf_counter() - t0 > timeout:
+                if halt():
                     break
                 self.sweeps += 1
-                if self.sweep_upper() <= 0.01 * precision:
+                if self.sweep_upper(halt) <= 0.01 * precision:
                     self.cells_converged = True
                     break
             for _ in range(max_sweeps if self.dense_lower else 0):
-                if stop.requested or time.perf_counter() - t0 > timeout:
+                if halt():
                     break
                 self.lower_sweeps += 1
-                if self.sweep_lower() <= STOP_FRAC * precision:
+                if self.sweep_lower(halt) <= STOP_FRAC * precision:
                     break
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
@@ -871,24 +901,24 @@ class RuledSarsop:
 
 
 def planning_allowed(model: Model) -> Allowed:
-    """The intervals the solver plans with. The outcome counter of
-    `min_outcomes_before_declaration` is not (yet) part of the policy's observed state, so the
-    rule is planned only where the confidence rules already imply it: k = 1, and no declaration
-    is allowed at the prior — a new sample starts at the prior and only an informative outcome
-    moves the belief, so every declaration then follows at least one outcome. Otherwise an
-    InputError says so (the verifier proves the property either way)."""
+    """The intervals the solver plans with. With an outcome rule the model's observed state
+    carries the counter (`lifedet.rules.counter_in_state`), and every level's intervals apply
+    at the states of that level; where the confidence rules imply the rule (k = 1, no
+    declaration allowed at the prior) the state has no counter and the top level's intervals
+    apply everywhere. A tabular model cannot carry the counter: an InputError then (the
+    verifier proves the property either way)."""
     from lifedet.rules import Allowed
 
     if model.states is not None and model.declaration != "terminal":
         # terminal: a sample lost to age ends the episode like a terminal declaration, and the
         # successors of every run are the model's own; a reset would need the next state's
         # prior, which these backups take at the same x
-        raise InputError(f"{model.name}: planning inside flight rules with [resources] needs "
-                         "declaration = \"terminal\"; solve without the rules and prove them "
-                         "with the verifier")
+        raise InputError(f"{model.name}: planning inside flight rules with [resources] or an outcome "
+                         "counter needs declaration = \"terminal\"; solve without the rules and prove "
+                         "them with the verifier")
     al = model.allowed
     k = model.rules.min_outcomes
-    if k == 0:
+    if k == 0 or model.space.has_count:
         return al
     prior_b = float(model.prior[1])
     top = al.levels - 1
@@ -896,11 +926,10 @@ def planning_allowed(model: Model) -> Allowed:
     at_prior = [model.action_names[a] for a in dec if al.lo[a, top] <= prior_b <= al.hi[a, top]]
     if k == 1 and not at_prior:
         return Allowed(lo=al.lo[:, top:top + 1].copy(), hi=al.hi[:, top:top + 1].copy(), rules=al.rules)
-    why = (f"{', '.join(at_prior)} may be taken at the prior" if at_prior else f"k = {k} > 1")
-    raise InputError(f"{model.name}: rules.min_outcomes_before_declaration = {k}: lifedet plans it only "
-                     "where confidence rules imply it (k = 1 and no declaration allowed at the prior); "
-                     f"here {why}. Raise the min_posterior of the declarations above the prior's, or "
-                     "drop the rule and prove evidence_before_declaration with the verifier")
+    raise InputError(f"{model.name}: rules.min_outcomes_before_declaration = {k} on a tabular model: "
+                     "its state cannot carry the outcome counter, so lifedet plans the rule only where "
+                     "confidence rules imply it (k = 1 and no declaration allowed at the prior). Drop "
+                     "the rule and prove evidence_before_declaration with the verifier")
 
 
 def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None):
@@ -910,7 +939,7 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, p
     t0 = time.perf_counter()
     s = RuledSarsop(model, planning_allowed(model), seed=seed)
     t_init = time.perf_counter() - t0
-    reason = s.run(precision, timeout, progress)
+    reason = s.run(precision, max(timeout - t_init, 0.0), progress)  # the timeout bounds the whole solve
     alpha, action, volume, counter, lo, hi = s.policy_arrays()
     return Solution(solver=NAME, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),

@@ -466,7 +466,8 @@ def test_unusable_input_exits_2(exported_072, tmp_path, capsys):
 def test_the_harness_is_byte_identical_to_the_pre_template_one():
     """Pinned since the harness became a template; re-pinned when the harness gained the
     `states` mode and the lost-run column for product modules (#ifdef'd: a volume-only
-    module's harness output is unchanged)."""
+    module's harness output is unchanged), and again for the outcome counter's `states` and
+    `counts` modes (#ifdef'd the same way)."""
     want = json.loads((Path(__file__).resolve().parents[1] / "data" / "executor-golden.json").read_text())["harness"]
     assert {p: hashlib.sha256(V._harness(p).encode()).hexdigest() for p in want} == want
 
@@ -552,3 +553,44 @@ def test_a_policy_over_volume_energy_and_age(tiny_power_text, tmp_path, monkeypa
         assert any("expected RESET" in d.message for d in res.differences if d.what == "update")
     else:
         assert any(d.message.startswith("state(): ") for d in res.differences), res.differences
+
+
+# ---------------------------------------------------------------------------------------------
+# a policy whose state carries the outcome counter (`[rules]` with k ≥ 2)
+
+
+@needs_cc
+@pytest.mark.parametrize("bug", [None, "a counter that does not cap", "a counter kept on a reset"])
+def test_a_policy_with_the_outcome_counter_in_its_state(tiny_mission, tmp_path, monkeypatch, bug):
+    """k = 2: the module keys its tables by state(volume, energy, age, outcomes) and gives the
+    caller `outcomes_after(status, outcomes)`; check-executor proves the index, the counter
+    rule, and that the rule fed the update's status gives the model's successor counter at every
+    state (a generator whose counter does not cap, or survives a reset, is caught)."""
+    from lifedet import mission as M
+    from lifedet import solvers
+    from lifedet.model import build_model
+
+    rules = ("\n[rules]\nmin_outcomes_before_declaration = 2\n\n[rules.declare-biotic]\nmin_posterior = 0.95\n"
+             "\n[rules.declare-abiotic]\nmin_posterior = 0.95\n")
+    mission = M.loads(tiny_mission.text.rstrip() + "\n" + rules, source="<tiny, k = 2>")
+    model = build_model(mission)
+    assert model.space.n_count == 3
+    path = tmp_path / "p.npz"
+    solvers.run(model, precision=1e-4, timeout=120).to_policy(model, mission).save(path)
+    if bug == "a counter that does not cap":
+        _buggy_generator(monkeypatch, text=lambda s: s.replace(
+            "? outcomes + 1 : outcomes;", "? outcomes + 1 : outcomes + 1;", 1))
+    elif bug == "a counter kept on a reset":
+        _buggy_generator(monkeypatch, text=lambda s: s.replace(
+            "    if (status == LIFEDET_RESET)\n        return 0;\n", "", 1))
+    out, _ = _export_same(path, tmp_path)
+    res = check_executor(out, open_policy(path))
+    assert res.code_equal
+    if bug is None:
+        assert res.ok, res.differences
+        header = (out / "lifedet_executor.h").read_text()
+        assert "#define LIFEDET_N_OUTCOME_LEVELS 3" in header
+        assert "int lifedet_outcomes_after(int status, int outcomes);" in header
+        return
+    assert not res.ok
+    assert any(d.message.startswith("outcomes_after(): ") for d in res.differences), res.differences

@@ -86,6 +86,32 @@ def test_a_rule_compliant_policy_passes_confidence_and_evidence_in_every_scope(r
     assert rep.exit_code == 0
 
 
+def test_a_policy_planned_with_the_counter_in_its_state_passes_evidence_of_two_outcomes(ruled, tiny_mission,
+                                                                                        tmp_path):
+    """k = 2: the model's state carries the counter (`lifedet.rules.counter_in_state`); the
+    verifier tracks its own counter over the regions and proves two outcomes before every
+    declaration in both loop scopes, where the k = 1 policy of the same thresholds is caught
+    declaring after one (its trace replayed on the concrete loop)."""
+    two = M.loads(tiny_mission.text.rstrip() + "\n" + RULES.replace("= 1", "= 2"), source="<tiny, k = 2>")
+    model = build_model(two)
+    assert model.space.n_count == 3
+    policy = solvers.run(model, precision=1e-6, timeout=120).to_policy(model, two)
+    text = "".join(EVIDENCE.format(scope=s).replace("min_outcomes = 1", "min_outcomes = 2")
+                   for s in ("reachable", "resets")) + WITHIN
+    p = tmp_path / "two.toml"
+    p.write_text(text)
+    rep = verify_policy(in_memory(policy, two, model, "<k = 2>"), open_specs(p))
+    status = {r.prop.id: r.verdict.status.name for r in rep.rows}
+    assert all(v == "PROVED" for v in status.values()), status
+    mission1, model1, policy1 = ruled
+    rep1 = verify_policy(in_memory(policy1, mission1, model1, "<k = 1>"), open_specs(p))
+    status1 = {r.prop.id: r.verdict for r in rep1.rows}
+    bad = status1["evidence-resets"]
+    assert bad.status.name == "VIOLATED" and bad.trace is not None, bad.reason
+    assert sum(model1.kind[st.action] == 0 and model1.informative[st.action, st.volume]
+               for st in bad.trace.steps) == 1  # one informative run, then the declaration
+
+
 def test_validity_edited_to_declare_below_the_threshold_is_caught(ruled, tmp_path):
     """The rules in the file are not trusted: widen the declare-biotic vectors' validity down to
     b = 0.5 and cut every other vector out of (0.93, 0.95) (a forged file that still covers

@@ -241,14 +241,28 @@ def certify(policy: AlphaVectorPolicy) -> ExactRegions:
         if (len(fpts) != len(pts) or list(fl.point_row[ps:pe]) != prow
                 or list(fl.open_row[ps:pe - 1]) != orow
                 or np.max(np.abs(fpts - np.array([float(p) for p in pts]))) > BREAKPOINT_TOLERANCE):
-            mism.append(f"volume {x}: float regions {_fmt(fpts, fl.point_row[ps:pe], fl.open_row[ps:pe - 1])}"
-                        f" vs exact {_fmt([float(p) for p in pts], prow, orow)}")
+            mism.append(f"volume {x}: " + _difference(fpts, fl.point_row[ps:pe], fl.open_row[ps:pe - 1],
+                                                      [float(p) for p in pts], prow, orow, policy.action))
     return ExactRegions(tuple(vols), np.asarray(policy.action), tuple(mism))
 
 
-def _fmt(pts, prow, orow) -> str:
-    return "[" + ", ".join(f"{float(p):.12g}@{int(r)}" for p, r in zip(pts, prow)) + \
-        "] open " + str([int(r) for r in orow])
+def _difference(fpts, fprow, forow, pts, prow, orow, action) -> str:
+    """Where the float regions first differ from the exact ones, in one line: the belief, the
+    rows and their actions (a different row with the same action changes no decision)."""
+    act = np.asarray(action)
+    head = "" if len(fpts) == len(pts) else f"{len(fpts)} float breakpoints, {len(pts)} exact; "
+    for i in range(min(len(fpts), len(pts))):
+        if abs(float(fpts[i]) - pts[i]) > BREAKPOINT_TOLERANCE or int(fprow[i]) != prow[i]:
+            fa, ea = int(act[int(fprow[i])]), int(act[prow[i]])
+            return (head + f"first at the breakpoint b = {pts[i]:.12g} (float {float(fpts[i]):.12g}): float row "
+                    f"{int(fprow[i])} (action {fa}), exact row {prow[i]} (action {ea})"
+                    + ("" if fa == ea else ", a different action"))
+        if i < min(len(forow), len(orow)) and int(forow[i]) != orow[i]:
+            fa, ea = int(act[int(forow[i])]), int(act[orow[i]])
+            nxt = pts[i + 1] if i + 1 < len(pts) else 1.0
+            return (head + f"first on ({pts[i]:.12g}, {nxt:.12g}): float row {int(forow[i])} (action {fa}), "
+                    f"exact row {orow[i]} (action {ea})" + ("" if fa == ea else ", a different action"))
+    return head + "the float regions end early"
 
 
 def _candidates(alpha: np.ndarray, rows: np.ndarray, fl, x: int) -> np.ndarray:

@@ -31,56 +31,64 @@ def with_rules(mission: M.Mission, t: float, k: int = 0, names=("declare-abiotic
     return M.loads(text, source=f"<{mission.name} with rules>")
 
 
-def brute_force(model, tol: float = 1e-13) -> dict:
+def brute_force(model, tol: float = 1e-13, k: int = 0) -> dict:
     """V_R at every reachable (volume, exact belief): the constrained belief MDP enumerated from
     the priors (instruments consume volume, accumulation and resets return to the prior, so the
     set is finite on the capacity-3 model), the rules decided in rationals, value iteration to
-    convergence. Knows nothing of validity intervals, cells or vectors."""
+    convergence. Knows nothing of validity intervals, cells or vectors. `k` > 0: the outcome
+    rule, with a counter of its own (up after an informative outcome, capped at k, 0 for a new
+    sample; declarations only at k): the states are then (volume, counter, belief), and
+    `model` must be a model without the counter in its state (the rule's tracking is this
+    function's, not the model's)."""
     X = model.n_volumes
     prior = F(float(model.prior[1])) / (F(float(model.prior[0])) + F(float(model.prior[1])))
     rules = model.rules
     thr = {model.action_names.index(n): F(t) for n, t in rules.min_posterior}
 
-    def allowed(a: int, b: F) -> bool:
-        if model.kind[a] != ActionKind.DECLARE or a not in thr:
+    def allowed(a: int, j: int, b: F) -> bool:
+        if model.kind[a] != ActionKind.DECLARE:
+            return True
+        if j < k:
+            return False
+        if a not in thr:
             return True
         return b >= thr[a] if model.declares[a] == 1 else 1 - b >= thr[a]
 
-    def successors(a: int, x: int, b: F):
+    def successors(a: int, x: int, j: int, b: F):
         kind = model.kind[a]
         if kind == ActionKind.INSTRUMENT:
             xp = int(model.next_volume[a, x])
             if not model.informative[a, x]:
-                return [(F(1), xp, b)]
+                return [(F(1), xp, j, b)]
             out = []
             for l0, l1 in model.obs[a]:
                 l0, l1 = F(float(l0)), F(float(l1))
                 p = (1 - b) * l0 + b * l1
                 if p:
-                    out.append((p, xp, b * l1 / p))
+                    out.append((p, xp, min(j + 1, k), b * l1 / p))
             return out
         if kind == ActionKind.ACCUMULATE:
             xs, ps = model.acc_kernel.row(x)
-            return [(F(float(p)), int(xp), prior) for xp, p in zip(xs, ps)]
-        return [] if model.declaration == "terminal" else [(F(1), x, prior)]
+            return [(F(float(p)), int(xp), 0, prior) for xp, p in zip(xs, ps)]
+        return [] if model.declaration == "terminal" else [(F(1), x, 0, prior)]
 
-    states, todo = set(), [(x, prior) for x in range(X)]
+    states, todo = set(), [(x, 0, prior) for x in range(X)]
     while todo:
         st = todo.pop()
         if st in states:
             continue
         states.add(st)
         for a in range(model.n_actions):
-            if model.feasible[a, st[0]] and allowed(a, st[1]):
-                todo += [(xp, bp) for _, xp, bp in successors(a, *st)]
+            if model.feasible[a, st[0]] and allowed(a, st[1], st[2]):
+                todo += [(xp, jp, bp) for _, xp, jp, bp in successors(a, *st)]
     index = {s: i for i, s in enumerate(sorted(states))}
     table = []
-    for (x, b) in sorted(states):
+    for (x, j, b) in sorted(states):
         acts = []
         for a in range(model.n_actions):
-            if model.feasible[a, x] and allowed(a, b):
+            if model.feasible[a, x] and allowed(a, j, b):
                 r = float(F(float(model.reward[a, x, 0])) * (1 - b) + F(float(model.reward[a, x, 1])) * b)
-                acts.append((r, [(float(p), index[(xp, bp)]) for p, xp, bp in successors(a, x, b)]))
+                acts.append((r, [(float(p), index[(xp, jp, bp)]) for p, xp, jp, bp in successors(a, x, j, b)]))
         table.append(acts)
     V = np.zeros(len(index))
     for _ in range(200_000):
@@ -90,7 +98,7 @@ def brute_force(model, tol: float = 1e-13) -> dict:
         V = new
         if done:
             break
-    return {s: float(V[i]) for s, i in index.items()}, prior
+    return {(x, b): float(V[i]) for (x, j, b), i in index.items() if j == 0}, prior
 
 
 @pytest.mark.parametrize("t, k", [(0.999, 0), (0.95, 1), (0.8, 0)])
@@ -181,7 +189,32 @@ def test_the_policy_file_keeps_the_rules_and_the_validity(tiny_mission, tmp_path
     assert not free.has_validity and b"valid_lo" not in free.to_bytes()
 
 
-def test_a_validity_gap_is_refused_and_rules_that_need_the_counter_say_so(tiny_mission, tmp_path):
+@pytest.mark.parametrize("t, k", [(0.95, 2), (0.8, 1), (0.95, 3)])
+def test_an_outcome_rule_the_confidence_rules_do_not_imply_is_planned_with_the_counter_in_the_state(
+        tiny_mission, t, k):
+    """k = 2 or 3, or k = 1 where declaring at the prior is allowed (prior 0.1: P(abiotic) = 0.9
+    ≥ 0.8): the model's state carries the counter (size × (k + 1)), and the constrained optimum
+    at every sample start (counter 0) is the brute force's, which tracks its own counter on the
+    counter-free model."""
+    mission = with_rules(tiny_mission, t, k)
+    model = build_model(mission)
+    sp = model.space
+    assert sp.n_count == k + 1 and model.n_volumes == (tiny_mission.capacity + 1) * (k + 1)
+    free_of_counter = build_model(with_rules(tiny_mission, t, 0))
+    exact, prior = brute_force(free_of_counter, k=k)
+    sol = solvers.run(model, precision=1e-9, timeout=120)
+    assert sol.stop_reason == "precision"
+    for v in range(tiny_mission.capacity + 1):
+        x = int(sp.encode(v, 0, 0, 0))
+        want = exact[(v, prior)]
+        assert sol.root_lower[x] - 1e-9 <= want <= sol.root_upper[x] + 1e-9, (v, sol.root_lower[x], want)
+        assert sol.root_upper[x] - sol.root_lower[x] <= 1e-8
+    if k >= 2:  # the rule binds: without it (the same confidence rules) the optimum is higher
+        loose, _ = brute_force(free_of_counter, k=0)
+        assert max(loose[(v, prior)] - exact[(v, prior)] for v in range(tiny_mission.capacity + 1)) > 1e-6
+
+
+def test_a_validity_gap_is_refused(tiny_mission, tmp_path):
     mission = with_rules(tiny_mission, 0.95, 0)
     model = build_model(mission)
     pol = solvers.run(model, precision=1e-4, timeout=60).to_policy(model, mission)
@@ -191,8 +224,5 @@ def test_a_validity_gap_is_refused_and_rules_that_need_the_counter_say_so(tiny_m
         AlphaVectorPolicy(alpha=pol.alpha, action=pol.action, volume=pol.volume, action_names=pol.action_names,
                           model_fingerprint=pol.model_fingerprint, mission_toml=pol.mission_toml,
                           valid_lo=lo, valid_hi=hi)
-    needs_counter = build_model(with_rules(tiny_mission, 0.95, 2))
-    with pytest.raises(InputError, match="min_outcomes_before_declaration = 2"):
-        solvers.run(needs_counter, precision=1e-3, timeout=10)
     with pytest.raises(InputError, match="--solver grid"):
         solvers.run(model, "grid", precision=1e-3)
