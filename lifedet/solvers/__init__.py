@@ -26,8 +26,9 @@ class Solver:
 
     def solve(self, model: "Model", *, precision: float, timeout: float, seed: int = 0,
               progress=None) -> "Solution":
-        return importlib.import_module(self.module).solution(
-            model, precision=precision, timeout=timeout, seed=seed, progress=progress)
+        module, _, variant = self.module.partition(":")  # "module:variant" -> variant_solution
+        fn = getattr(importlib.import_module(module), f"{variant}_solution" if variant else "solution")
+        return fn(model, precision=precision, timeout=timeout, seed=seed, progress=progress)
 
 
 REGISTRY: dict[str, Solver] = {s.name: s for s in (
@@ -35,7 +36,10 @@ REGISTRY: dict[str, Solver] = {s.name: s for s in (
     Solver("grid", "certified dense log-odds grid (reference: checks SARSOP)", "lifedet.solvers.grid"),
 )}
 SOLVERS = {name: s.description for name, s in REGISTRY.items()}  # name -> description (CLI help)
-RULED = Solver("sarsop", "SARSOP inside flight rules (validity intervals, cell upper bound)", "lifedet.solvers.ruled")
+RULED = {  # inside flight rules (`lifedet.solvers.ruled`): the same bounds, with or without trials
+    "sarsop": Solver("sarsop", "SARSOP inside flight rules (validity intervals, cell upper bound)", "lifedet.solvers.ruled"),
+    "grid": Solver("grid", "dense sweeps inside flight rules (the ruled bounds, no trials)", "lifedet.solvers.ruled:grid"),
+}
 DEFAULT_SOLVER = "sarsop"
 DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)
 RULED_PRECISION = 1e-2  # inside flight rules (`lifedet solve` when the mission has [rules]; the demo)
@@ -54,10 +58,5 @@ def run(model: "Model", solver: str = DEFAULT_SOLVER, *, precision: float | None
     except KeyError:
         raise ValueError(f"unknown solver '{solver}' (expected one of {', '.join(REGISTRY)})") from None
     if model.rules:  # plan inside the flight rules: the optimum over rule-compliant policies
-        if solver != "sarsop":
-            from lifedet.errors import InputError
-
-            raise InputError(f"--solver {solver}: plans without flight rules only; the mission has "
-                             "[rules]: use the default solver (sarsop), which plans inside them")
-        s = RULED
+        s = RULED[solver]
     return s.solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress)

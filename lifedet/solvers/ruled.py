@@ -932,16 +932,44 @@ def planning_allowed(model: Model) -> Allowed:
                      "the rule and prove evidence_before_declaration with the verifier")
 
 
+GRID_SWEEPS = 500  # the grid solver inside rules: dense sweeps of each bound, at most
+
+
 def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None):
     """SARSOP inside the model's rules, as a `Solution` (with validity intervals)."""
+    return _solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress,
+                  name=NAME, trials=True)
+
+
+def grid_solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None):
+    """The dense grid solver inside the model's rules (`--solver grid`): the same two bounds as
+    the ruled SARSOP, but only swept densely — the upper bound over every cell of every state,
+    the lower bound at every belief of the log-odds grid of every state — until a sweep moves
+    no root by more than a fraction of `precision` (or the timeout), with no trials. A fixed
+    grid: its root gap is what that grid resolves, reported as is (stop reason
+    `max_iterations` when it stays above `precision`)."""
+    return _solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress,
+                  name="grid", trials=False)
+
+
+def _solve(model: Model, *, precision: float, timeout: float, seed: int, progress, name: str,
+           trials: bool):
     from lifedet.solvers.solution import Solution
 
     t0 = time.perf_counter()
     s = RuledSarsop(model, planning_allowed(model), seed=seed)
     t_init = time.perf_counter() - t0
-    reason = s.run(precision, max(timeout - t_init, 0.0), progress)  # the timeout bounds the whole solve
+    rest = max(timeout - t_init, 0.0)  # the timeout bounds the whole solve
+    if trials:
+        reason = s.run(precision, rest, progress)
+    else:
+        reason = s.run(precision, rest, progress, max_trials=0, max_sweeps=GRID_SWEEPS)
+        if reason == StopReason.MAX_ITERATIONS and s.root_gap() <= precision:
+            reason = StopReason.PRECISION
+        elif time.perf_counter() - t0 > timeout:
+            reason = StopReason.TIMEOUT
     alpha, action, volume, counter, lo, hi = s.policy_arrays()
-    return Solution(solver=NAME, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
+    return Solution(solver=name, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
                     iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled),
                                 "upper_sweeps": s.sweeps, "lower_sweeps": s.lower_sweeps},

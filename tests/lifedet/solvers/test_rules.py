@@ -224,5 +224,30 @@ def test_a_validity_gap_is_refused(tiny_mission, tmp_path):
         AlphaVectorPolicy(alpha=pol.alpha, action=pol.action, volume=pol.volume, action_names=pol.action_names,
                           model_fingerprint=pol.model_fingerprint, mission_toml=pol.mission_toml,
                           valid_lo=lo, valid_hi=hi)
-    with pytest.raises(InputError, match="--solver grid"):
-        solvers.run(model, "grid", precision=1e-3)
+
+
+@pytest.mark.parametrize("t, k", [(0.999, 0), (0.95, 2)])
+def test_the_grid_solver_inside_rules_brackets_the_brute_force_optimum(tiny_mission, t, k):
+    """`--solver grid` with rules: the ruled bounds swept densely, no trials. Its interval holds
+    the brute-force constrained optimum at every sample start, and its policy obeys the rules
+    (no declaration where its class's posterior is below t, none before k outcomes)."""
+    mission = with_rules(tiny_mission, t, k)
+    model = build_model(mission)
+    exact, prior = brute_force(build_model(with_rules(tiny_mission, t, 0)), k=k)
+    sol = solvers.run(model, "grid", precision=1e-6, timeout=120)
+    assert sol.solver == "grid" and sol.stop_reason in ("precision", "max_iterations")
+    sp = model.space
+    for v in range(tiny_mission.capacity + 1):
+        x = int(sp.encode(v, 0, 0, 0))
+        assert sol.root_lower[x] - 1e-9 <= exact[(v, prior)] <= sol.root_upper[x] + 1e-9
+    assert sol.root_gap < 1e-2
+    policy = sol.to_policy(model, mission)
+    b = np.linspace(0.0, 1.0, 2001)
+    for x in range(model.n_volumes):
+        acts = policy.regions.actions(np.full(len(b), x), b)
+        dec = model.kind[acts] == ActionKind.DECLARE
+        post = np.where(model.declares[acts] == 1, b, 1.0 - b)
+        assert not (dec & (post < t - 1e-12)).any(), x
+        if k:
+            assert not (dec & (sp.count[x] < k)).any(), x
+
