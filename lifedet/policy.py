@@ -167,6 +167,9 @@ def envelope(alpha: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndar
             np.array(open_row, dtype=np.int64))
 
 
+CROSS_ULPS = 8  # crossings this close (in ulps of b) are one crossing (`valid_envelope`)
+
+
 def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
                    hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`envelope` of vectors valid only on [lo[r], hi[r]] (a rule-compliant policy,
@@ -176,7 +179,8 @@ def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
     envelope (same tie rule). Every belief must have a valid vector (`_validate_validity`)."""
     alpha = np.asarray(alpha, dtype=float)
     rows = np.asarray(rows)
-    a0, sl = alpha[rows, 0], alpha[rows, 1] - alpha[rows, 0]
+    a0, a1 = alpha[rows, 0], alpha[rows, 1]
+    sl = a1 - a0
     lo_r, hi_r = lo[rows], hi[rows]
     ends = np.unique(np.concatenate([[0.0, 1.0], lo_r, hi_r]))
     ends = ends[(ends >= 0.0) & (ends <= 1.0)]
@@ -184,20 +188,28 @@ def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
     def lowest(idx: np.ndarray) -> int:
         return int(idx[np.argmin(rows[idx])])
 
+    def best_at(idx: np.ndarray, e: float) -> np.ndarray:
+        """The lines of idx maximal at b = e. Compared by their differences to the float
+        maximum, (Δα0)(1 − e) + (Δα1)e: vectors that differ in the last bits (robust plans
+        and the plans they came from) then rank as the exact regions rank them, where their
+        values a0 + sl·e round to the same double over intervals of width 1e-6."""
+        v = a0[idx] + sl[idx] * e
+        m = idx[int(np.argmax(v))]
+        d = (a0[idx] - a0[m]) * (1.0 - e) + (a1[idx] - a1[m]) * e
+        return idx[d == d.max()]
+
     points: list[float] = []
     point_row: list[int] = []
     open_row: list[int] = []
     for k, e in enumerate(ends):
         at = np.flatnonzero((lo_r <= e) & (e <= hi_r))
-        v = a0[at] + sl[at] * e
         points.append(float(e))
-        point_row.append(int(rows[lowest(at[v == v.max()])]))
+        point_row.append(int(rows[lowest(best_at(at, float(e)))]))
         if k == len(ends) - 1:
             break
         s1 = ends[k + 1]
         seg = np.flatnonzero((lo_r <= e) & (hi_r >= s1))
-        v = a0[seg] + sl[seg] * e
-        tied = seg[v == v.max()]
+        tied = best_at(seg, float(e))
         cur, b = lowest(tied[sl[tied] == sl[tied].max()]), float(e)
         while True:
             up = seg[sl[seg] > sl[cur]]
@@ -208,10 +220,18 @@ def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
             if not np.any(ok):
                 break
             nxt = float(cross[ok].min())
-            crossing = up[ok][cross[ok] == nxt]
+            # the lines crossing cur here, to within the rounding of a crossing (a few ulps:
+            # two vectors a few ulps apart cross cur a fraction of an ulp apart, in either
+            # order once rounded)
+            near = cross[ok] <= nxt + CROSS_ULPS * np.spacing(nxt)
+            crossing = up[ok][near]
             points.append(nxt)
-            point_row.append(int(rows[lowest(np.append(crossing, cur))]))
-            cur, b = lowest(crossing[sl[crossing] == sl[crossing].max()]), nxt
+            point_row.append(int(rows[lowest(np.append(up[ok][cross[ok] == nxt], cur))]))
+            # of those, the one above on the right: the highest at the segment's end, then
+            # (lines meeting there) the highest here — not the steepest, which for two
+            # vectors a few ulps apart can be the one below
+            top = best_at(crossing, float(s1))
+            cur, b = lowest(best_at(top, nxt) if len(top) > 1 else top), nxt
     open_row.append(open_row[-1])  # the last point has no interval to its right
     return (np.array(points), np.array(point_row, dtype=np.int64),
             np.array(open_row, dtype=np.int64))

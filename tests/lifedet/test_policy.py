@@ -180,3 +180,28 @@ def test_execute_is_plain_python():
     assert execute([[0.0, -1.0], [-1.0, 0.0]], [7, 8], [0.5, 0.5]) == 7  # tie: lowest row
     assert execute([[0.0, -1.0], [-1.0, 0.0]], [7, 8], [0.1, 0.9]) == 8
     assert execute([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0]], [0, 1], [0.5, 0.3, 0.2]) == 1  # 3 classes
+
+
+def test_valid_envelope_ranks_vectors_a_few_ulps_apart_as_the_exact_regions_do():
+    """Two plans that differ only in the last bits of α0 (a robust plan and the plan it came
+    from: same α1) cross a third line a fraction of an ulp apart; to the right the one with the
+    larger α0 is above everywhere below b = 1, although the other is steeper. The float
+    regions of a rule-compliant policy act by the one above, as the exact regions (rationals)
+    do; before, the other one could act on the whole interval (once rounded, its crossing came
+    first or tied): found on a k = 2 policy of the default mission, 97 of 303 states. 200
+    random third lines, 1–4 ulps apart: the float regions equal the exact ones every time."""
+    from verify.regions.exact import certify
+
+    a0 = -0.4137868282282003
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        b0 = a0
+        for _ in range(int(rng.integers(1, 5))):
+            b0 = np.nextafter(b0, -1.0)
+        alpha = np.array([[-rng.random() * 0.3, -0.3 - rng.random() * 0.5],  # best on the left
+                          [a0, -0.0028], [b0, -0.0028]])  # the larger α0; a few ulps below, steeper
+        policy = AlphaVectorPolicy(alpha=alpha, action=np.array([0, 1, 2]), volume=np.zeros(3, dtype=np.int64),
+                                   action_names=("c", "a", "b"), model_fingerprint="x", mission_toml="",
+                                   valid_lo=np.array([0.0, 0.1, 0.1]), valid_hi=np.ones(3))
+        assert certify(policy).mismatches == (), alpha.tolist()
+        assert 2 not in policy.regions.actions(np.zeros(3, dtype=np.int64), np.array([0.9, 0.999, 1 - 1e-9])).tolist()

@@ -262,7 +262,10 @@ def _difference(fpts, fprow, forow, pts, prow, orow, action) -> str:
             nxt = pts[i + 1] if i + 1 < len(pts) else 1.0
             return (head + f"first on ({pts[i]:.12g}, {nxt:.12g}): float row {int(forow[i])} (action {fa}), "
                     f"exact row {orow[i]} (action {ea})" + ("" if fa == ea else ", a different action"))
-    return head + "the float regions end early"
+    n = min(len(fpts), len(pts))
+    extra = ([f"{float(q):.17g}" for q in fpts[n:]] if len(fpts) > n else [f"{q:.17g}" for q in pts[n:]])
+    return head + (f"the same up to b = {pts[n - 1]:.17g}; then only the "
+                   f"{'float' if len(fpts) > n else 'exact'} regions have the breakpoints {', '.join(extra)}")
 
 
 def _candidates(alpha: np.ndarray, rows: np.ndarray, fl, x: int) -> np.ndarray:
