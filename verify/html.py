@@ -243,6 +243,28 @@ def _where(xs: list[int], model) -> str:
     return "; ".join(parts) or "none"
 
 
+def map_caption(model) -> dict | None:
+    """What the action map's panels are (a product state space) and where the other states
+    are: the `lifedet inspect` command with the flags of its components. None for a
+    volume-only model."""
+    sp = model.space
+    if sp.trivial:
+        return None
+    flags = " ".join(f for f, on in (("--energy E", sp.has_energy), ("--age G", sp.has_age),
+                                     ("--outcomes C", sp.has_count)) if on)
+    start = ", ".join(w for w, on in (("age 0", sp.has_age and sp.has_energy),
+                                      ("no outcome yet", sp.has_count and (sp.has_energy or sp.has_age)))
+                      if on)
+    if sp.has_energy:
+        what = "one panel per energy level where a new sample starts" + (f" ({start})" if start else "")
+    elif sp.has_age:
+        what = "one panel per sample age" + (f" ({start})" if start else "")
+    else:
+        what = ("one panel per count of instrument outcomes since the sample started (the outcome "
+                "rule allows declarations from the last panel on)")
+    return {"what": what, "inspect": f"lifedet inspect {flags}"}
+
+
 def _states_text(model) -> str:
     sp = model.space
     if sp.trivial:
@@ -555,7 +577,7 @@ def build(inp: Inputs) -> dict:
             "rules_cost": rules_cost_section(inp, figures), "provenance": provenance(inp),
             "study": study_section(inp), "interrupted": interrupted_note(pol.solver),
             "executor": inp.executor, "lam": inp.case.lam,
-            "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "states": _states_text(m),
+            "strict": inp.report.strict, "model": {"volumes": m.n_volumes, "states": _states_text(m), "map_caption": map_caption(m),
                                                    "actions": list(m.action_names),
                                                    "hidden": list(m.hidden_states), "discount": m.discount}}
 

@@ -147,7 +147,9 @@ def _product_map_figure(policy: "AlphaVectorPolicy", model: "Model", title: str)
         ax.set_xlim(-0.5, model.capacity + 0.5)
         ax.set_ylim(0.0, 1.0)
         floor = " (reserve)" if comp == "energy" and levels[k] == model.space.reserve else ""
-        ax.set_title(plain(f"{comp} {levels[k]}{floor}"), fontsize=8, pad=2)
+        name = (f"{levels[k]} outcome{'' if levels[k] == 1 else 's'} since the sample started"
+                if comp == "outcomes" else f"{comp} {levels[k]}{floor}")
+        ax.set_title(plain(name), fontsize=8, pad=2)
         ax.grid(False)
         ax.tick_params(labelsize=7)
         if k % ncol == 0:
@@ -156,7 +158,8 @@ def _product_map_figure(policy: "AlphaVectorPolicy", model: "Model", title: str)
             ax.set_xlabel("volume", fontsize=8)
     area /= area.sum() if area.sum() > 0 else 1.0
     at = "at age 0 (a new sample)" if comp == "energy" and model.space.has_age else ""
-    fig.suptitle(plain(f"{title or 'Action map — ' + model.name} — one panel per {comp} level {at}".strip()),
+    per = "outcome count" if comp == "outcomes" else f"{comp} level"
+    fig.suptitle(plain(f"{title or 'Action map — ' + model.name} — one panel per {per} {at}".strip()),
                  fontsize=10)
     handles = [Patch(facecolor=colours[a], edgecolor="0.3", linewidth=0.4,
                      label=plain(f"{model.action_names[a]} ({pct(area[a])})"))

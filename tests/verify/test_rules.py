@@ -86,16 +86,21 @@ def test_a_rule_compliant_policy_passes_confidence_and_evidence_in_every_scope(r
     assert rep.exit_code == 0
 
 
-def test_a_policy_planned_with_the_counter_in_its_state_passes_evidence_of_two_outcomes(ruled, tiny_mission,
-                                                                                        tmp_path):
+@pytest.fixture(scope="module")
+def counted(tiny_mission):
+    """k = 2: a policy whose state carries the outcome counter."""
+    two = M.loads(tiny_mission.text.rstrip() + "\n" + RULES.replace("= 1", "= 2"), source="<tiny, k = 2>")
+    model = build_model(two)
+    assert model.space.n_count == 3
+    return two, model, solvers.run(model, precision=1e-6, timeout=120).to_policy(model, two)
+
+
+def test_a_policy_planned_with_the_counter_in_its_state_passes_evidence_of_two_outcomes(ruled, counted, tmp_path):
     """k = 2: the model's state carries the counter (`lifedet.rules.counter_in_state`); the
     verifier tracks its own counter over the regions and proves two outcomes before every
     declaration in both loop scopes, where the k = 1 policy of the same thresholds is caught
     declaring after one (its trace replayed on the concrete loop)."""
-    two = M.loads(tiny_mission.text.rstrip() + "\n" + RULES.replace("= 1", "= 2"), source="<tiny, k = 2>")
-    model = build_model(two)
-    assert model.space.n_count == 3
-    policy = solvers.run(model, precision=1e-6, timeout=120).to_policy(model, two)
+    two, model, policy = counted
     text = "".join(EVIDENCE.format(scope=s).replace("min_outcomes = 1", "min_outcomes = 2")
                    for s in ("reachable", "resets")) + WITHIN
     p = tmp_path / "two.toml"
@@ -110,6 +115,31 @@ def test_a_policy_planned_with_the_counter_in_its_state_passes_evidence_of_two_o
     assert bad.status.name == "VIOLATED" and bad.trace is not None, bad.reason
     assert sum(model1.kind[st.action] == 0 and model1.informative[st.action, st.volume]
                for st in bad.trace.steps) == 1  # one informative run, then the declaration
+
+
+def test_the_action_map_of_a_counted_policy_has_a_panel_per_outcome_count(counted):
+    """One panel per counter level at the sample start's other components, named in words;
+    declarations appear only in the last (the rule); the caption names the panels and the
+    inspect flag for the rest."""
+    from lifedet.figures import style
+    from lifedet.figures.actions import _panel_states, _product_map_figure, panel_levels
+    from verify.html import map_caption
+
+    two, model, policy = counted
+    assert panel_levels(model) == ("outcomes", [0, 1, 2])
+    for c in range(3):
+        xs = _panel_states(model, "outcomes", c)
+        assert (model.space.count[xs] == c).all() and (model.space.volume[xs] == np.arange(len(xs))).all()
+        acts = policy.regions.actions(np.repeat(xs, 101), np.tile(np.linspace(0, 1, 101), len(xs)))
+        declares = (model.kind[acts] == 2).any()
+        assert declares == (c == 2), c
+    cap = map_caption(model)
+    assert cap["inspect"] == "lifedet inspect --outcomes C" and "outcomes since the sample started" in cap["what"]
+    with style.figure_style():
+        fig = _product_map_figure(policy, model, "")
+    titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    assert titles == [f"{c} outcome{'' if c == 1 else 's'} since the sample started" for c in range(3)]
+    assert "one panel per outcome count" in fig._suptitle.get_text()
 
 
 def test_validity_edited_to_declare_below_the_threshold_is_caught(ruled, tmp_path):
