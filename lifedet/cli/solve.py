@@ -83,6 +83,11 @@ def run(args: argparse.Namespace) -> int:
         return search_specs(args, mission)
     model = build_model(mission)
     t_model = time.perf_counter() - t0
+    if model.space.has_count and not args.quiet:
+        sp = model.space
+        print(f"rules: min_outcomes_before_declaration = {mission.rules.min_outcomes} adds the outcome counter "
+              f"to the observed state: {model.n_volumes} states ({model.n_volumes // sp.n_count} × "
+              f"{sp.n_count} counter levels)", file=sys.stderr)
     table = SolveTable(quiet=args.quiet)
     sol = solvers.run(model, args.solver, precision=args.precision, timeout=args.timeout,
                       seed=args.seed, progress=table)
