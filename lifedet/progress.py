@@ -72,3 +72,16 @@ class ProgressBar:
                 self._last_decile = dec
                 print(f"{self.label}: {self.done}/{self.total} ({100 * frac:.0f} %, "
                       f"{el:.0f}s{extra})", file=self.stream, flush=True)
+
+
+def property_progress(n: int, label: str = "verify", stream: TextIO | None = None):
+    """`verify_policy`'s progress callback: a bar over the `n` properties, drawn only on a
+    terminal (a verdict table follows anyway; logs and captured output stay as they were)."""
+    stream = stream or sys.stderr
+    bar = ProgressBar(n, label, stream=stream, quiet=not (hasattr(stream, "isatty") and stream.isatty()))
+
+    def on_done(prop, verdict, seconds: float) -> None:
+        bar.update(1, note=f"{prop.id} {verdict.status.name}")
+
+    return on_done
+

@@ -35,11 +35,12 @@ def with_states(v, model):
     return dataclasses.replace(v, trace=dataclasses.replace(v.trace, steps=steps))
 
 
-def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | None = None) -> Report:
+def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | None = None,
+                  progress=None) -> Report:
     """Check every property of `specs` (a `SpecSet`) on the opened policy `case` (a
     `PolicyCase`): a `Report`. `second_opinion="storm"` has Storm re-compute every proved
     interval (`verify.storm`; its rows in `meta["second_opinion"]`, a disagreement makes the
-    exit code 3)."""
+    exit code 3). `progress(prop, verdict, seconds)` is called as each property is decided."""
     from verify import properties as P
     from verify import report as R
     from verify.subject import Subject
@@ -54,7 +55,7 @@ def verify_policy(case, specs, *, strict: bool = False, second_opinion: str | No
     policy, mission, model = case.policy, case.mission, case.model
     props = list(specs.properties)
     subject = Subject(model, policy, mission, thresholds=P.thresholds_of(props))
-    results = [(p, with_states(v, model), dt) for p, v, dt in P.run(subject, props)]
+    results = [(p, with_states(v, model), dt) for p, v, dt in P.run(subject, props, on_done=progress)]
     t_run = time.perf_counter()
     opinion = None
     if second_opinion == "storm":
@@ -105,20 +106,21 @@ def simulate_for_report(case, episodes: int = 10_000, steps: int = 200, seed: in
 def report_policy(case, specs, *, strict: bool = False, simulate: bool = False,
                   simulation: dict | None = None, baseline=None, command: str = "",
                   selfcheck: bool = True, verified: Report | None = None, executor: dict | None = None,
-                  study=None, baseline_verified: Report | None = None, second_opinion: str | None = None):
+                  study=None, baseline_verified: Report | None = None, second_opinion: str | None = None,
+                  progress=None):
     """Verify `case` against `specs` (unless `verified` is given), run the tool self-check,
     optionally simulate and compare with a `baseline` case (verified against the same specs,
     unless `baseline_verified` is its report; simulated too when the two plan under different
     rules, for the cost of the rules);
     `study` (`lifedet.experiments.study.report_section`) adds the robustness section;
     `second_opinion="storm"`: Storm re-computes the policy's proved intervals (`verify_policy`);
-    returns (`verify.html.Inputs`, rendered HTML)."""
+    `progress` as in `verify_policy`; returns (`verify.html.Inputs`, rendered HTML)."""
     from verify import html as H
     from verify import selfcheck as SC
 
     t0 = time.perf_counter()
     rep = verified if verified is not None else verify_policy(case, specs, strict=strict,
-                                                              second_opinion=second_opinion)
+                                                              second_opinion=second_opinion, progress=progress)
     timings: dict[str, float] = {}
     sc = None
     if selfcheck:

@@ -75,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     from lifedet.fileio import write_text
     from lifedet.model import build_model
     from lifedet.policy import in_memory
+    from lifedet.progress import property_progress
     from lifedet.rules import Rules, from_dict
     from lifedet.vocab import StopReason
     from verify import html as H
@@ -132,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         if case is None:
             return interrupted(out / "policy.npz")
     stage(f"verifying {case.source} against the {len(specs.properties)} shipped properties")
-    rep = verify_policy(case, specs)
+    rep = verify_policy(case, specs, progress=property_progress(len(specs.properties)))
     write_text(out / "verdicts.json", R.dumps(rep) + "\n")
     write_text(out / "junit.xml", R.to_junit(rep))
     stage("simulating the policy and the ConOps (10,000 episodes × 200 steps)")
@@ -141,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     baseline = None
     if ruled is not None:
         stage(f"verifying the unconstrained baseline {base.source}")
-        brep = verify_policy(base, specs)
+        brep = verify_policy(base, specs, progress=property_progress(len(specs.properties)))
         write_text(out / "unconstrained-verdicts.json", R.dumps(brep) + "\n")
         blocking = [r.prop.id for r in brep.rows if r.blocking]
         lines.append(f"verify  without rules: {len(brep.rows)} properties, {len(blocking)} blocking "

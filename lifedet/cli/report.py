@@ -126,11 +126,14 @@ def run(args: argparse.Namespace) -> int:
         from lifedet.experiments.study import report_section
 
         study = flagged("--study", report_section, args.study, case.policy)
+    from lifedet.progress import property_progress
+
     try:
         inp, html = report_policy(case, specs, strict=args.strict, simulate=args.simulate, simulation=sim,
                                   baseline=baseline, command=H.command_line(),
                                   selfcheck=not args.no_selfcheck, executor=executor, study=study,
-                                  second_opinion=args.second_opinion)
+                                  second_opinion=args.second_opinion,
+                                  progress=property_progress(len(specs.properties)))
     except BaselineError as e:  # the baseline is at fault, not the spec file its message names
         raise InputError(f"--baseline {args.baseline}: {e}") from None
     write_text(out, html)

@@ -74,7 +74,10 @@ def run(args: argparse.Namespace) -> int:
 
     specs = open_specs(args.specs)
     case = open_policy(args.policy, args.mission, args.allow_mismatch)
-    rep = verify_policy(case, specs, strict=args.strict, second_opinion=args.second_opinion)
+    from lifedet.progress import property_progress
+
+    rep = verify_policy(case, specs, strict=args.strict, second_opinion=args.second_opinion,
+                        progress=property_progress(len(specs.properties)))
     text = R.render_table(rep)
     if args.json_out:
         write_text(args.json_out, R.dumps(rep) + "\n")
