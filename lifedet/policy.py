@@ -194,7 +194,12 @@ def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
         and the plans they came from) then rank as the exact regions rank them, where their
         values a0 + sl·e round to the same double over intervals of width 1e-6."""
         v = a0[idx] + sl[idx] * e
-        m = idx[int(np.argmax(v))]
+        # only lines within the rounding of v of the maximum can be ranked otherwise
+        err = 4.0 * (np.spacing(np.max(np.abs(a0[idx]))) + np.spacing(np.max(np.abs(sl[idx])) * max(e, 1e-300)))
+        idx = idx[v >= v.max() - err]
+        if len(idx) == 1:
+            return idx
+        m = idx[0]
         d = (a0[idx] - a0[m]) * (1.0 - e) + (a1[idx] - a1[m]) * e
         return idx[d == d.max()]
 
