@@ -104,6 +104,10 @@ class StateSpace:
             parts.append(f"outcomes={int(self.count[x])}")
         return " ".join(parts)
 
+    def words(self, x: int) -> str:
+        """`volume 37`, or `volume 37, energy 5, age 2, outcomes 1` (reasons, captions)."""
+        return "volume " + ", ".join(f"{k} {v}" if k != "volume" else str(v) for k, v in self.decode(x).items())
+
     def columns(self) -> tuple[str, ...]:
         """Names of the components beyond the volume, in index order."""
         return ((("energy",) if self.has_energy else ()) + (("age",) if self.has_age else ())

@@ -835,38 +835,28 @@ def _check_counts(build: "_Build", model: Model, found: _Found) -> None:
     state, at every state: the caller that follows the header's instructions carries the
     model's counter."""
     sp = model.space
-    got = [int(v) for v in build.run("counts").split()]
     n = sp.n_count
-    table: dict[tuple[int, int], int] = {}
-    want = []
-    for st in range(-2, 6):
-        for c in range(-1, n + 1):
-            if not 0 <= c < n:
-                w = E.BAD_INPUT
-            elif st == E.RESET:
-                w = 0
-            elif st == E.UNINFORMATIVE:
-                w = c
-            elif st in (E.UPDATED, E.ZERO_LIKELIHOOD):
-                w = min(c + 1, n - 1)
-            else:
-                w = E.BAD_INPUT
-            want.append(w)
-            table[(st, c)] = got[len(want) - 1] if len(got) >= len(want) else E.BAD_INPUT
+
+    def rule(st: int, c: int) -> int:
+        if not 0 <= c < n or st not in (E.RESET, E.UNINFORMATIVE, E.UPDATED, E.ZERO_LIKELIHOOD):
+            return E.BAD_INPUT
+        return 0 if st == E.RESET else c if st == E.UNINFORMATIVE else min(c + 1, n - 1)
+
+    got = [int(v) for v in build.run("counts").split()]
+    want = [rule(st, c) for st in range(-2, 6) for c in range(-1, n + 1)]
     if got != want:
         i = next((i for i, (u, w) in enumerate(zip(got, want)) if u != w), min(len(got), len(want)))
         found.add(Difference("table", f"outcomes_after(): query {i} gives {got[i:i + 1] or '?'}, the "
                              f"counter rule gives {want[i:i + 1] or '?'}"))
         return
-    for a in model.instruments:
+    for a in model.instruments:  # the C answers are the rule's: check the rule against the model
         for x in range(model.n_volumes):
             st = (E.RESET if model.ends_at(a, x) else E.UPDATED if model.informative[a, x]
                   else E.UNINFORMATIVE)
-            c_next = int(sp.count[int(model.next_volume[a, x])])
-            if table[(st, int(sp.count[x]))] != c_next:
+            after, c_next = rule(st, int(sp.count[x])), int(sp.count[int(model.next_volume[a, x])])
+            if after != c_next:
                 found.add(Difference("table", f"{model.action_names[a]} at {sp.label(x)}: the counter "
-                                     f"after the update is {table[(st, int(sp.count[x]))]}, the model's "
-                                     f"successor has {c_next}"))
+                                     f"after the update is {after}, the model's successor has {c_next}"))
                 return
 
 

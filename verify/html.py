@@ -166,7 +166,7 @@ def _explain(r: Row, inp: Inputs) -> str:
             blind = {n: vols for n, vols in prior_declarations(inp.policy, m).items() if x in vols}
             if blind:
                 name = next(iter(blind))
-                return (f"From {_at(x, m)} a new sample is declared “{name}” at the prior, without any "
+                return (f"From {m.space.words(x)} a new sample is declared “{name}” at the prior, without any "
                         f"measurement, so its first declaration is wrong with the prior's probability "
                         f"(bounds [{_fmt(v.lower)}, {_fmt(v.upper)}] against ε = {r.prop.params['epsilon']:g}); "
                         f"the policy declares blind at {_where(blind[name], m)}.")
@@ -175,7 +175,7 @@ def _explain(r: Row, inp: Inputs) -> str:
     at_prior = abs(last.belief - float(m.prior[1])) < 1e-12 and len(tr.steps) == 1
     if at_prior and m.kind[last.action] == ActionKind.DECLARE:
         span = _where(prior_declarations(inp.policy, m).get(last.action_name, []), m)
-        return (f"A new sample starting at {_at(last.volume, m)} is declared “{last.action_name}” at the "
+        return (f"A new sample starting at {m.space.words(last.volume)} is declared “{last.action_name}” at the "
                 f"prior P(biotic) = {last.belief:g}, without any measurement; the policy does this at "
                 f"{span}. With λ = {inp.case.lam}, the running cost of measuring "
                 "there exceeds the expected cost of a wrong declaration, so the optimum of the paper's "
@@ -183,7 +183,7 @@ def _explain(r: Row, inp: Inputs) -> str:
                 "the solver.")
     p = tr.probability
     return (f"A path of {len(tr.steps)} steps from the start, of probability {p:.3g}, ends with "
-            f"“{last.action_name}” at {_at(last.volume, m)}, P(biotic) = {last.belief:.6g}. "
+            f"“{last.action_name}” at {m.space.words(last.volume)}, P(biotic) = {last.belief:.6g}. "
             + (f"The probability of this event within the horizon is proved to lie in "
                f"[{_fmt(v.probability['lower'])}, {_fmt(v.probability['upper'])}]."
                if v.probability else ""))
@@ -216,10 +216,6 @@ def prior_declarations(policy, model) -> dict[str, list[int]]:
     return out
 
 
-def _at(x: int, model) -> str:
-    """`volume 37`, or `volume 37, energy 5, age 2` (a product state, `lifedet.observed`)."""
-    return "volume " + ", ".join(f"{k} {v}" if k != "volume" else str(v)
-                                 for k, v in model.space.decode(x).items())
 
 
 def _where(xs: list[int], model) -> str:
@@ -546,7 +542,7 @@ def build(inp: Inputs) -> dict:
     figs = {
         "action_map": figures.action_map_svg(pol, m, title="the policy's action at every volume and belief")
         if two else "",
-        "alpha": figures.alpha_vectors_svg(pol, alpha_x, title=f"alpha vectors at {_at(alpha_x, m)}")
+        "alpha": figures.alpha_vectors_svg(pol, alpha_x, title=f"alpha vectors at {m.space.words(alpha_x)}")
         if two else "",
         "network": figures.network_svg(inp.mission) if inp.mission.kind == "bayesnet" else "",
         "llr": figures.likelihood_ratio_svg(m) if two else "",
@@ -571,7 +567,7 @@ def build(inp: Inputs) -> dict:
     return {"second_opinion": second_opinion_section(meta.get("second_opinion")),
             "title": f"Validation report — {inp.mission.name}, {Path(inp.policy_path).name}",
             "banner": banner(inp), "properties": property_rows(inp), "failures": failures(inp, figures),
-            "findings": findings(inp), "figures": figs, "alpha_volume": _at(alpha_x, m), "stats": stats,
+            "findings": findings(inp), "figures": figs, "alpha_volume": m.space.words(alpha_x), "stats": stats,
             "resolution": meta.get("resolution", {}), "simulation": simulation_section(inp),
             "selfcheck": sc, "baseline": baseline_section(inp, figures),
             "rules_cost": rules_cost_section(inp, figures), "provenance": provenance(inp),

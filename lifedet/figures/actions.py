@@ -144,7 +144,8 @@ def _product_map_figure(policy: "AlphaVectorPolicy", model: "Model", title: str)
         for x0, x1, lo, hi, a in rects:
             area[a] += (x1 - x0) * (hi - lo)
         _add_rectangles(ax, rects, colours)
-        ax.set_xlim(-0.5, model.capacity + 0.5)
+        volume_axis(ax, model.capacity + 1)
+        ax.set_xlabel("")
         ax.set_ylim(0.0, 1.0)
         floor = " (reserve)" if comp == "energy" and levels[k] == model.space.reserve else ""
         name = (f"{levels[k]} outcome{'' if levels[k] == 1 else 's'} since the sample started"

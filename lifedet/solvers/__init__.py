@@ -2,7 +2,8 @@
 
 `sarsop` is the production solver (point-based, anytime, returns bounds); `grid` is the
 certified dense-grid reference that checks it. Every solver is a module with `NAME`, `VERSION`
-and `solution(model, *, precision, timeout, seed, progress) -> Solution`; `run` looks it up here
+and `solution(model, *, precision, timeout, seed, progress) -> Solution` (or another function of
+that signature, `Solver.function`); `run` looks it up here
 (imported on first use, so a command that never solves does not pay for it).
 """
 from __future__ import annotations
@@ -23,11 +24,11 @@ class Solver:
     name: str
     description: str
     module: str
+    function: str = "solution"  # the module's function that solves
 
     def solve(self, model: "Model", *, precision: float, timeout: float, seed: int = 0,
               progress=None) -> "Solution":
-        module, _, variant = self.module.partition(":")  # "module:variant" -> variant_solution
-        fn = getattr(importlib.import_module(module), f"{variant}_solution" if variant else "solution")
+        fn = getattr(importlib.import_module(self.module), self.function)
         return fn(model, precision=precision, timeout=timeout, seed=seed, progress=progress)
 
 
@@ -38,7 +39,8 @@ REGISTRY: dict[str, Solver] = {s.name: s for s in (
 SOLVERS = {name: s.description for name, s in REGISTRY.items()}  # name -> description (CLI help)
 RULED = {  # inside flight rules (`lifedet.solvers.ruled`): the same bounds, with or without trials
     "sarsop": Solver("sarsop", "SARSOP inside flight rules (validity intervals, cell upper bound)", "lifedet.solvers.ruled"),
-    "grid": Solver("grid", "dense sweeps inside flight rules (the ruled bounds, no trials)", "lifedet.solvers.ruled:grid"),
+    "grid": Solver("grid", "dense sweeps inside flight rules (the ruled bounds, no trials)", "lifedet.solvers.ruled",
+                   "grid_solution"),
 }
 DEFAULT_SOLVER = "sarsop"
 DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)

@@ -275,12 +275,13 @@ class RuledSarsop:
         self.rng = np.random.default_rng(seed)
         self.gamma = model.discount
         # the outcome counter: in the model's observed state (x carries it, `lifedet.observed`)
-        # or, where the rules imply it, not at all (one level); `level[s]` is the counter level
-        # whose allowed intervals apply at solver state s
+        # or, where the rules imply it, not at all (one level); alo[a, s] ≤ b ≤ ahi[a, s] is
+        # where a may be taken at solver state s (the intervals of its counter level)
         counted = model.space.has_count
         self.X, self.J = model.n_volumes, 1 if counted else allowed.levels
         self.S = self.X * self.J
-        self.level = model.space.count.copy() if counted else np.tile(np.arange(self.J), self.X)
+        level = model.space.count if counted else np.tile(np.arange(self.J), self.X)
+        self.alo, self.ahi = allowed.lo[:, level], allowed.hi[:, level]
         self.prior_b = float(model.prior[1])
         self.scale = float(np.max(np.abs(model.reward[model.feasible])))
         self.groups: dict[int, _Groups] = {}
@@ -307,8 +308,7 @@ class RuledSarsop:
         return x * self.J + j
 
     def allowed_at(self, a: int, s: int, b: float) -> bool:
-        lv = self.level[s]
-        return bool(self.m.feasible[a, s // self.J]) and bool(self.al.lo[a, lv] <= b <= self.al.hi[a, lv])
+        return bool(self.m.feasible[a, s // self.J]) and bool(self.alo[a, s] <= b <= self.ahi[a, s])
 
     def _child(self, a: int, s: int) -> int:
         """The successor state of an instrument use (deterministic volume and counter)."""
@@ -327,7 +327,7 @@ class RuledSarsop:
         for s in range(self.S):
             x, j = divmod(s, self.J)
             for a in np.flatnonzero(m.feasible[:, x]):
-                lo, hi = self._blind_validity(int(a), int(self.level[s]))
+                lo, hi = self._blind_validity(int(a), s)
                 if lo <= hi:
                     self.low[s].add(blind[a, x], int(a), lo, hi, lo, self.scale)
                     # add() keeps a vector only if it beats the bound at one point: blind
@@ -426,7 +426,7 @@ class RuledSarsop:
                 for a in range(m.n_actions):
                     if not m.feasible[a, x]:
                         continue
-                    ok = (self.al.lo[a, self.level[s]] <= bhi) & (blo <= self.al.hi[a, self.level[s]])
+                    ok = (self.alo[a, s] <= bhi) & (blo <= self.ahi[a, s])
                     if not ok.any():
                         continue
                     R = m.reward[a, x]
@@ -490,7 +490,7 @@ class RuledSarsop:
         for a in range(m.n_actions):
             if not m.feasible[a, x]:
                 continue
-            lo0, hi0 = float(self.al.lo[a, self.level[s]]), float(self.al.hi[a, self.level[s]])
+            lo0, hi0 = float(self.alo[a, s]), float(self.ahi[a, s])
             ok = (lo0 <= b) & (b <= hi0)
             if not ok.any():
                 continue
@@ -558,12 +558,13 @@ class RuledSarsop:
                     self.cL[x] = env.value(self.prior_b)
         return float(np.max(self.cL - before))
 
-    def _blind_validity(self, a: int, j: int) -> tuple[float, float]:
-        """Where "always take a" obeys the rules: instruments and accumulation everywhere (they
-        are never restricted), a terminal declaration where it is allowed, a reset declaration
-        where it is allowed if it is also allowed at the prior after the reset."""
+    def _blind_validity(self, a: int, s: int) -> tuple[float, float]:
+        """Where "always take a" at solver state s obeys the rules: instruments and accumulation
+        everywhere (they are never restricted), a terminal declaration where it is allowed, a
+        reset declaration where it is allowed if it is also allowed at the prior after the
+        reset (counter level 0)."""
         m, al = self.m, self.al
-        lo, hi = float(al.lo[a, j]), float(al.hi[a, j])
+        lo, hi = float(self.alo[a, s]), float(self.ahi[a, s])
         if m.kind[a] != ActionKind.DECLARE or m.declaration == "terminal":
             return lo, hi
         if al.lo[a, 0] <= self.prior_b <= al.hi[a, 0]:
@@ -607,7 +608,7 @@ class RuledSarsop:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            lo, hi = float(self.al.lo[a, self.level[s]]), float(self.al.hi[a, self.level[s]])
+            lo, hi = float(self.alo[a, s]), float(self.ahi[a, s])
             if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
@@ -684,8 +685,7 @@ class RuledSarsop:
         llo, lhi = float(self.cell_llo[c]), float(self.cell_lhi[c])
         best = np.full(len(ends), -np.inf)
         for a in range(m.n_actions):
-            lv = self.level[s]
-            if not m.feasible[a, x] or self.al.lo[a, lv] > bhi or blo > self.al.hi[a, lv]:
+            if not m.feasible[a, x] or self.alo[a, s] > bhi or blo > self.ahi[a, s]:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
@@ -907,7 +907,7 @@ def planning_allowed(model: Model) -> Allowed:
     declaration allowed at the prior) the state has no counter and the top level's intervals
     apply everywhere. A tabular model cannot carry the counter: an InputError then (the
     verifier proves the property either way)."""
-    from lifedet.rules import Allowed
+    from lifedet.rules import Allowed, counter_in_state
 
     if model.states is not None and model.declaration != "terminal":
         # terminal: a sample lost to age ends the episode like a terminal declaration, and the
@@ -920,11 +920,9 @@ def planning_allowed(model: Model) -> Allowed:
     k = model.rules.min_outcomes
     if k == 0 or model.space.has_count:
         return al
-    prior_b = float(model.prior[1])
     top = al.levels - 1
-    dec = np.flatnonzero(model.declares >= 0)
-    at_prior = [model.action_names[a] for a in dec if al.lo[a, top] <= prior_b <= al.hi[a, top]]
-    if k == 1 and not at_prior:
+    if counter_in_state(model.rules, model.action_names, model.declares, float(model.prior[1])) == 1:
+        # implied (k = 1, no declaration allowed at the prior): the top level's intervals
         return Allowed(lo=al.lo[:, top:top + 1].copy(), hi=al.hi[:, top:top + 1].copy(), rules=al.rules)
     raise InputError(f"{model.name}: rules.min_outcomes_before_declaration = {k} on a tabular model: "
                      "its state cannot carry the outcome counter, so lifedet plans the rule only where "

@@ -57,16 +57,24 @@ def _infeasible_at_start(model, mission):
                     solver={"name": "hand"})
 
 
-@pytest.fixture(scope="module", params=["livelock", "infeasible-at-start", "livelock-power"])
-def defect(request, tmp_path_factory, default_model, default_mission, tiny_power_text):
+COUNTER_RULES = """
+[rules]
+min_outcomes_before_declaration = 2
+"""
+
+
+@pytest.fixture(scope="module", params=["livelock", "infeasible-at-start", "livelock-power", "livelock-counter"])
+def defect(request, tmp_path_factory, default_model, default_mission, tiny_power_text, tiny_mission):
     """The policy file and specs of one defect; `livelock-power` on a mission with energy and
-    sample age (traces then carry the decoded state through every output)."""
+    sample age, `livelock-counter` on one whose rules put the outcome counter in the state
+    (traces then carry the decoded state through every output)."""
     from lifedet import mission as M
     from lifedet.model import build_model
 
     d = tmp_path_factory.mktemp(request.param)
-    if request.param == "livelock-power":
-        mission = M.loads(tiny_power_text("brief"), source="<tiny-power>")
+    if request.param in ("livelock-power", "livelock-counter"):
+        mission = (M.loads(tiny_power_text("brief"), source="<tiny-power>") if request.param == "livelock-power"
+                   else M.loads(tiny_mission.text.rstrip() + "\n" + COUNTER_RULES, source="<tiny, k = 2>"))
         _livelock(build_model(mission), mission).save(d / "p.npz")
     else:
         make = _livelock if request.param == "livelock" else _infeasible_at_start
@@ -101,6 +109,8 @@ def test_every_output_is_written_and_says_unbounded(defect, capsys):
     assert ev["status"] == "VIOLATED"
     if defect.name.startswith("livelock-power"):  # the trace decodes volume, energy and age
         assert all(set(st["state"]) == {"volume", "energy", "age"} for st in ev["trace"]["steps"])
+    if defect.name.startswith("livelock-counter"):  # ... or volume and the outcome counter
+        assert all(set(st["state"]) == {"volume", "outcomes"} for st in ev["trace"]["steps"])
     assert not INF_WORD.search(v["reason"]) and "∞" in v["reason"]
 
     root = ET.parse(ju).getroot()
@@ -115,6 +125,8 @@ def test_every_output_is_written_and_says_unbounded(defect, capsys):
     assert "∞]" in cell and "∞: unbounded" in cell and not INF_WORD.search(cell)
     if defect.name.startswith("livelock-power"):
         assert "<th>energy</th><th>age</th>" in html
+    if defect.name.startswith("livelock-counter"):
+        assert "<th>outcomes</th>" in html
     assert '<div class="banner fail"' in html and "report:" in err and "(FAIL)" in err
 
 

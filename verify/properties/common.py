@@ -86,7 +86,7 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
         if not (ok or bad) and _at_breakpoint(part, int(starts[k])):
             c = int(starts[k])
             return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g} "
-                           f"at the exact region breakpoint of {state_words(s.model, int(part.volume[c]))} (P(class 1) = "
+                           f"at the exact region breakpoint of {s.model.space.words(int(part.volume[c]))} (P(class 1) = "
                            f"{float(_breakpoint_of(part, c)):.17g}): the cells around it hold no double and "
                            "cannot be refined; the limit is approached there, not separated from it",
                            lower=lo, upper=hi, evidence=ev, engine="interval value iteration")
@@ -96,7 +96,7 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
                            lower=lo, upper=hi, evidence=ev, engine="interval value iteration")
         if ok or bad:
             c = int(starts[kb if bad else k])
-            where = state_words(s.model, int(part.volume[c]))
+            where = s.model.space.words(int(part.volume[c]))
             return Verdict(Status.PROVED if ok else Status.VIOLATED,
                            f"{what} in [{lo:.6g}, {hi:.6g}] "
                            f"({'meets' if ok else 'fails'} {'≥' if worst == 'min' else '≤'} {threshold:g}; "
@@ -105,11 +105,6 @@ def quantitative(s: Subject, prop, compute: Callable[[Abstraction, np.ndarray, n
     return Verdict(Status.INCONCLUSIVE, f"{what} in [{lo:.6g}, {hi:.6g}] straddles {threshold:g} after "
                    f"{s.budget.refinements} grid refinements", lower=lo, upper=hi, evidence=ev,
                    engine="interval value iteration")
-
-def state_words(model, x: int) -> str:
-    """`volume 37`, or `state v=37 e=5 age=0` when x indexes a product (`lifedet.observed`)."""
-    return f"volume {x}" if model.space.trivial else f"state {model.space.label(x)}"
-
 
 _AT_BREAKPOINT = (CellKind.SLIVER_BELOW, CellKind.BREAKPOINT, CellKind.SLIVER_ABOVE, CellKind.SLIVER_BETWEEN)
 
