@@ -176,9 +176,38 @@ def valid_envelope(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
     `lifedet.rules`): at each belief the best vector *valid there* acts. The line is cut at
     every validity end; each end is a point region (the lowest row among the best valid there),
     and on each open segment between ends the vectors valid on all of it form an ordinary
-    envelope (same tie rule). Every belief must have a valid vector (`_validate_validity`)."""
+    envelope (same tie rule). Every belief must have a valid vector (`_validate_validity`).
+    The compiled twin (`lifedet.native`) runs where it is built: the same arrays."""
+    from lifedet import native
+
     alpha = np.asarray(alpha, dtype=float)
     rows = np.asarray(rows)
+    fn = native.function("valid_envelope")
+    if fn is not None and len(rows):
+        return _valid_envelope_native(fn, alpha, rows, lo, hi)
+    return _valid_envelope_py(alpha, rows, lo, hi)
+
+
+def _valid_envelope_native(fn, alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
+                           hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a0 = np.ascontiguousarray(alpha[rows, 0])
+    a1 = np.ascontiguousarray(alpha[rows, 1])
+    lo_r = np.ascontiguousarray(lo[rows], dtype=float)
+    hi_r = np.ascontiguousarray(hi[rows], dtype=float)
+    r = np.ascontiguousarray(rows, dtype=np.int64)
+    cap = 4 * len(r) + 16
+    while True:
+        pts, prow, orow = np.empty(cap), np.empty(cap, dtype=np.int64), np.empty(cap, dtype=np.int64)
+        k = int(fn(len(r), a0, a1, lo_r, hi_r, r, cap, pts, prow, orow))
+        if k > 0:
+            return pts[:k].copy(), prow[:k].copy(), orow[:k].copy()
+        if k == 0:  # a belief without a valid vector: the Python twin says where
+            return _valid_envelope_py(alpha, rows, lo, hi)
+        cap = -k
+
+
+def _valid_envelope_py(alpha: np.ndarray, rows: np.ndarray, lo: np.ndarray,
+                       hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     a0, a1 = alpha[rows, 0], alpha[rows, 1]
     sl = a1 - a0
     lo_r, hi_r = lo[rows], hi[rows]

@@ -25,17 +25,20 @@ Both of SARSOP's bounds rest on convexity; here each is rebuilt without it.
   chords of the fast informed bound (an upper bound of the unconstrained optimum, hence of the
   constrained one), every backup keeps it sound; only cells the trials visit are backed up.
 
-* **Coverage: dense sweeps and robust plans.** A plan's validity interval is often a sliver
-  (after one of HRMS's ~420 outcome groups the posterior lands just inside a declaration
-  threshold, and a little further the plan breaks the rule), so plans backed up only where
-  trials go leave most beliefs to poor plans, and the policy there is poor: islands of
-  declarations that fail `threshold_structure` at reachable beliefs. Two remedies, both sound
-  (every vector is still a real rule-compliant plan): (1) before the trials, Gauss–Seidel
-  sweeps back up the lower bound at every belief of a log-odds grid (spacing `LOWER_WIDTH`) of
-  every state at once (`sweep_lower`); (2) every trial backup also adds a *robust* plan: after
-  each outcome, among the successor vectors within `ROBUST_SLACK` × precision of the best, the
-  one valid furthest on both sides of the posterior, so the plan is valid on a wider interval
-  at a value loss of at most γ·slack.
+* **Coverage: window plans.** A plan's validity interval is often a sliver (after one of
+  HRMS's ~420 outcome groups the posterior lands just inside a declaration threshold, and a
+  little further the plan breaks the rule), and a posterior no plan covers falls to a blind plan
+  that never declares. `lifedet.solvers.windows` keeps, per state, plans valid on whole windows
+  of the log-odds line at every belief where no declaration is allowed, in levels whose windows
+  widen so that a level's images after any outcome lie in the next level's windows: every
+  undecided belief has a decent plan, at every depth. Dense Gauss–Seidel sweeps (ascending
+  volume: instruments lead to lower volumes, already swept) back up every window plan and every
+  root (each state's prior) at once, one sweep of each bound per round, until the root gap is at
+  most the precision or both bounds settle: on the default mission that is three rounds and no
+  trial at root gap 1e-3 (`benchmarks/rules.py`). Trials then add a *robust* plan beside each
+  best one: after each outcome, among the successor vectors within `ROBUST_SLACK` × precision of
+  the best, the one valid furthest on both sides of the posterior (at most γ·slack worse, valid
+  on a wider interval). Every vector is a real rule-compliant plan, so the bound stays sound.
 
 Trials are SARSOP's: from the root with the largest gap, the upper bound's action (computed at
 the trial's belief from the successors' cells), the outcome with the largest weighted excess
@@ -58,15 +61,15 @@ from lifedet.model import ActionKind, Model
 from lifedet.rules import Allowed
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
+from lifedet.solvers.windows import Windows
 from lifedet.vocab import StopReason
 
 NAME = "sarsop"
 VERSION = "1-rules"
 EPS = 1e-14
-CELL_WIDTH = 1.0 / 64  # log-odds width of an upper-bound cell
+CELL_WIDTH = 1.0 / 16  # log-odds width of an upper-bound cell
 CELL_RANGE = 30.0  # cells cover l in [l_prior − 30, l_prior + 30]; beyond, one outer cell per side
-LOWER_WIDTH = 1.0 / 8  # log-odds spacing of the beliefs the dense lower sweeps back up
-LOWER_RANGE = 16.0  # ... over l in [l_prior − 16, l_prior + 16] (b from about 1e-8 to 1 − 1e-8)
+LOWER_RANGE = 16.0  # window plans cover l in [l_prior − 16, l_prior + 16] at most (b from 1e-8 to 1 − 1e-8)
 STOP_FRAC = 0.1  # dense lower sweeps stop when a pass raises no root by more than this × precision
 ROBUST_SLACK = 0.1  # robust plans may give up this fraction of the target precision per outcome
 
@@ -85,6 +88,7 @@ class ValidLower:
         self.hi = np.zeros(0)
         self.version = 0  # bumped on every change (the cached envelope keys on it)
         self._env: tuple | None = None
+        self._logit: tuple | None = None
 
     def __len__(self) -> int:
         return len(self.act)
@@ -145,6 +149,16 @@ class ValidLower:
         self.lo = np.append(self.lo, lo)
         self.hi = np.append(self.hi, hi)
         self.version += 1
+
+    def logits(self) -> tuple[np.ndarray, np.ndarray]:
+        """The validity ends in log-odds (−inf at b = 0, inf at b = 1), cached until the vectors
+        change: pre-images are translations of them."""
+        if self._logit is None or self._logit[0] != self.version:
+            with np.errstate(divide="ignore"):
+                llo = np.log(self.lo) - np.log1p(-self.lo)
+                lhi = np.log(self.hi) - np.log1p(-self.hi)
+            self._logit = (self.version, llo, lhi)
+        return self._logit[1], self._logit[2]
 
     def envelope(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`lifedet.policy.valid_envelope` of the vectors (points, point rows, open rows),
@@ -232,6 +246,21 @@ def _envelope_at(corners: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _range_max(v: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """max(v[i[k]..j[k]]) for every k (inclusive runs, i ≤ j), by a sparse table: level t holds
+    the maxima of the runs of length 2^t, and two overlapping ones cover any run."""
+    levels = [v]
+    while 2 ** len(levels) <= len(v):
+        w = 2 ** (len(levels) - 1)
+        levels.append(np.maximum(levels[-1][:-w], levels[-1][w:]))
+    t = np.floor(np.log2(j - i + 1)).astype(np.int64)
+    out = np.empty(len(i))
+    for lv in np.unique(t):
+        k = t == lv
+        out[k] = np.maximum(levels[lv][i[k]], levels[lv][j[k] - 2 ** lv + 1])
+    return out
+
+
 def _line_at(vlo: np.ndarray, vhi: np.ndarray, blo: np.ndarray, bhi: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The line through (blo, vlo) and (bhi, vhi) at b (extended beyond the cell); a point cell
     (blo = bhi) is its value."""
@@ -295,9 +324,8 @@ class RuledSarsop:
         self._cache: dict = {}
         self.sweeps = self.lower_sweeps = 0
         self.cells_converged = False
-        k = int(math.ceil(LOWER_RANGE / LOWER_WIDTH))
-        grid = B.expit(B.logit(self.prior_b) + np.arange(-k, k + 1) * LOWER_WIDTH)
-        self.lower_grid = np.unique(np.append(grid[(grid > 0) & (grid < 1)], self.prior_b))
+        self.edges_moving = True  # `sweep_upper` backs up the outer cells and certainty points
+        self.lower_grid = np.array([self.prior_b])  # the dense lower sweeps' points: the roots
         self.dense_lower = True
         self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
         self._init_bounds()
@@ -322,6 +350,7 @@ class RuledSarsop:
     def _init_bounds(self) -> None:
         m, G = self.m, self.grid
         blind = blind_lower_bound(m)
+        self.blind = blind
         fib = fast_informed_bound(m)
         self.low = [ValidLower() for _ in range(self.S)]
         for s in range(self.S):
@@ -342,6 +371,7 @@ class RuledSarsop:
         self.points: list[dict[float, float]] = [{} for _ in range(self.S)]  # exact beliefs backed up
         self.cL = np.array([self.low[self.state(x, 0)].value(self.prior_b) for x in range(self.X)])
         self.cU = self.uprior[::self.J].copy()
+        self.windows = Windows(self, -LOWER_RANGE, LOWER_RANGE) if self.dense_lower else None
 
     # -- dense sweeps of the upper bound (every cell at once) --------------------------------
 
@@ -417,6 +447,7 @@ class RuledSarsop:
         N = 2 * G.K
         blo, bhi = G.blo[2:2 + N], G.bhi[2:2 + N]
         before = self.cU.copy()
+        edge_moved = 0.0
         for x in range(self.X):
             if halt():
                 return math.inf
@@ -449,15 +480,25 @@ class RuledSarsop:
                 take = ((best_lo <= old_lo) & (best_hi <= old_hi)) | (best_lo + best_hi < old_lo + old_hi)
                 self.ulo[s, 2:2 + N] = np.where(take, best_lo, old_lo)
                 self.uhi[s, 2:2 + N] = np.where(take, best_hi, old_hi)
-                for c in (0, 1, G.n - 2, G.n - 1):
-                    self._cell_backup(s, c)
+                if self.edges_moving:
+                    special = [0, 1, G.n - 2, G.n - 1]
+                    was = np.concatenate([self.ulo[s, special], self.uhi[s, special]])
+                    for c in special:
+                        self._cell_backup(s, c)
+                    now = np.concatenate([self.ulo[s, special], self.uhi[s, special]])
+                    edge_moved = max(edge_moved, float(np.max(was - now)))
                 if j == 0:
                     qU, _ = self._upper_q(s, self.prior_b)
                     u = float(np.max(qU))
                     if u < self.uprior[s]:
                         self.uprior[s] = u
                         self.cU[x] = u
-        return float(np.max(before - self.cU))
+        moved = float(np.max(before - self.cU))
+        # the outer cells and the certainty points (beliefs within e^−30 of certainty) are
+        # backed up one by one, slowly; once a pass moves none of them by more than the roots
+        # moved, they are left as they are (any bound is sound; theirs is then settled)
+        self.edges_moving = self.edges_moving and edge_moved > moved
+        return moved
 
     # -- dense sweeps of the lower bound (a grid of beliefs per state) ----------------------
 
@@ -501,17 +542,8 @@ class RuledSarsop:
                 sp = self._child(a, s)
                 env = self.low[sp]
                 if m.informative[a, x]:
-                    g = self.groups[a]
-                    post = B.expit(lb[:, None] + g.llr[None, :])  # (n, G)
-                    rows = self._lookup(sp, post)
-                    alpha = R + gamma * np.einsum("gc,ngc->nc", g.S, env.vec[rows])
-                    f = g.finite
-                    with np.errstate(divide="ignore"):
-                        rl, rh = env.lo[rows[:, f]], env.hi[rows[:, f]]
-                        l_lo = np.log(rl) - np.log1p(-rl) - g.llr[f][None, :]
-                        l_hi = np.log(rh) - np.log1p(-rh) - g.llr[f][None, :]
-                    lo = np.maximum(lo, B.expit(np.max(l_lo, axis=1, initial=-np.inf)))
-                    hi = np.minimum(hi, B.expit(np.min(l_hi, axis=1, initial=np.inf)))
+                    alpha, plo, phi = self._dense_instrument(sp, self.groups[a], lb, R)
+                    lo, hi = np.maximum(lo, plo), np.minimum(hi, phi)
                 else:
                     rows = self._lookup(sp, b)
                     alpha = R + gamma * env.vec[rows]
@@ -530,13 +562,42 @@ class RuledSarsop:
             best_lo, best_hi = np.where(win, lo, best_lo), np.where(win, hi, best_hi)
         return best_v, best_a, best_act, np.stack([best_lo, best_hi], axis=1)
 
+    def _dense_instrument(self, sp: int, g: _Groups, lb: np.ndarray, R: np.ndarray):
+        """The informative-instrument plans of `_dense_backup` at beliefs of log-odds lb: after
+        each outcome the successor sp's best valid vector at the posterior; per belief (alpha,
+        lo, hi), lo/hi the pre-image of the children's intervals (not yet narrowed by the
+        action's own). The compiled twin (`lifedet.native`) computes the same arrays."""
+        from lifedet import native
+
+        env = self.low[sp]
+        llo, lhi = env.logits()
+        fn = native.function("dense_instrument")
+        if fn is not None:
+            pts, prow, orow = env.envelope()
+            n = len(lb)
+            alpha, lo, hi = np.empty((n, 2)), np.empty(n), np.empty(n)
+            fn(n, np.ascontiguousarray(lb), len(g.llr), g.llr, np.ascontiguousarray(g.S), g.finite.view(np.uint8),
+               len(pts), pts, prow, orow, len(env), np.ascontiguousarray(env.vec), env.lo, env.hi, llo, lhi,
+               float(R[0]), float(R[1]), self.gamma, 0.0, 1.0, alpha, lo, hi)
+            return alpha, lo, hi
+        post = B.expit(lb[:, None] + g.llr[None, :])  # (n, G)
+        rows = self._lookup(sp, post)
+        # summed in outcome order (np.cumsum is sequential), as the compiled twin sums
+        alpha = R + self.gamma * np.cumsum(g.S[None, :, :] * env.vec[rows], axis=1)[:, -1, :]
+        f = g.finite
+        l_lo = llo[rows[:, f]] - g.llr[f][None, :]
+        l_hi = lhi[rows[:, f]] - g.llr[f][None, :]
+        lo = np.maximum(0.0, B.expit(np.max(l_lo, axis=1, initial=-np.inf)))
+        hi = np.minimum(1.0, B.expit(np.min(l_hi, axis=1, initial=np.inf)))
+        return alpha, lo, hi
+
     def sweep_lower(self, halt: Callable[[], bool] = lambda: False) -> float:
         """One Gauss–Seidel pass over the states (ascending volume, as `sweep_upper`) backing up
-        the lower bound at every belief of a fixed log-odds grid at once, so that every belief,
-        not only the ones trials visit, has a plan. New vectors that beat the bound at their
-        belief are added and the state is pruned to the vectors that act somewhere. Returns the
-        largest increase of a root's lower bound (inf when `halt()` cut the pass short, as in
-        `sweep_upper`)."""
+        each state's window plans (`lifedet.solvers.windows`: every undecided belief gets a
+        plan) and its plan at the beliefs of `lower_grid` (the prior: the roots). New vectors
+        that beat the bound at their belief are added and the state is pruned to the vectors
+        that act somewhere. Returns the largest increase of a root's lower bound (inf when
+        `halt()` cut the pass short, as in `sweep_upper`)."""
         b = self.lower_grid
         before = self.cL.copy()
         for x in range(self.X):
@@ -546,9 +607,14 @@ class RuledSarsop:
                 s = self.state(x, j)
                 v, alpha, act, iv = self._dense_backup(s, b)
                 env = self.low[s]
+                added = self.windows.backup(s) if self.windows is not None else 0
                 _, cur = env.best(b)
                 gain = np.isfinite(v) & (v > cur + EPS * max(self.scale, 1.0))
                 if not gain.any():
+                    if added:
+                        env.prune()
+                        if j == 0:
+                            self.cL[x] = env.value(self.prior_b)
                     continue
                 cand = np.unique(np.column_stack([act[gain], alpha[gain], iv[gain]]), axis=0)
                 env.extend(cand[:, 1:3], cand[:, 0].astype(np.int64), cand[:, 3], cand[:, 4])
@@ -731,10 +797,9 @@ class RuledSarsop:
             k = np.minimum(k0 + d, k1)
             v = _line_at(self.ulo[sp, k], self.uhi[sp, k], G.blo[k], G.bhi[k], post)
             out = np.maximum(out, v)
-        wide = span > 1  # an outer cell's image: the largest end value over the run
-        for o in np.flatnonzero(wide):
-            run = slice(int(k0[o]), int(k1[o]) + 1)
-            out[:, o] = max(float(self.ulo[sp, run].max()), float(self.uhi[sp, run].max()))
+        wide = np.flatnonzero(span > 1)  # an outer cell's image: the largest end value over the run
+        if len(wide):
+            out[:, wide] = _range_max(np.maximum(self.ulo[sp], self.uhi[sp]), k0[wide], k1[wide])
         return np.sum(np.where(P > 0, P * out, 0.0), axis=1)
 
     def backup(self, s: int, b: float):
@@ -844,18 +909,19 @@ class RuledSarsop:
             def halt() -> bool:
                 return stop.requested or time.perf_counter() - t0 > timeout
 
+            # dense sweeps, one of each bound per round, until the root gap is at most the
+            # precision or both bounds have settled (the upper one within 1 % of the precision)
+            lower_done = not self.dense_lower
             for _ in range(max_sweeps):
                 if halt():
                     break
-                self.sweeps += 1
-                if self.sweep_upper(halt) <= 0.01 * precision:
-                    self.cells_converged = True
-                    break
-            for _ in range(max_sweeps if self.dense_lower else 0):
-                if halt():
-                    break
-                self.lower_sweeps += 1
-                if self.sweep_lower(halt) <= STOP_FRAC * precision:
+                if not self.cells_converged:
+                    self.sweeps += 1
+                    self.cells_converged = self.sweep_upper(halt) <= 0.01 * precision
+                if not lower_done and not halt():
+                    self.lower_sweeps += 1
+                    lower_done = self.sweep_lower(halt) <= STOP_FRAC * precision
+                if self.root_gap() <= precision or (self.cells_converged and lower_done):
                     break
             while self.trials < max_trials:
                 if self.root_gap() <= precision:
@@ -942,10 +1008,10 @@ def solution(model: Model, *, precision: float, timeout: float, seed: int = 0, p
 def grid_solution(model: Model, *, precision: float, timeout: float, seed: int = 0, progress=None):
     """The dense grid solver inside the model's rules (`--solver grid`): the same two bounds as
     the ruled SARSOP, but only swept densely — the upper bound over every cell of every state,
-    the lower bound at every belief of the log-odds grid of every state — until a sweep moves
-    no root by more than a fraction of `precision` (or the timeout), with no trials. A fixed
-    grid: its root gap is what that grid resolves, reported as is (stop reason
-    `max_iterations` when it stays above `precision`)."""
+    the lower bound's window plans and roots of every state — until the root gap is at most
+    `precision` or the sweeps settle (or the timeout), with no trials. A fixed grid: its root
+    gap is what that grid resolves, reported as is (stop reason `max_iterations` when it
+    stays above `precision`)."""
     return _solve(model, precision=precision, timeout=timeout, seed=seed, progress=progress,
                   name="grid", trials=False)
 

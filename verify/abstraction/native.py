@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import importlib.util
-import os
-import warnings
 from functools import cache, lru_cache
 from importlib import resources
 
 import numpy as np
+
+from lifedet.native import StaleKernels, disabled, load_checked  # noqa: F401  (StaleKernels: tests)
 
 _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
@@ -46,10 +45,6 @@ _U8 = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 MODULE = "verify.abstraction._kernels"
 
 
-class StaleKernels(UserWarning):
-    """The compiled kernels were built from another kernels.c than the one installed."""
-
-
 def source_digest() -> str:
     """sha256 of the kernels.c shipped with the package (what the library must be built from)."""
     return hashlib.sha256(resources.files("verify.abstraction").joinpath("kernels.c").read_bytes()).hexdigest()
@@ -58,24 +53,7 @@ def source_digest() -> str:
 @lru_cache(maxsize=1)
 def _library():
     """The compiled library built with the package, or None (not built, stale, or disabled)."""
-    if os.environ.get("LIFEDET_NO_NATIVE", "") not in ("", "0"):
-        return None
-    spec = importlib.util.find_spec(MODULE)
-    if spec is None or not spec.origin:
-        return None
-    try:
-        lib = ctypes.CDLL(spec.origin)
-        fn = lib.lifedet_kernel_digest
-    except (OSError, AttributeError):
-        return None
-    fn.restype, fn.argtypes = ctypes.c_char_p, []
-    built, shipped = fn().decode("ascii", "replace"), source_digest()
-    if built != shipped:
-        warnings.warn(f"the compiled kernels ({spec.origin}) were built from another kernels.c "
-                      f"(sha256 {built[:12]}…, installed {shipped[:12]}…); using the numpy paths — "
-                      "rebuild with `pip install -e .`", StaleKernels, stacklevel=3)
-        return None
-    return lib
+    return None if disabled() else load_checked(MODULE, source_digest())
 
 
 def available() -> bool:
