@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = {
     "lifedet.errors": 0, "lifedet.fileio": 0, "lifedet.progress": 0,
     "lifedet.distributions": 0, "lifedet.belief": 0, "lifedet.cachedir": 0,
-    "lifedet.memory": 0, "lifedet.jsonsafe": 0, "lifedet.vocab": 0,
+    "lifedet.memory": 0, "lifedet.jsonsafe": 0, "lifedet.vocab": 0, "lifedet.native": 0,
     "lifedet.tomlsource": 1, "lifedet.cpdcache": 1,
     "lifedet.cpds": 2, "lifedet.mission": 2, "lifedet.rules": 2, "lifedet.resources": 2,
     "lifedet.uncertaintytable": 2,

@@ -921,6 +921,9 @@ class RuledSarsop:
                 if not lower_done and not halt():
                     self.lower_sweeps += 1
                     lower_done = self.sweep_lower(halt) <= STOP_FRAC * precision
+                if progress is not None:  # a row per round (on a large model a round takes a while)
+                    last = time.perf_counter() - t0
+                    progress(self.report(last))
                 if self.root_gap() <= precision or (self.cells_converged and lower_done):
                     break
             while self.trials < max_trials:
@@ -938,8 +941,8 @@ class RuledSarsop:
                 if progress is not None and now - last >= 0.5:
                     progress(self.report(now))
                     last = now
-        if progress is not None:
-            progress(self.report(time.perf_counter() - t0))
+        if progress is not None and (self.trials or not self.sweeps + self.lower_sweeps):
+            progress(self.report(time.perf_counter() - t0))  # (the last round has its row)
         return reason
 
     def report(self, wall: float) -> dict:

@@ -6,9 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lifedet import native
+from lifedet import native, solvers
 from lifedet import policy as P
-from lifedet import solvers
 from lifedet.model import build_model
 from lifedet.rules import from_dict
 from lifedet.solvers import ruled
