@@ -324,7 +324,6 @@ class RuledSarsop:
         self._cache: dict = {}
         self.sweeps = self.lower_sweeps = 0
         self.cells_converged = False
-        self.edges_moving = True  # `sweep_upper` backs up the outer cells and certainty points
         self.lower_grid = np.array([self.prior_b])  # the dense lower sweeps' points: the roots
         self.dense_lower = True
         self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
@@ -439,15 +438,17 @@ class RuledSarsop:
 
     def sweep_upper(self, halt: Callable[[], bool] = lambda: False) -> float:
         """One Gauss–Seidel pass over the volumes (ascending: instruments lead to lower volumes,
-        already updated) backing up every uniform cell at once; outer cells, certainty points and
-        the prior point one by one. Returns the largest decrease of a root's upper bound, or
+        already updated) backing up every uniform cell at once, and the prior point. The outer
+        cells and the certainty points (beliefs within e^−30 of certainty) keep their FIB chords
+        (trials back up the cells they visit until the sweeps converge): on the default mission backing them up here moved no root
+        bound in its seventh digit and took a quarter of the solve. Returns the largest
+        decrease of a root's upper bound, or
         inf when `halt()` (the timeout, Ctrl-C) cut the pass short: every backup done is sound,
         so a partial pass keeps the bound, but it says nothing about convergence."""
         m, G, gamma = self.m, self.grid, self.gamma
         N = 2 * G.K
         blo, bhi = G.blo[2:2 + N], G.bhi[2:2 + N]
         before = self.cU.copy()
-        edge_moved = 0.0
         for x in range(self.X):
             if halt():
                 return math.inf
@@ -480,25 +481,13 @@ class RuledSarsop:
                 take = ((best_lo <= old_lo) & (best_hi <= old_hi)) | (best_lo + best_hi < old_lo + old_hi)
                 self.ulo[s, 2:2 + N] = np.where(take, best_lo, old_lo)
                 self.uhi[s, 2:2 + N] = np.where(take, best_hi, old_hi)
-                if self.edges_moving:
-                    special = [0, 1, G.n - 2, G.n - 1]
-                    was = np.concatenate([self.ulo[s, special], self.uhi[s, special]])
-                    for c in special:
-                        self._cell_backup(s, c)
-                    now = np.concatenate([self.ulo[s, special], self.uhi[s, special]])
-                    edge_moved = max(edge_moved, float(np.max(was - now)))
                 if j == 0:
                     qU, _ = self._upper_q(s, self.prior_b)
                     u = float(np.max(qU))
                     if u < self.uprior[s]:
                         self.uprior[s] = u
                         self.cU[x] = u
-        moved = float(np.max(before - self.cU))
-        # the outer cells and the certainty points (beliefs within e^−30 of certainty) are
-        # backed up one by one, slowly; once a pass moves none of them by more than the roots
-        # moved, they are left as they are (any bound is sound; theirs is then settled)
-        self.edges_moving = self.edges_moving and edge_moved > moved
-        return moved
+        return float(np.max(before - self.cU))
 
     # -- dense sweeps of the lower bound (a grid of beliefs per state) ----------------------
 

@@ -80,6 +80,8 @@ class Windows:
         self.lhi = np.full((sv.S, L, M), -np.inf)
         self.ok = np.zeros((sv.S, L, M), dtype=bool)
         self.act = np.zeros((sv.S, L, M), dtype=np.int64)
+        self._image_cache: dict[int, tuple] = {}
+        self._still = (np.zeros(1), np.ones((1, 2)), np.ones(1, dtype=bool))  # a run that keeps the belief
         # the blind vectors of every state with their validity (log-odds), as `_init_bounds` adds them
         self.blind: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         for s in range(sv.S):
@@ -91,7 +93,8 @@ class Windows:
                     vec.append(sv.blind[a, x])
                     blo.append(lo)
                     bhi.append(hi)
-            self.blind.append((np.array(vec).reshape(-1, 2), _logit(np.array(blo)), _logit(np.array(bhi))))
+            self.blind.append((np.ascontiguousarray(np.array(vec).reshape(-1, 2)), _logit(np.array(blo)),
+                               _logit(np.array(bhi))))
 
     @property
     def n(self) -> int:
@@ -125,7 +128,7 @@ class Windows:
                     g = sv.groups[a]
                     alpha, llo, lhi = self._after_outcomes(sp, g.llr, g.S, g.finite, R)
                 else:  # the belief stays: the image is the window itself
-                    alpha, llo, lhi = self._after_outcomes(sp, np.zeros(1), np.ones((1, 2)), np.ones(1, dtype=bool), R)
+                    alpha, llo, lhi = self._after_outcomes(sp, *self._still, R)
             elif kind == ActionKind.ACCUMULATE:
                 alpha = np.broadcast_to(R + sv.gamma * m.acc_kernel.dot(x, sv.cL), (L, M, 2))
                 llo, lhi = np.full((L, M), -np.inf), np.full((L, M), np.inf)
@@ -158,6 +161,24 @@ class Windows:
         sv.low[s].extend(best_a[ok], best_act[ok], lo[ok], hi[ok])
         return int(ok.sum())
 
+    def _images(self, llr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per centre and outcome the image centre (±inf: certainty), the posterior, the next
+        level's centre nearest it and whether that centre exists: the same at every state, so
+        computed once per outcome set."""
+        hit = self._image_cache.get(id(llr))
+        if hit is not None and hit[0] is llr:
+            return hit[1]
+        M = len(self.C)
+        mid = np.ascontiguousarray(self.C[:, None] + llr[None, :])  # (M, G)
+        post = np.ascontiguousarray(B.expit(mid))
+        with np.errstate(invalid="ignore"):
+            idx = np.rint((mid - self.C0) / self.step)
+        exists = np.isfinite(idx) & (idx >= 0) & (idx < M)
+        idx = np.where(exists, idx, 0).astype(np.int64)
+        out = (mid, post, idx, exists)
+        self._image_cache[id(llr)] = (llr, out)
+        return out
+
     def _after_outcomes(self, sp: int, llr: np.ndarray, S: np.ndarray, finite: np.ndarray,
                         R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per level and centre the plan "take the instrument, then after each outcome the best
@@ -165,28 +186,22 @@ class Windows:
         validity in log-odds (the pre-image of the children's intervals)."""
         sv = self.sv
         L, M = self.wlo.shape
-        mid = self.C[:, None] + llr[None, :]  # (M, G) image centres (±inf: certainty)
-        post = B.expit(mid)
-        p0, p1 = 1.0 - post, post
-        ilo = mid[None] - self.r[:, None, None]  # (L, M, G) image ends
-        ihi = mid[None] + self.r[:, None, None]
+        mid, post, idx, exists = self._images(llr)
         env = sv.low[sp]
         rows = sv._lookup(sp, post)  # (M, G): the child's best plan at each posterior
         elo, ehi = env.logits()
         bvec, blo, bhi = self.blind[sp]
-        with np.errstate(invalid="ignore"):
-            idx = np.rint((mid - self.C0) / self.step)
-        exists = np.isfinite(idx) & (idx >= 0) & (idx < M)
-        idx = np.where(exists, idx, 0).astype(np.int64)
         fn = native.function("window_plans")
         if fn is not None:
             alpha, llo, lhi = np.empty((L, M, 2)), np.empty((L, M)), np.empty((L, M))
-            fn(L, M, len(llr), np.ascontiguousarray(mid), np.ascontiguousarray(post), self.r, rows,
-               np.ascontiguousarray(env.vec), elo, ehi, len(bvec), np.ascontiguousarray(bvec), blo, bhi,
-               idx, exists.view(np.uint8), self.ok[sp].view(np.uint8), self.alpha[sp], self.llo[sp],
-               self.lhi[sp], np.ascontiguousarray(S), np.ascontiguousarray(finite).view(np.uint8),
+            fn(L, M, len(llr), mid, post, self.r, rows, np.ascontiguousarray(env.vec), elo, ehi, len(bvec),
+               bvec, blo, bhi, idx, exists.view(np.uint8), self.ok[sp].view(np.uint8), self.alpha[sp],
+               self.llo[sp], self.lhi[sp], np.ascontiguousarray(S), np.ascontiguousarray(finite).view(np.uint8),
                np.ascontiguousarray(llr), float(R[0]), float(R[1]), sv.gamma, alpha, llo, lhi)
             return alpha, llo, lhi
+        p0, p1 = 1.0 - post, post
+        ilo = mid[None] - self.r[:, None, None]  # (L, M, G) image ends
+        ihi = mid[None] + self.r[:, None, None]
         best = np.full(ilo.shape, -np.inf)
         ca = np.zeros(ilo.shape + (2,))
         clo = np.full(ilo.shape, np.inf)
