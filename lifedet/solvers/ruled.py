@@ -322,7 +322,7 @@ class RuledSarsop:
         self.backups = self.trials = 0
         self.sampled: set[tuple[int, float]] = set()
         self._cache: dict = {}
-        self.sweeps = self.lower_sweeps = 0
+        self.sweeps = self.lower_sweeps = self.root_sweeps = 0
         self.cells_converged = False
         self.lower_grid = np.array([self.prior_b])  # the dense lower sweeps' points: the roots
         self.dense_lower = True
@@ -580,13 +580,14 @@ class RuledSarsop:
         hi = np.minimum(1.0, B.expit(np.min(l_hi, axis=1, initial=np.inf)))
         return alpha, lo, hi
 
-    def sweep_lower(self, halt: Callable[[], bool] = lambda: False) -> float:
+    def sweep_lower(self, halt: Callable[[], bool] = lambda: False, windows: bool = True) -> float:
         """One Gauss–Seidel pass over the states (ascending volume, as `sweep_upper`) backing up
         each state's window plans (`lifedet.solvers.windows`: every undecided belief gets a
-        plan) and its plan at the beliefs of `lower_grid` (the prior: the roots). New vectors
-        that beat the bound at their belief are added and the state is pruned to the vectors
-        that act somewhere. Returns the largest increase of a root's lower bound (inf when
-        `halt()` cut the pass short, as in `sweep_upper`)."""
+        plan; not with `windows=False`, a pass ten times cheaper) and its plan at the beliefs
+        of `lower_grid` (the prior: the roots). New vectors that beat the bound at their belief
+        are added and the state is pruned to the vectors that act somewhere. Returns the
+        largest increase of a root's lower bound (inf when `halt()` cut the pass short, as in
+        `sweep_upper`)."""
         b = self.lower_grid
         before = self.cL.copy()
         for x in range(self.X):
@@ -596,7 +597,7 @@ class RuledSarsop:
                 s = self.state(x, j)
                 v, alpha, act, iv = self._dense_backup(s, b)
                 env = self.low[s]
-                added = self.windows.backup(s) if self.windows is not None else 0
+                added = self.windows.backup(s) if self.windows is not None and windows else 0
                 _, cur = env.best(b)
                 gain = np.isfinite(v) & (v > cur + EPS * max(self.scale, 1.0))
                 if not gain.any():
@@ -898,18 +899,42 @@ class RuledSarsop:
             def halt() -> bool:
                 return stop.requested or time.perf_counter() - t0 > timeout
 
-            # dense sweeps, one of each bound per round, until the root gap is at most the
-            # precision or both bounds have settled (the upper one within 1 % of the precision)
+            # Dense sweeps in rounds until the root gap is at most the precision or both bounds
+            # settle (the upper within 1 % of the precision): an upper sweep, then sweeps of
+            # the roots alone (they carry the coupling of sample starts through accumulation,
+            # at a tenth of the cost) until they stall, a full lower sweep (window plans), and
+            # the roots again. On the default mission one round reaches root gap 1e-3.
             lower_done = not self.dense_lower
+
+            def roots() -> bool:
+                """Sweeps of the roots until the root gap falls by less than a tenth in one (the
+                roots that still move are then not the ones the gap waits for); True once the
+                gap meets the precision."""
+                for _ in range(max_sweeps):
+                    gap = self.root_gap()
+                    if gap <= precision:
+                        return True
+                    if halt():
+                        return False
+                    self.root_sweeps += 1
+                    self.sweep_lower(halt, windows=False)
+                    if self.root_gap() > 0.9 * gap:
+                        break
+                return self.root_gap() <= precision
+
             for _ in range(max_sweeps):
                 if halt():
                     break
                 if not self.cells_converged:
                     self.sweeps += 1
                     self.cells_converged = self.sweep_upper(halt) <= 0.01 * precision
-                if not lower_done and not halt():
+                if not lower_done and (roots() or halt()):
+                    break
+                if not lower_done:
                     self.lower_sweeps += 1
                     lower_done = self.sweep_lower(halt) <= STOP_FRAC * precision
+                    if roots():
+                        break
                 if progress is not None:  # a row per round (on a large model a round takes a while)
                     last = time.perf_counter() - t0
                     progress(self.report(last))
@@ -930,13 +955,13 @@ class RuledSarsop:
                 if progress is not None and now - last >= 0.5:
                     progress(self.report(now))
                     last = now
-        if progress is not None and (self.trials or not self.sweeps + self.lower_sweeps):
+        if progress is not None:
             progress(self.report(time.perf_counter() - t0))  # (the last round has its row)
         return reason
 
     def report(self, wall: float) -> dict:
         return {"time": wall, "trials": self.trials, "backups": self.backups, "sweeps": self.sweeps,
-                "lower_sweeps": self.lower_sweeps,
+                "lower_sweeps": self.lower_sweeps, "root_sweeps": self.root_sweeps,
                 "lower": float(self.cL[self.m.start_state]), "upper": float(self.cU[self.m.start_state]), "gap": self.root_gap(),
                 "alphas": int(sum(len(e) for e in self.low))}
 
@@ -1028,7 +1053,8 @@ def _solve(model: Model, *, precision: float, timeout: float, seed: int, progres
     return Solution(solver=name, version=VERSION, start=model.start_state, alpha=alpha, action=action, volume=volume,
                     root_lower=s.cL.copy(), root_upper=s.cU.copy(),
                     iterations={"trials": s.trials, "backups": s.backups, "distinct_beliefs": len(s.sampled),
-                                "upper_sweeps": s.sweeps, "lower_sweeps": s.lower_sweeps},
+                                "upper_sweeps": s.sweeps, "lower_sweeps": s.lower_sweeps,
+                                "root_sweeps": s.root_sweeps},
                     stop_reason=reason, wall_s=time.perf_counter() - t0,
                     options={"precision": precision, "timeout": timeout, "seed": seed,
                              "rules": model.rules.as_dict(), "cell_width": s.grid.h},
