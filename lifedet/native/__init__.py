@@ -27,6 +27,7 @@ import os
 import warnings
 from functools import cache, lru_cache
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -36,14 +37,35 @@ _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _U8 = np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS")
 _D, _N = ctypes.c_double, ctypes.c_int64
+_P = ctypes.c_void_p  # an array passed by its address (`Arrays`): the hot loops' calls
 SIGNATURES: dict[str, tuple] = {
     "valid_envelope": (_N, [_N, _F64, _F64, _F64, _F64, _I64, _N, _F64, _I64, _I64]),
-    "dense_instrument": (_N, [_N, _F64, _N, _F64, _F64, _U8, _N, _F64, _I64, _I64, _N, _F64, _F64,
-                              _F64, _F64, _F64, _D, _D, _D, _D, _D, _F64, _F64, _F64]),
-    "window_plans": (None, [_N, _N, _N, _F64, _F64, _F64, _I64, _F64, _F64, _F64, _N, _F64, _F64, _F64,
-                            _I64, _U8, _U8, _F64, _F64, _F64, _F64, _U8, _F64, _D, _D, _D, _F64, _F64,
-                            _F64]),
+    "dense_instrument": (_N, [_N, _P, _N, _P, _P, _P, _N, _P, _P, _P, _N, _P, _P, _P, _P, _P,
+                              _D, _D, _D, _D, _D, _P, _P, _P]),
+    "window_plans": (None, [_N, _N, _N, _P, _P, _P, _P, _P, _P, _P, _N, _P, _P, _P, _P, _P, _P, _P,
+                            _P, _P, _P, _P, _P, _D, _D, _D, _P, _P, _P]),
 }
+_KINDS = {"f8": np.float64, "i8": np.int64, "u1": np.uint8}
+
+
+class Arrays:
+    """Arrays handed to the compiled kernels by address, each checked once for its dtype and
+    C order (what `ndpointer` checks at every call: 2 µs an argument, a fifth of the ruled
+    solver's time on the small calls of its root sweeps). The instance keeps the arrays alive,
+    so their addresses stay valid while it exists."""
+
+    def __init__(self, **arrays: tuple[np.ndarray, str]):
+        self._keep = []
+        for name, (a, kind) in arrays.items():
+            a = np.ascontiguousarray(a, dtype=_KINDS[kind])
+            self._keep.append(a)
+            setattr(self, name, a.ctypes.data)
+
+    def __getattr__(self, name: str) -> int:  # (the addresses are set by name above)
+        raise AttributeError(name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        object.__setattr__(self, name, value)
 
 
 class StaleKernels(UserWarning):

@@ -51,6 +51,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.special  # noqa: F401  (belief.expit then uses scipy's ufunc: the same bits, faster on short arrays)
@@ -89,6 +90,7 @@ class ValidLower:
         self.version = 0  # bumped on every change (the cached envelope keys on it)
         self._env: tuple | None = None
         self._logit: tuple | None = None
+        self._arrays: tuple | None = None
 
     def __len__(self) -> int:
         return len(self.act)
@@ -159,6 +161,21 @@ class ValidLower:
                 lhi = np.log(self.hi) - np.log1p(-self.hi)
             self._logit = (self.version, llo, lhi)
         return self._logit[1], self._logit[2]
+
+    def arrays(self):
+        """The vectors, their intervals (in b and log-odds) and their valid envelope by address
+        for the compiled kernels (`lifedet.native.Arrays`, `.P` the envelope's length), cached
+        until the vectors change."""
+        from lifedet.native import Arrays
+
+        if self._arrays is None or self._arrays[0] != self.version:
+            pts, prow, orow = self.envelope()
+            llo, lhi = self.logits()
+            c = Arrays(vec=(self.vec, "f8"), lo=(self.lo, "f8"), hi=(self.hi, "f8"), llo=(llo, "f8"),
+                       lhi=(lhi, "f8"), pts=(pts, "f8"), prow=(prow, "i8"), orow=(orow, "i8"))
+            c.P = len(pts)
+            self._arrays = (self.version, c)
+        return self._arrays[1]
 
     def envelope(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`lifedet.policy.valid_envelope` of the vectors (points, point rows, open rows),
@@ -280,6 +297,13 @@ class _Groups:
     S: np.ndarray  # (G, 2) likelihoods per class
     finite: np.ndarray  # (G,) bool
 
+    @cached_property
+    def c(self):
+        """The arrays by address for the compiled kernels (`lifedet.native.Arrays`)."""
+        from lifedet.native import Arrays
+
+        return Arrays(llr=(self.llr, "f8"), S=(self.S, "f8"), finite=(self.finite, "u1"))
+
 
 def _preimage(lo: np.ndarray, hi: np.ndarray, llr: np.ndarray) -> tuple[float, float]:
     """The beliefs b whose posterior under every shift llr[o] lies in [lo[o], hi[o]]: the
@@ -323,8 +347,13 @@ class RuledSarsop:
         self.sampled: set[tuple[int, float]] = set()
         self._cache: dict = {}
         self.sweeps = self.lower_sweeps = self.root_sweeps = 0
+        self._deps: dict[int, tuple] = {}  # per state: what its root backups read (`_inputs`)
+        self._swept: dict[int, tuple] = {}  # ... and what it was at the last sweep
         self.cells_converged = False
-        self.lower_grid = np.array([self.prior_b])  # the dense lower sweeps' points: the roots
+        self.prior_lb = np.log(np.array([self.prior_b])) - np.log1p(-np.array([self.prior_b]))
+        # per action: instrument, accumulation or other (enum lookups cost a microsecond each)
+        self._kinds = ["i" if k == ActionKind.INSTRUMENT else "a" if k == ActionKind.ACCUMULATE else "o"
+                       for k in model.kind]
         self.dense_lower = True
         self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
         self._init_bounds()
@@ -349,18 +378,21 @@ class RuledSarsop:
     def _init_bounds(self) -> None:
         m, G = self.m, self.grid
         blind = blind_lower_bound(m)
-        self.blind = blind
         fib = fast_informed_bound(m)
         self.low = [ValidLower() for _ in range(self.S)]
+        # per state the blind plans with the beliefs where they obey the rules (every state has
+        # one valid everywhere: an instrument's or accumulation's), kept where they act
+        self.blinds: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         for s in range(self.S):
-            x, j = divmod(s, self.J)
-            for a in np.flatnonzero(m.feasible[:, x]):
-                lo, hi = self._blind_validity(int(a), s)
-                if lo <= hi:
-                    self.low[s].add(blind[a, x], int(a), lo, hi, lo, self.scale)
-                    # add() keeps a vector only if it beats the bound at one point: blind
-                    # vectors are kept if they win anywhere, so try the other end too
-                    self.low[s].add(blind[a, x], int(a), lo, hi, hi, self.scale)
+            x = s // self.J
+            acts = [int(a) for a in np.flatnonzero(m.feasible[:, x])]
+            iv = np.array([self._blind_validity(a, s) for a in acts]).reshape(-1, 2)
+            keep = iv[:, 0] <= iv[:, 1]
+            act = np.array(acts, dtype=np.int64)[keep]
+            vec, lo, hi = blind[act, x], iv[keep, 0], iv[keep, 1]
+            self.blinds.append((vec, act, lo, hi))
+            self.low[s].extend(vec, act, lo, hi)
+            self.low[s].prune()
         # upper: chords of the FIB (convex) over every cell, the same at every counter level
         v_lo = _envelope_at(fib, G.blo)  # (X, n)
         v_hi = _envelope_at(fib, G.bhi)
@@ -506,53 +538,47 @@ class RuledSarsop:
             rows[bad] = env.best(flat[bad])[0]
         return rows.reshape(q.shape)
 
-    def _dense_backup(self, s: int, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """`_lower_backup` at every belief of the array b at once: per belief the best allowed
-        action's (value, vector, action, [lo, hi]); value −inf where no plan is valid."""
-        m, gamma = self.m, self.gamma
-        x, j = divmod(s, self.J)
-        n = len(b)
-        lb = np.log(b) - np.log1p(-b)
-        best_v = np.full(n, -np.inf)
-        best_a = np.zeros((n, 2))
-        best_act = np.zeros(n, dtype=np.int64)
-        best_lo, best_hi = np.ones(n), np.zeros(n)
+    def _root_backup(self, s: int):
+        """`_lower_backup` at state s's prior (a root), from the successors' valid envelopes:
+        (value, vector, action, lo, hi) of the best allowed action, or None where no plan is
+        valid. The sweeps' backup: the envelope lookups are binary searches (`_lookup`, the
+        compiled `dense_instrument`), where `_lower_backup` ranks every vector."""
+        m, gamma, b = self.m, self.gamma, self.prior_b
+        x = s // self.J
+        best = None
         for a in range(m.n_actions):
             if not m.feasible[a, x]:
                 continue
-            lo0, hi0 = float(self.alo[a, s]), float(self.ahi[a, s])
-            ok = (lo0 <= b) & (b <= hi0)
-            if not ok.any():
+            lo, hi = float(self.alo[a, s]), float(self.ahi[a, s])
+            if not lo <= b <= hi:
                 continue
             R = m.reward[a, x]
-            kind = m.kind[a]
-            lo, hi = np.full(n, lo0), np.full(n, hi0)
-            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
+            kind = self._kinds[a]
+            if kind == "i" and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 env = self.low[sp]
                 if m.informative[a, x]:
-                    alpha, plo, phi = self._dense_instrument(sp, self.groups[a], lb, R)
-                    lo, hi = np.maximum(lo, plo), np.minimum(hi, phi)
+                    al, plo, phi = self._dense_instrument(sp, self.groups[a], self.prior_lb, R)
+                    alpha, lo, hi = al[0], max(lo, float(plo[0])), min(hi, float(phi[0]))
                 else:
-                    rows = self._lookup(sp, b)
-                    alpha = R + gamma * env.vec[rows]
-                    lo, hi = np.maximum(lo, env.lo[rows]), np.minimum(hi, env.hi[rows])
-            elif kind == ActionKind.ACCUMULATE:
-                alpha = np.broadcast_to(R + gamma * m.acc_kernel.dot(x, self.cL), (n, 2))
+                    row = int(self._lookup(sp, np.array([b]))[0])
+                    alpha = R + gamma * env.vec[row]
+                    lo, hi = max(lo, float(env.lo[row])), min(hi, float(env.hi[row]))
+            elif kind == "a":
+                alpha = R + gamma * m.acc_kernel.dot(x, self.cL)
             elif m.declaration == "terminal":
-                alpha = np.broadcast_to(R, (n, 2))
+                alpha = R
             else:
-                alpha = np.broadcast_to(R + gamma * self.cL[x], (n, 2))
-            val = alpha[:, 0] * (1.0 - b) + alpha[:, 1] * b
-            win = ok & (lo <= b) & (b <= hi) & (val > best_v)
-            best_v = np.where(win, val, best_v)
-            best_a = np.where(win[:, None], alpha, best_a)
-            best_act = np.where(win, a, best_act)
-            best_lo, best_hi = np.where(win, lo, best_lo), np.where(win, hi, best_hi)
-        return best_v, best_a, best_act, np.stack([best_lo, best_hi], axis=1)
+                alpha = R + gamma * self.cL[x]
+            if not lo <= b <= hi:
+                continue
+            val = float(alpha[0]) * (1.0 - b) + float(alpha[1]) * b
+            if best is None or val > best[0]:
+                best = (val, np.array(alpha, dtype=float), a, lo, hi)
+        return best
 
     def _dense_instrument(self, sp: int, g: _Groups, lb: np.ndarray, R: np.ndarray):
-        """The informative-instrument plans of `_dense_backup` at beliefs of log-odds lb: after
+        """The informative-instrument plans of `_root_backup` at beliefs of log-odds lb: after
         each outcome the successor sp's best valid vector at the posterior; per belief (alpha,
         lo, hi), lo/hi the pre-image of the children's intervals (not yet narrowed by the
         action's own). The compiled twin (`lifedet.native`) computes the same arrays."""
@@ -562,13 +588,13 @@ class RuledSarsop:
         llo, lhi = env.logits()
         fn = native.function("dense_instrument")
         if fn is not None:
-            pts, prow, orow = env.envelope()
+            c, gc = env.arrays(), g.c
             n = len(lb)
-            alpha, lo, hi = np.empty((n, 2)), np.empty(n), np.empty(n)
-            fn(n, np.ascontiguousarray(lb), len(g.llr), g.llr, np.ascontiguousarray(g.S), g.finite.view(np.uint8),
-               len(pts), pts, prow, orow, len(env), np.ascontiguousarray(env.vec), env.lo, env.hi, llo, lhi,
-               float(R[0]), float(R[1]), self.gamma, 0.0, 1.0, alpha, lo, hi)
-            return alpha, lo, hi
+            out = native.Arrays(lb=(lb, "f8"), alpha=(np.empty((n, 2)), "f8"), lo=(np.empty(n), "f8"),
+                                hi=(np.empty(n), "f8"))
+            fn(n, out.lb, len(g.llr), gc.llr, gc.S, gc.finite, c.P, c.pts, c.prow, c.orow, len(env), c.vec,
+               c.lo, c.hi, c.llo, c.lhi, float(R[0]), float(R[1]), self.gamma, 0.0, 1.0, out.alpha, out.lo, out.hi)
+            return out._keep[1], out._keep[2], out._keep[3]
         post = B.expit(lb[:, None] + g.llr[None, :])  # (n, G)
         rows = self._lookup(sp, post)
         # summed in outcome order (np.cumsum is sequential), as the compiled twin sums
@@ -583,36 +609,49 @@ class RuledSarsop:
     def sweep_lower(self, halt: Callable[[], bool] = lambda: False, windows: bool = True) -> float:
         """One Gauss–Seidel pass over the states (ascending volume, as `sweep_upper`) backing up
         each state's window plans (`lifedet.solvers.windows`: every undecided belief gets a
-        plan; not with `windows=False`, a pass ten times cheaper) and its plan at the beliefs
-        of `lower_grid` (the prior: the roots). New vectors that beat the bound at their belief
+        plan; not with `windows=False`, a pass ten times cheaper) and its plan at its prior
+        (`_root_backup`: the roots). New vectors that beat the bound at their belief
         are added and the state is pruned to the vectors that act somewhere. Returns the
         largest increase of a root's lower bound (inf when `halt()` cut the pass short, as in
         `sweep_upper`)."""
-        b = self.lower_grid
         before = self.cL.copy()
         for x in range(self.X):
             if halt():
                 return math.inf
             for j in range(self.J):
                 s = self.state(x, j)
-                v, alpha, act, iv = self._dense_backup(s, b)
+                sig = self._inputs(s)
+                if not windows and self._swept.get(s) == sig:
+                    continue  # nothing its plans at the roots are made of has changed
+                self._swept[s] = sig
+                best = self._root_backup(s)
                 env = self.low[s]
                 added = self.windows.backup(s) if self.windows is not None and windows else 0
-                _, cur = env.best(b)
-                gain = np.isfinite(v) & (v > cur + EPS * max(self.scale, 1.0))
-                if not gain.any():
-                    if added:
-                        env.prune()
-                        if j == 0:
-                            self.cL[x] = env.value(self.prior_b)
-                    continue
-                cand = np.unique(np.column_stack([act[gain], alpha[gain], iv[gain]]), axis=0)
-                env.extend(cand[:, 1:3], cand[:, 0].astype(np.int64), cand[:, 3], cand[:, 4])
-                env.prune()
-                self.backups += int(gain.sum())
-                if j == 0:
-                    self.cL[x] = env.value(self.prior_b)
+                gain = best is not None and best[0] > env.value(self.prior_b) + EPS * max(self.scale, 1.0)
+                if gain:
+                    v, alpha, act, lo, hi = best
+                    env.extend(alpha[None, :], np.array([act]), np.array([lo]), np.array([hi]))
+                    self.backups += 1
+                if gain or added:
+                    env.prune()
+                    if j == 0:
+                        self.cL[x] = env.value(self.prior_b)
         return float(np.max(self.cL - before))
+
+    def _inputs(self, s: int) -> tuple:
+        """What `_root_backup` at state s reads: the successors' vectors (their versions) and
+        the roots' lower bounds after accumulation or a reset declaration."""
+        dep = self._deps.get(s)
+        if dep is None:
+            m, x = self.m, s // self.J
+            kids = sorted({self._child(int(a), s) for a in m.instruments
+                           if m.feasible[a, x] and not m.ends_at(int(a), x)})
+            roots = [x] if m.declaration != "terminal" else []
+            if m.feasible[m.kind == ActionKind.ACCUMULATE, x].any():
+                roots += [int(v) for v in m.acc_kernel.row(x)[0]]
+            dep = self._deps[s] = (kids, np.unique(np.array(roots, dtype=np.int64)))
+        kids, roots = dep
+        return tuple(self.low[k].version for k in kids), self.cL[roots].tobytes()
 
     def _blind_validity(self, a: int, s: int) -> tuple[float, float]:
         """Where "always take a" at solver state s obeys the rules: instruments and accumulation

@@ -81,20 +81,15 @@ class Windows:
         self.ok = np.zeros((sv.S, L, M), dtype=bool)
         self.act = np.zeros((sv.S, L, M), dtype=np.int64)
         self._image_cache: dict[int, tuple] = {}
+        self._image_c: dict[int, tuple] = {}
         self._still = (np.zeros(1), np.ones((1, 2)), np.ones(1, dtype=bool))  # a run that keeps the belief
-        # the blind vectors of every state with their validity (log-odds), as `_init_bounds` adds them
-        self.blind: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        for s in range(sv.S):
-            x = s // sv.J
-            vec, blo, bhi = [], [], []
-            for a in np.flatnonzero(m.feasible[:, x]):
-                lo, hi = sv._blind_validity(int(a), s)
-                if lo <= hi:
-                    vec.append(sv.blind[a, x])
-                    blo.append(lo)
-                    bhi.append(hi)
-            self.blind.append((np.ascontiguousarray(np.array(vec).reshape(-1, 2)), _logit(np.array(blo)),
-                               _logit(np.array(bhi))))
+        # the blind plans of every state with their validity in log-odds (`RuledSarsop.blinds`)
+        self.blind = [(np.ascontiguousarray(vec), _logit(lo), _logit(hi)) for vec, _, lo, hi in sv.blinds]
+        self._blind_c = []
+        for bv, bl, bh in self.blind:
+            c = native.Arrays(vec=(bv, "f8"), lo=(bl, "f8"), hi=(bh, "f8"))
+            c.n = len(bv)
+            self._blind_c.append(c)
 
     @property
     def n(self) -> int:
@@ -179,6 +174,17 @@ class Windows:
         self._image_cache[id(llr)] = (llr, out)
         return out
 
+    def _images_c(self, llr: np.ndarray, S: np.ndarray, finite: np.ndarray):
+        """`_images` and the outcome set by address for the compiled kernel, once per set."""
+        hit = self._image_c.get(id(llr))
+        if hit is not None and hit[0] is llr:
+            return hit[1]
+        mid, post, idx, exists = self._images(llr)
+        c = native.Arrays(mid=(mid, "f8"), post=(post, "f8"), idx=(idx, "i8"), exists=(exists, "u1"),
+                          r=(self.r, "f8"), S=(S, "f8"), finite=(finite, "u1"), llr=(llr, "f8"))
+        self._image_c[id(llr)] = (llr, c)
+        return c
+
     def _after_outcomes(self, sp: int, llr: np.ndarray, S: np.ndarray, finite: np.ndarray,
                         R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per level and centre the plan "take the instrument, then after each outcome the best
@@ -193,12 +199,15 @@ class Windows:
         bvec, blo, bhi = self.blind[sp]
         fn = native.function("window_plans")
         if fn is not None:
-            alpha, llo, lhi = np.empty((L, M, 2)), np.empty((L, M)), np.empty((L, M))
-            fn(L, M, len(llr), mid, post, self.r, rows, np.ascontiguousarray(env.vec), elo, ehi, len(bvec),
-               bvec, blo, bhi, idx, exists.view(np.uint8), self.ok[sp].view(np.uint8), self.alpha[sp],
-               self.llo[sp], self.lhi[sp], np.ascontiguousarray(S), np.ascontiguousarray(finite).view(np.uint8),
-               np.ascontiguousarray(llr), float(R[0]), float(R[1]), sv.gamma, alpha, llo, lhi)
-            return alpha, llo, lhi
+            c, im, b = env.arrays(), self._images_c(llr, S, finite), self._blind_c[sp]
+            out = native.Arrays(rows=(rows, "i8"), wok=(self.ok[sp], "u1"), walpha=(self.alpha[sp], "f8"),
+                                wllo=(self.llo[sp], "f8"), wlhi=(self.lhi[sp], "f8"),
+                                alpha=(np.empty((L, M, 2)), "f8"), llo=(np.empty((L, M)), "f8"),
+                                lhi=(np.empty((L, M)), "f8"))
+            fn(L, M, len(llr), im.mid, im.post, im.r, out.rows, c.vec, c.llo, c.lhi, b.n, b.vec, b.lo, b.hi,
+               im.idx, im.exists, out.wok, out.walpha, out.wllo, out.wlhi, im.S, im.finite, im.llr,
+               float(R[0]), float(R[1]), sv.gamma, out.alpha, out.llo, out.lhi)
+            return out._keep[5], out._keep[6], out._keep[7]
         p0, p1 = 1.0 - post, post
         ilo = mid[None] - self.r[:, None, None]  # (L, M, G) image ends
         ihi = mid[None] + self.r[:, None, None]
