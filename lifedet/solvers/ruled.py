@@ -33,9 +33,9 @@ Both of SARSOP's bounds rest on convexity; here each is rebuilt without it.
   widen so that a level's images after any outcome lie in the next level's windows: every
   undecided belief has a decent plan, at every depth. Dense Gauss–Seidel sweeps (ascending
   volume: instruments lead to lower volumes, already swept) back up every window plan and every
-  root (each state's prior) at once, one sweep of each bound per round, until the root gap is at
-  most the precision or both bounds settle: on the default mission that is three rounds and no
-  trial at root gap 1e-3 (`benchmarks/rules.py`). Trials then add a *robust* plan beside each
+  root (each state's prior) at once, in rounds (`run`) until the root gap is at most the
+  precision or both bounds settle: on the default mission one round and no trial at root gap
+  1e-3 (`benchmarks/rules.py`). Trials then add a *robust* plan beside each
   best one: after each outcome, among the successor vectors within `ROBUST_SLACK` × precision of
   the best, the one valid furthest on both sides of the posterior (at most γ·slack worse, valid
   on a wider interval). Every vector is a real rule-compliant plan, so the bound stays sound.
