@@ -57,12 +57,13 @@ import numpy as np
 import scipy.special  # noqa: F401  (belief.expit then uses scipy's ufunc: the same bits, faster on short arrays)
 
 from lifedet import belief as B
+from lifedet import native
 from lifedet.errors import InputError
 from lifedet.model import ActionKind, Model
 from lifedet.rules import Allowed
 from lifedet.solvers.bounds import blind_lower_bound, fast_informed_bound
 from lifedet.solvers.interrupt import stop_on_sigint
-from lifedet.solvers.windows import Windows
+from lifedet.solvers.windows import ACCUMULATE, INSTRUMENT, Windows
 from lifedet.vocab import StopReason
 
 NAME = "sarsop"
@@ -166,12 +167,10 @@ class ValidLower:
         """The vectors, their intervals (in b and log-odds) and their valid envelope by address
         for the compiled kernels (`lifedet.native.Arrays`, `.P` the envelope's length), cached
         until the vectors change."""
-        from lifedet.native import Arrays
-
         if self._arrays is None or self._arrays[0] != self.version:
             pts, prow, orow = self.envelope()
             llo, lhi = self.logits()
-            c = Arrays(vec=(self.vec, "f8"), lo=(self.lo, "f8"), hi=(self.hi, "f8"), llo=(llo, "f8"),
+            c = native.Arrays(vec=(self.vec, "f8"), lo=(self.lo, "f8"), hi=(self.hi, "f8"), llo=(llo, "f8"),
                        lhi=(lhi, "f8"), pts=(pts, "f8"), prow=(prow, "i8"), orow=(orow, "i8"))
             c.P = len(pts)
             self._arrays = (self.version, c)
@@ -300,9 +299,7 @@ class _Groups:
     @cached_property
     def c(self):
         """The arrays by address for the compiled kernels (`lifedet.native.Arrays`)."""
-        from lifedet.native import Arrays
-
-        return Arrays(llr=(self.llr, "f8"), S=(self.S, "f8"), finite=(self.finite, "u1"))
+        return native.Arrays(llr=(self.llr, "f8"), S=(self.S, "f8"), finite=(self.finite, "u1"))
 
 
 def _preimage(lo: np.ndarray, hi: np.ndarray, llr: np.ndarray) -> tuple[float, float]:
@@ -351,9 +348,9 @@ class RuledSarsop:
         self._swept: dict[int, tuple] = {}  # ... and what it was at the last sweep
         self.cells_converged = False
         self.prior_lb = np.log(np.array([self.prior_b])) - np.log1p(-np.array([self.prior_b]))
-        # per action: instrument, accumulation or other (enum lookups cost a microsecond each)
-        self._kinds = ["i" if k == ActionKind.INSTRUMENT else "a" if k == ActionKind.ACCUMULATE else "o"
-                       for k in model.kind]
+        self._kinds = list(model.kind)
+        self._at_prior = native.Arrays(lb=(self.prior_lb, "f8"), alpha=(np.empty((1, 2)), "f8"), lo=(np.empty(1), "f8"),
+                                hi=(np.empty(1), "f8"))
         self.dense_lower = True
         self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
         self._init_bounds()
@@ -495,11 +492,11 @@ class RuledSarsop:
                         continue
                     R = m.reward[a, x]
                     kind = m.kind[a]
-                    if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
+                    if kind == INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                         sp = self._child(a, s)
                         q = R + gamma * (self._image_bound(sp, a) if m.informative[a, x]
                                          else self._lines(sp)[2:2 + N])
-                    elif kind == ActionKind.ACCUMULATE:
+                    elif kind == ACCUMULATE:
                         q = np.broadcast_to(R + gamma * m.acc_kernel.dot(x, self.cU), (N, 2))
                     elif m.declaration == "terminal":
                         q = np.broadcast_to(R, (N, 2))
@@ -554,17 +551,17 @@ class RuledSarsop:
                 continue
             R = m.reward[a, x]
             kind = self._kinds[a]
-            if kind == "i" and not m.ends_at(a, x):  # (a lost run: terminal below)
+            if kind == INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 env = self.low[sp]
                 if m.informative[a, x]:
                     al, plo, phi = self._dense_instrument(sp, self.groups[a], self.prior_lb, R)
-                    alpha, lo, hi = al[0], max(lo, float(plo[0])), min(hi, float(phi[0]))
+                    alpha, lo, hi = al[0].copy(), max(lo, float(plo[0])), min(hi, float(phi[0]))
                 else:
                     row = int(self._lookup(sp, np.array([b]))[0])
                     alpha = R + gamma * env.vec[row]
                     lo, hi = max(lo, float(env.lo[row])), min(hi, float(env.hi[row]))
-            elif kind == "a":
+            elif kind == ACCUMULATE:
                 alpha = R + gamma * m.acc_kernel.dot(x, self.cL)
             elif m.declaration == "terminal":
                 alpha = R
@@ -582,16 +579,17 @@ class RuledSarsop:
         each outcome the successor sp's best valid vector at the posterior; per belief (alpha,
         lo, hi), lo/hi the pre-image of the children's intervals (not yet narrowed by the
         action's own). The compiled twin (`lifedet.native`) computes the same arrays."""
-        from lifedet import native
-
         env = self.low[sp]
         llo, lhi = env.logits()
         fn = native.function("dense_instrument")
         if fn is not None:
             c, gc = env.arrays(), g.c
             n = len(lb)
-            out = native.Arrays(lb=(lb, "f8"), alpha=(np.empty((n, 2)), "f8"), lo=(np.empty(n), "f8"),
-                                hi=(np.empty(n), "f8"))
+            if lb is self.prior_lb:  # a root backup: the solver's own buffers (read at once)
+                out = self._at_prior
+            else:
+                out = native.Arrays(lb=(lb, "f8"), alpha=(np.empty((n, 2)), "f8"), lo=(np.empty(n), "f8"),
+                                    hi=(np.empty(n), "f8"))
             fn(n, out.lb, len(g.llr), gc.llr, gc.S, gc.finite, c.P, c.pts, c.prow, c.orow, len(env), c.vec,
                c.lo, c.hi, c.llo, c.lhi, float(R[0]), float(R[1]), self.gamma, 0.0, 1.0, out.alpha, out.lo, out.hi)
             return out._keep[1], out._keep[2], out._keep[3]
@@ -647,7 +645,7 @@ class RuledSarsop:
             kids = sorted({self._child(int(a), s) for a in m.instruments
                            if m.feasible[a, x] and not m.ends_at(int(a), x)})
             roots = [x] if m.declaration != "terminal" else []
-            if m.feasible[m.kind == ActionKind.ACCUMULATE, x].any():
+            if m.feasible[m.kind == ACCUMULATE, x].any():
                 roots += [int(v) for v in m.acc_kernel.row(x)[0]]
             dep = self._deps[s] = (kids, np.unique(np.array(roots, dtype=np.int64)))
         kids, roots = dep
@@ -704,7 +702,7 @@ class RuledSarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             lo, hi = float(self.alo[a, s]), float(self.ahi[a, s])
-            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
+            if kind == INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     g = self.groups[a]
@@ -720,7 +718,7 @@ class RuledSarsop:
                     rows = env.robust(np.array([b]), slack) if slack > 0 else env.best(np.array([b]))[0]
                     alpha = R + gamma * env.vec[rows[0]]
                     lo, hi = max(lo, float(env.lo[rows[0]])), min(hi, float(env.hi[rows[0]]))
-            elif kind == ActionKind.ACCUMULATE:
+            elif kind == ACCUMULATE:
                 alpha = R + gamma * m.acc_kernel.dot(x, self.cL)
             elif m.declaration == "terminal":
                 alpha = R.copy()
@@ -746,7 +744,7 @@ class RuledSarsop:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
+            if kind == INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     g = self.groups[a]
@@ -757,7 +755,7 @@ class RuledSarsop:
                 u = self.upper_at(sp, post)
                 qU[a] = R @ bv + gamma * float(p @ u)
                 kids[a] = ("obs", sp, post, p, u)
-            elif kind == ActionKind.ACCUMULATE:
+            elif kind == ACCUMULATE:
                 qU[a] = R @ bv + gamma * m.acc_kernel.dot(x, self.cU)
                 kids[a] = ("acc",)
             elif m.declaration == "terminal":
@@ -785,13 +783,13 @@ class RuledSarsop:
             R = m.reward[a, x]
             kind = m.kind[a]
             base = R[0] * (1 - ends) + R[1] * ends
-            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
+            if kind == INSTRUMENT and not m.ends_at(a, x):  # (a lost run: terminal below)
                 sp = self._child(a, s)
                 if m.informative[a, x]:
                     cont = self._outcome_bound(sp, self.groups[a], ends, llo, lhi)
                 else:  # the belief stays put: the same cell of the successor state
                     cont = _line_at(self.ulo[sp, c], self.uhi[sp, c], G.blo[c], G.bhi[c], ends)
-            elif kind == ActionKind.ACCUMULATE:
+            elif kind == ACCUMULATE:
                 cont = np.full(len(ends), m.acc_kernel.dot(x, self.cU))
             elif m.declaration == "terminal":
                 cont = np.zeros(len(ends))

@@ -33,6 +33,9 @@ from lifedet.model import ActionKind
 if TYPE_CHECKING:
     from lifedet.solvers.ruled import RuledSarsop
 
+# the action kinds the hot loops compare with (an enum's class attribute costs a microsecond)
+INSTRUMENT, ACCUMULATE = ActionKind.INSTRUMENT, ActionKind.ACCUMULATE
+
 WIDTH = 0.5  # h: the width of a level-0 window, in log-odds
 LEVELS = 4  # levels 0 .. LEVELS − 1
 MARGIN = 1.0  # the centres cover the undecided beliefs and this much (log-odds) beyond
@@ -117,14 +120,14 @@ class Windows:
                 continue
             R = m.reward[a, x]
             kind = m.kind[a]
-            if kind == ActionKind.INSTRUMENT and not m.ends_at(a, x):
+            if kind == INSTRUMENT and not m.ends_at(a, x):
                 sp = sv._child(a, s)
                 if m.informative[a, x]:
                     g = sv.groups[a]
                     alpha, llo, lhi = self._after_outcomes(sp, g.llr, g.S, g.finite, R)
                 else:  # the belief stays: the image is the window itself
                     alpha, llo, lhi = self._after_outcomes(sp, *self._still, R)
-            elif kind == ActionKind.ACCUMULATE:
+            elif kind == ACCUMULATE:
                 alpha = np.broadcast_to(R + sv.gamma * m.acc_kernel.dot(x, sv.cL), (L, M, 2))
                 llo, lhi = np.full((L, M), -np.inf), np.full((L, M), np.inf)
             elif m.declaration == "terminal":
