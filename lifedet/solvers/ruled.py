@@ -348,9 +348,10 @@ class RuledSarsop:
         self._swept: dict[int, tuple] = {}  # ... and what it was at the last sweep
         self.cells_converged = False
         self.prior_lb = np.log(np.array([self.prior_b])) - np.log1p(-np.array([self.prior_b]))
-        self._kinds = list(model.kind)
-        self._at_prior = native.Arrays(lb=(self.prior_lb, "f8"), alpha=(np.empty((1, 2)), "f8"), lo=(np.empty(1), "f8"),
-                                hi=(np.empty(1), "f8"))
+        self._kinds = list(model.kind)  # (read once: indexing an object array per backup is slow)
+        # the kernel buffers of a root backup (`_dense_instrument` at the prior; read at once)
+        self._at_prior = native.Arrays(lb=(self.prior_lb, "f8"), alpha=(np.empty((1, 2)), "f8"),
+                                       lo=(np.empty(1), "f8"), hi=(np.empty(1), "f8"))
         self.dense_lower = True
         self.slack = 0.0  # robust plans (`_lower_backup`): set by `run` from the precision
         self._init_bounds()
@@ -469,11 +470,11 @@ class RuledSarsop:
         """One Gauss–Seidel pass over the volumes (ascending: instruments lead to lower volumes,
         already updated) backing up every uniform cell at once, and the prior point. The outer
         cells and the certainty points (beliefs within e^−30 of certainty) keep their FIB chords
-        (trials back up the cells they visit until the sweeps converge): on the default mission backing them up here moved no root
-        bound in its seventh digit and took a quarter of the solve. Returns the largest
-        decrease of a root's upper bound, or
-        inf when `halt()` (the timeout, Ctrl-C) cut the pass short: every backup done is sound,
-        so a partial pass keeps the bound, but it says nothing about convergence."""
+        (trials back up the cells they visit until the sweeps converge): on the default mission
+        backing them up here moved no root bound in its seventh digit and took a quarter of the
+        solve. Returns the largest decrease of a root's upper bound, or inf when `halt()` (the
+        timeout, Ctrl-C) cut the pass short: every backup done is sound, so a partial pass keeps
+        the bound, but it says nothing about convergence."""
         m, G, gamma = self.m, self.grid, self.gamma
         N = 2 * G.K
         blo, bhi = G.blo[2:2 + N], G.bhi[2:2 + N]
