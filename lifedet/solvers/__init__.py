@@ -44,7 +44,7 @@ RULED = {  # inside flight rules (`lifedet.solvers.ruled`): the same bounds, wit
 }
 DEFAULT_SOLVER = "sarsop"
 DEFAULT_PRECISION = 1e-6  # target root gap (max over volumes at the prior)
-RULED_PRECISION = 1e-2  # inside flight rules (`lifedet solve` when the mission has [rules]; the demo)
+RULED_PRECISION = 1e-3  # inside flight rules (`lifedet solve` when the mission has [rules]; the demo)
 DEFAULT_TIMEOUT = 200.0  # seconds, the authors' SARSOP budget
 
 
