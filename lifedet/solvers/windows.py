@@ -94,10 +94,6 @@ class Windows:
             c.n = len(bv)
             self._blind_c.append(c)
 
-    @property
-    def n(self) -> int:
-        return LEVELS * len(self.C)
-
     # -- one state ---------------------------------------------------------------------------
 
     def backup(self, s: int) -> int:
