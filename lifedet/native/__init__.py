@@ -25,6 +25,7 @@ import hashlib
 import importlib.util
 import os
 import warnings
+from collections.abc import Callable
 from functools import cache, lru_cache
 from importlib import resources
 from typing import Any
@@ -108,16 +109,23 @@ def _library():
     return None if disabled() else load_checked(MODULE, source_digest())
 
 
-@cache
-def function(name: str):
-    """The compiled function `name` of kernels.c with its ctypes signature, or None (no build,
-    stale, or LIFEDET_NO_NATIVE=1): the numpy path runs."""
-    so = _library()
-    if so is None:
-        return None
-    fn = getattr(so, name)
-    fn.restype, fn.argtypes = SIGNATURES[name]
-    return fn
+def bind(library: Callable[[], Any], signatures: dict[str, tuple]):
+    """`function(name)` for a kernels library (lifedet's, the verifier's): the compiled function
+    `name` of `library()` with its ctypes signature from `signatures`, or None where there is no
+    library (not built at install, stale, or LIFEDET_NO_NATIVE=1): the numpy path runs. Cached
+    (`function.cache_clear()` forgets it)."""
+    @cache
+    def function(name: str):
+        so = library()
+        if so is None:
+            return None
+        fn = getattr(so, name)
+        fn.restype, fn.argtypes = signatures[name]
+        return fn
+    return function
+
+
+function = bind(lambda: _library(), SIGNATURES)  # (looked up at each call: tests replace it)
 
 
 def reset() -> None:

@@ -84,7 +84,6 @@ class Windows:
         self.ok = np.zeros((sv.S, L, M), dtype=bool)
         self.act = np.zeros((sv.S, L, M), dtype=np.int64)
         self._image_cache: dict[int, tuple] = {}
-        self._image_c: dict[int, tuple] = {}
         self._still = (np.zeros(1), np.ones((1, 2)), np.ones(1, dtype=bool))  # a run that keeps the belief
         # the blind plans of every state with their validity in log-odds (`RuledSarsop.blinds`)
         self.blind = [(np.ascontiguousarray(vec), _logit(lo), _logit(hi)) for vec, _, lo, hi in sv.blinds]
@@ -155,10 +154,11 @@ class Windows:
         sv.low[s].extend(best_a[ok], best_act[ok], lo[ok], hi[ok])
         return int(ok.sum())
 
-    def _images(self, llr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _images(self, llr: np.ndarray, S: np.ndarray, finite: np.ndarray):
         """Per centre and outcome the image centre (±inf: certainty), the posterior, the next
-        level's centre nearest it and whether that centre exists: the same at every state, so
-        computed once per outcome set."""
+        level's centre nearest it and whether that centre exists — the same at every state, so
+        computed once per outcome set —, and with them the outcome set, by address for the
+        compiled kernel: ((mid, post, idx, exists), `native.Arrays`)."""
         hit = self._image_cache.get(id(llr))
         if hit is not None and hit[0] is llr:
             return hit[1]
@@ -169,20 +169,11 @@ class Windows:
             idx = np.rint((mid - self.C0) / self.step)
         exists = np.isfinite(idx) & (idx >= 0) & (idx < M)
         idx = np.where(exists, idx, 0).astype(np.int64)
-        out = (mid, post, idx, exists)
-        self._image_cache[id(llr)] = (llr, out)
-        return out
-
-    def _images_c(self, llr: np.ndarray, S: np.ndarray, finite: np.ndarray):
-        """`_images` and the outcome set by address for the compiled kernel, once per set."""
-        hit = self._image_c.get(id(llr))
-        if hit is not None and hit[0] is llr:
-            return hit[1]
-        mid, post, idx, exists = self._images(llr)
         c = native.Arrays(mid=(mid, "f8"), post=(post, "f8"), idx=(idx, "i8"), exists=(exists, "u1"),
                           r=(self.r, "f8"), S=(S, "f8"), finite=(finite, "u1"), llr=(llr, "f8"))
-        self._image_c[id(llr)] = (llr, c)
-        return c
+        out = ((mid, post, idx, exists), c)
+        self._image_cache[id(llr)] = (llr, out)
+        return out
 
     def _after_outcomes(self, sp: int, llr: np.ndarray, S: np.ndarray, finite: np.ndarray,
                         R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -191,14 +182,14 @@ class Windows:
         validity in log-odds (the pre-image of the children's intervals)."""
         sv = self.sv
         L, M = self.wlo.shape
-        mid, post, idx, exists = self._images(llr)
+        (mid, post, idx, exists), im = self._images(llr, S, finite)
         env = sv.low[sp]
         rows = sv._lookup(sp, post)  # (M, G): the child's best plan at each posterior
         elo, ehi = env.logits()
         bvec, blo, bhi = self.blind[sp]
         fn = native.function("window_plans")
         if fn is not None:
-            c, im, b = env.arrays(), self._images_c(llr, S, finite), self._blind_c[sp]
+            c, b = env.arrays(), self._blind_c[sp]
             out = native.Arrays(rows=(rows, "i8"), wok=(self.ok[sp], "u1"), walpha=(self.alpha[sp], "f8"),
                                 wllo=(self.llo[sp], "f8"), wlhi=(self.lhi[sp], "f8"),
                                 alpha=(np.empty((L, M, 2)), "f8"), llo=(np.empty((L, M)), "f8"),

@@ -380,6 +380,21 @@ def _export_same(policy_path: Path, root: Path) -> tuple[Path, Path]:
     return root / "out", policy_path
 
 
+def _checked(path: Path, tmp_path: Path, bug: str | None, header_has: list[str]):
+    """Export the policy (the generator possibly patched) and check the module: without a bug
+    it is EQUAL and its header declares `header_has` (None); with one, the failed result."""
+    out, _ = _export_same(path, tmp_path)
+    res = check_executor(out, open_policy(path))
+    assert res.code_equal
+    if bug is None:
+        assert res.ok, res.differences
+        header = (out / "lifedet_executor.h").read_text()
+        assert all(h in header for h in header_has), header_has
+        return None
+    assert not res.ok
+    return res
+
+
 # ---------------------------------------------------------------------------------------------
 # hostile modules and unusable input: exit 2, and nothing outside the module is ever printed
 
@@ -537,15 +552,9 @@ def test_a_policy_over_volume_energy_and_age(tiny_power_text, tmp_path, monkeypa
     elif bug == "state() off by one":
         _buggy_generator(monkeypatch, text=lambda s: s.replace("* LIFEDET_N_AGE_LEVELS + age;",
                                                                "* LIFEDET_N_AGE_LEVELS + age + 1;", 1))
-    out, _ = _export_same(path, tmp_path)
-    res = check_executor(out, open_policy(path))
-    assert res.code_equal
-    if bug is None:
-        assert res.ok, res.differences
-        header = (out / "lifedet_executor.h").read_text()
-        assert "#define LIFEDET_N_ENERGY_LEVELS 5" in header and "int lifedet_state(" in header
+    res = _checked(path, tmp_path, bug, ["#define LIFEDET_N_ENERGY_LEVELS 5", "int lifedet_state("])
+    if res is None:
         return
-    assert not res.ok
     whats = {d.what for d in res.differences}
     if bug == "a lost run that updates":
         assert whats == {"table", "update"}
@@ -583,14 +592,8 @@ def test_a_policy_with_the_outcome_counter_in_its_state(tiny_mission, tmp_path, 
     elif bug == "a counter kept on a reset":
         _buggy_generator(monkeypatch, text=lambda s: s.replace(
             "    if (status == LIFEDET_RESET)\n        return 0;\n", "", 1))
-    out, _ = _export_same(path, tmp_path)
-    res = check_executor(out, open_policy(path))
-    assert res.code_equal
-    if bug is None:
-        assert res.ok, res.differences
-        header = (out / "lifedet_executor.h").read_text()
-        assert "#define LIFEDET_N_OUTCOME_LEVELS 3" in header
-        assert "int lifedet_outcomes_after(int status, int outcomes);" in header
+    res = _checked(path, tmp_path, bug, ["#define LIFEDET_N_OUTCOME_LEVELS 3",
+                                         "int lifedet_outcomes_after(int status, int outcomes);"])
+    if res is None:
         return
-    assert not res.ok
     assert any(d.message.startswith("outcomes_after(): ") for d in res.differences), res.differences

@@ -28,12 +28,12 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-from functools import cache, lru_cache
+from functools import lru_cache
 from importlib import resources
 
 import numpy as np
 
-from lifedet.native import StaleKernels, disabled, load_checked  # noqa: F401  (StaleKernels: tests)
+from lifedet.native import StaleKernels, bind, disabled, load_checked  # noqa: F401  (StaleKernels: tests)
 
 _I64 = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _F64 = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
@@ -78,16 +78,8 @@ SIGNATURES: dict[str, tuple] = {
 }
 
 
-@cache
-def function(name: str):
-    """The compiled function `name` of kernels.c with its ctypes signature, or None where there
-    is no library (not built at install, stale, or LIFEDET_NO_NATIVE=1): the numpy path runs."""
-    so = _library()
-    if so is None:
-        return None
-    fn = getattr(so, name)
-    fn.restype, fn.argtypes = SIGNATURES[name]
-    return fn
+# the compiled function `name` of kernels.c, or None: the numpy path runs (`lifedet.native.bind`)
+function = bind(lambda: _library(), SIGNATURES)  # (`_library` looked up at each call: tests replace it)
 
 
 def reset() -> None:
